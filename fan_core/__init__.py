@@ -1,0 +1,4 @@
+"""fan_core: detection, tracking, re-detection and visual servoing that fly the vehicle.
+
+This package runs on hardware. It never imports mujoco, fan_sim or sitl.
+"""

@@ -1,0 +1,102 @@
+"""Typed, validated configuration of the follower (perception, tracking, servo).
+
+These sections appear inside scenario files (fan_sim) and in hardware configs alike.
+Unknown fields are errors, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class QuerySpec(_Strict):
+    """One labelled query. Exactly the field that matches `kind` must be given.
+
+    kind = "click": `pixel` (u, v) on the reference frame, or (simulation only) `on`,
+      the name of a scene object the simulated user clicks on (its projected centre).
+    kind = "box": `box` (x0, y0, x1, y1) on the reference frame, or `on` as above.
+    kind = "image": `image`, a path to an example RGB image, and `mask`, a path to a
+      binary mask of the object in it (non-zero = object); without a mask the whole
+      image is the object.
+    kind = "text": `text`, needs a descriptor backend with a text encoder (CLIP).
+    """
+
+    label: str = Field(min_length=1)
+    kind: Literal["click", "box", "image", "text"]
+    pixel: tuple[float, float] | None = None
+    box: tuple[float, float, float, float] | None = None
+    on: str | None = None
+    image: Path | None = None
+    mask: Path | None = None
+    text: str | None = None
+
+    @model_validator(mode="after")
+    def _check_kind_fields(self) -> QuerySpec:
+        given = {
+            "click": self.pixel is not None or self.on is not None,
+            "box": self.box is not None or self.on is not None,
+            "image": self.image is not None,
+            "text": bool(self.text),
+        }
+        if not given[self.kind]:
+            need = {"click": "'pixel' or 'on'", "box": "'box' or 'on'", "image": "'image'",
+                    "text": "'text'"}[self.kind]
+            raise ValueError(f"query {self.label!r} of kind {self.kind!r} needs {need}")
+        return self
+
+
+class PerceptionConfig(_Strict):
+    descriptor: Literal["color", "dino", "dinov2", "clip"] = "color"
+    detector: Literal["pixel", "mask", "majority", "kmeans"] = "pixel"
+    segmenter: Literal["classical", "sam"] = "classical"
+    alpha: float = Field(0.6, ge=-1.0, le=1.0, description="cosine threshold")
+    target_label: str = "target"
+    queries: tuple[QuerySpec, ...] = ()
+    min_area_px: int = Field(20, ge=1)
+    checkpoint: Path | None = None
+    device: str = "cpu"
+    dtype: Literal["float32", "float16", "bfloat16"] = "float32"
+    compile: bool = False
+
+    @model_validator(mode="after")
+    def _target_among_queries(self) -> PerceptionConfig:
+        labels = [q.label for q in self.queries]
+        if self.queries and self.target_label not in labels:
+            raise ValueError(
+                f"target_label {self.target_label!r} is not among the query labels {labels}"
+            )
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"query labels must be unique, got {labels}")
+        return self
+
+
+class TrackingConfig(_Strict):
+    redetection: Literal["auto", "tracker", "human"] = "auto"
+    tau: int = Field(5, ge=1, description="store the target's descriptor every tau frames")
+    memory_size: int = Field(50, ge=1)
+    lost_after_frames: int = Field(3, ge=1)
+    min_confidence: float = Field(0.5, ge=0.0, le=1.0)
+
+
+class ServoConfig(_Strict):
+    kind: Literal["p", "pid"] = "p"
+    kp: float = Field(1.0, ge=0.0)
+    ki: float = Field(0.0, ge=0.0)
+    kd: float = Field(0.0, ge=0.0)
+    integral_limit: float = Field(1.0, ge=0.0, description="m*s, anti-windup clamp")
+    filter_cutoff_hz: float = Field(5.0, gt=0.0, description="low-pass on the command")
+    max_speed_mps: float = Field(3.0, gt=0.0)
+    target_height_m: float = Field(0.0, ge=0.0, description="target height above ground")
+
+
+class FollowerConfig(_Strict):
+    perception: PerceptionConfig = PerceptionConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    servo: ServoConfig = ServoConfig()

@@ -1,0 +1,1 @@
+"""Perception: descriptors, segmentation, queries, detection, tracking, re-detection."""
