@@ -1,0 +1,172 @@
+"""Visual servoing for a downward camera: target pixel -> horizontal velocity.
+
+The paper servos on the raw pixel error at fixed altitude and yaw. A rigidly mounted
+camera tilts with the vehicle, so the raw pixel error mixes the target's offset with
+the vehicle's own roll and pitch (a 5 degree pitch at 4 m moves the image by 0.35 m).
+We therefore cast the ray through the target pixel with the camera's full attitude,
+intersect it with the target's plane, and servo on that metric ground offset. Gains
+are then in 1/s and do not depend on altitude or focal length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fan_core.config import ServoConfig
+from fan_core.types import CameraIntrinsics, FloatArray, Pose, quat_to_matrix
+
+
+def ground_offset(
+    pixel: tuple[float, float],
+    intrinsics: CameraIntrinsics,
+    camera_pose: Pose,
+    plane_height: float = 0.0,
+) -> FloatArray | None:
+    """World xy offset from the camera to where the pixel's ray meets z = plane_height.
+
+    Tilt-corrected: uses the camera's full rotation. None when the ray does not reach
+    the plane (pointing at or above the horizon, or the camera is below the plane).
+    """
+    ray = camera_pose.rotation() @ intrinsics.ray(*pixel)
+    depth = plane_height - float(camera_pose.position[2])
+    if ray[2] >= -1e-6 or depth >= 0.0:
+        return None
+    scale = depth / ray[2]
+    return scale * ray[:2]
+
+
+def ground_offset_untilted(
+    pixel: tuple[float, float], intrinsics: CameraIntrinsics, yaw: float, height: float
+) -> FloatArray:
+    """The paper's approximation: pixel error scaled by height, rotated by yaw only.
+
+    Assumes a level vehicle and the downward mount of `CameraMount.downward`; kept to
+    measure what tilt correction buys.
+    """
+    x_img = (pixel[0] - intrinsics.cx) / intrinsics.fx * height  # image right
+    y_img = (pixel[1] - intrinsics.cy) / intrinsics.fy * height  # image down
+    # Image right = body -y (right), image down = body -x (backwards); body -> world by yaw.
+    bx, by = -y_img, -x_img
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * bx - s * by, s * bx + c * by])
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Rotation of the camera (OpenCV axes) in the body frame (FLU), and its offset."""
+
+    rotation: FloatArray
+    offset: FloatArray
+
+    @classmethod
+    def downward(cls, offset: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> CameraMount:
+        """Looking straight down, image top towards the vehicle's nose.
+
+        Camera x (image right) = body -y, camera y (image down) = body -x,
+        camera z (optical axis) = body -z.
+        """
+        rot = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+        return cls(rotation=rot, offset=np.asarray(offset, dtype=float))
+
+    def camera_pose(self, position: FloatArray, quaternion: FloatArray) -> Pose:
+        """World pose of the camera for a body at `position` with attitude `quaternion`."""
+        r_wb = quat_to_matrix(quaternion)
+        r_wc = r_wb @ self.rotation
+        return Pose(position=position + r_wb @ self.offset, quaternion=matrix_to_quat(r_wc))
+
+
+def matrix_to_quat(r: FloatArray) -> FloatArray:
+    """Rotation matrix -> quaternion (w, x, y, z), w >= 0 (Shepperd's method)."""
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace > 0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    quat = np.array(q)
+    return quat if quat[0] >= 0 else -quat
+
+
+class LowPassFilter:
+    """First-order low-pass on a vector, driven by the timestamps of its inputs."""
+
+    def __init__(self, cutoff_hz: float) -> None:
+        if cutoff_hz <= 0:
+            raise ValueError(f"LowPassFilter: cutoff_hz must be > 0, got {cutoff_hz}")
+        self.tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+        self._value: FloatArray | None = None
+        self._time: float | None = None
+
+    def reset(self, value: FloatArray | None = None, timestamp: float | None = None) -> None:
+        self._value = None if value is None else np.array(value, dtype=float)
+        self._time = timestamp
+
+    def update(self, value: FloatArray, timestamp: float) -> FloatArray:
+        value = np.asarray(value, dtype=float)
+        if self._value is None or self._time is None:
+            self._value, self._time = value.copy(), timestamp
+            return self._value.copy()
+        dt = max(timestamp - self._time, 0.0)
+        alpha = dt / (self.tau + dt) if dt > 0 else 0.0
+        self._value = self._value + alpha * (value - self._value)
+        self._time = timestamp
+        return self._value.copy()
+
+
+class Servo:
+    """P or PID on the metric ground offset, then low-pass and a speed clamp.
+
+    The derivative acts on the measured error (no kick when the target is reacquired
+    far away); the integral is clamped (anti-windup) and frozen while the target is
+    lost, so the learned target velocity is there again on reacquisition.
+    """
+
+    def __init__(self, config: ServoConfig) -> None:
+        self.config = config
+        self._filter = LowPassFilter(config.filter_cutoff_hz)
+        self._integral = np.zeros(2)
+        self._last_error: FloatArray | None = None
+        self._last_time: float | None = None
+
+    @property
+    def integral(self) -> FloatArray:
+        return self._integral.copy()
+
+    def reset(self) -> None:
+        self._filter.reset()
+        self._integral = np.zeros(2)
+        self._last_error, self._last_time = None, None
+
+    def pause(self, timestamp: float) -> None:
+        """Target lost: forget the derivative history, let the output decay to zero."""
+        self._last_error, self._last_time = None, None
+        self._filter.reset(np.zeros(2), timestamp)
+
+    def update(self, error: FloatArray, timestamp: float) -> FloatArray:
+        """Velocity (world xy, m/s) that drives `error` (target minus vehicle, m) to zero."""
+        cfg = self.config
+        error = np.asarray(error, dtype=float)
+        command = cfg.kp * error
+        if cfg.kind == "pid":
+            dt = 0.0 if self._last_time is None else max(timestamp - self._last_time, 0.0)
+            if dt > 0 and self._last_error is not None:
+                self._integral = _clamp_norm(self._integral + error * dt, cfg.integral_limit)
+                command = command + cfg.kd * (error - self._last_error) / dt
+            command = command + cfg.ki * self._integral
+        self._last_error, self._last_time = error, timestamp
+        return _clamp_norm(self._filter.update(command, timestamp), cfg.max_speed_mps)
+
+
+def _clamp_norm(v: FloatArray, limit: float) -> FloatArray:
+    n = float(np.linalg.norm(v))
+    return v * (limit / n) if n > limit else v

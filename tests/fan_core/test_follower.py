@@ -1,0 +1,181 @@
+"""The follower state machine and its closed loop, on a kinematic vehicle and a fake camera."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from fan_core.config import ServoConfig
+from fan_core.control.servo import CameraMount
+from fan_core.follower import Follower, FollowerState
+from fan_core.types import (
+    CameraIntrinsics,
+    Detections,
+    FlightMode,
+    Frame,
+    VehicleState,
+    VelocityCommand,
+)
+from fan_core.vehicle.base import Vehicle
+
+K = CameraIntrinsics.from_fovy(60.0, 160, 120)
+
+
+class KinematicVehicle(Vehicle):
+    """Point mass that flies the commanded velocity with a first-order lag."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.pos = np.zeros(3)
+        self.vel = np.zeros(3)
+        self.mode = FlightMode.DISARMED
+        self.cmd = np.zeros(3)
+        self.altitude = 0.0
+        self.commands: list[VelocityCommand] = []
+
+    def state(self) -> VehicleState:
+        return VehicleState(self.t, self.pos.copy(), self.vel.copy(),
+                            np.array([1.0, 0, 0, 0]), self.mode)
+
+    def takeoff(self, altitude_m: float) -> None:
+        self.mode, self.altitude = FlightMode.TAKEOFF, altitude_m
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        self.mode, self.cmd = FlightMode.VELOCITY, command.velocity.copy()
+        self.commands.append(command)
+
+    def hold(self) -> None:
+        self.mode, self.cmd = FlightMode.HOLD, np.zeros(3)
+
+    def land(self) -> None:
+        self.mode = FlightMode.LANDING
+
+    def step(self, dt: float) -> None:
+        target = self.cmd
+        if self.mode is FlightMode.TAKEOFF:
+            target = np.array([0.0, 0.0, 1.5 * (self.altitude - self.pos[2])])
+            if abs(self.altitude - self.pos[2]) < 0.02:
+                self.mode = FlightMode.HOLD
+        elif self.mode is FlightMode.LANDING:
+            target = np.array([0.0, 0.0, -1.0])
+            if self.pos[2] <= 0.0:
+                self.pos[2], self.mode = 0.0, FlightMode.LANDED
+        elif self.mode is FlightMode.HOLD:
+            target = np.zeros(3)
+        self.vel += (target - self.vel) * min(dt / 0.15, 1.0)
+        self.pos += self.vel * dt
+        self.t += dt
+
+
+@dataclass
+class FakeResult:
+    target: Detections
+
+
+class ProjectingPerception:
+    """Reports the true target as a small square mask, unless `hidden` says otherwise."""
+
+    def __init__(self, vehicle: KinematicVehicle) -> None:
+        self.vehicle = vehicle
+        self.target = np.zeros(3)
+        self.hidden = False
+
+    def process(self, frame: Frame) -> FakeResult:
+        empty = Detections.empty(K.height, K.width, ("target",))
+        pose = CameraMount.downward().camera_pose(self.vehicle.pos, np.array([1.0, 0, 0, 0]))
+        p_cam = pose.rotation().T @ (self.target - pose.position)
+        u, v = K.project(p_cam[None])[0]
+        if self.hidden or not (2 <= u < K.width - 2 and 2 <= v < K.height - 2):
+            return FakeResult(empty)
+        mask = np.zeros((1, K.height, K.width), bool)
+        mask[0, int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3] = True
+        return FakeResult(Detections.from_masks(mask, np.array([0.9]), np.array([0]),
+                                                ("target",)))
+
+
+def _run(follower: Follower, vehicle: KinematicVehicle, perception: ProjectingPerception,
+         duration: float, target_velocity=(0.0, 0.0), hidden=lambda t: False, dt=0.01,
+         frame_every=3):
+    frame_index, states = 0, []
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    for k in range(int(duration / dt)):
+        vehicle.step(dt)
+        perception.target[:2] += np.asarray(target_velocity) * dt
+        if k % frame_every == 0:
+            perception.hidden = hidden(vehicle.t)
+            step = follower.on_frame(Frame(image, vehicle.t, K, None, frame_index))
+            frame_index += 1
+            states.append((vehicle.t, step.state))
+    return states
+
+
+def _make(kind="p"):
+    vehicle = KinematicVehicle()
+    perception = ProjectingPerception(vehicle)
+    servo = ServoConfig(kind=kind, kp=1.2, ki=0.4 if kind == "pid" else 0.0, integral_limit=4.0,
+                        filter_cutoff_hz=3.0, max_speed_mps=3.0)
+    return vehicle, perception, Follower(vehicle, perception, servo, altitude_m=4.0)
+
+
+def test_takeoff_then_acquire_then_follow():
+    vehicle, perception, follower = _make()
+    perception.target[:] = [0.5, 0.3, 0.0]
+    follower.start()
+    assert follower.state is FollowerState.TAKEOFF
+    states = _run(follower, vehicle, perception, 8.0)
+    seen = [s for _, s in states]
+    assert seen[0] is FollowerState.TAKEOFF
+    assert FollowerState.FOLLOW in seen
+    assert vehicle.pos[2] == pytest.approx(4.0, abs=0.1)
+    np.testing.assert_allclose(vehicle.pos[:2], [0.5, 0.3], atol=0.05)
+
+
+@pytest.mark.parametrize("kind", ["p", "pid"])
+def test_follows_moving_target(kind):
+    vehicle, perception, follower = _make(kind)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 10.0, target_velocity=(1.0, 0.0))
+    lag = perception.target[0] - vehicle.pos[0]
+    # P lags by about v / kp; the integral of PID takes most of that lag away.
+    if kind == "p":
+        assert 0.5 < lag < 1.1
+    else:
+        assert abs(lag) < 0.3
+
+
+def test_hovers_while_lost_and_resumes():
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    states = _run(follower, vehicle, perception, 4.0, target_velocity=(0.5, 0.0),
+                  hidden=lambda t: 7.0 < t < 8.0)
+    lost = [(t, s) for t, s in states if s is FollowerState.LOST]
+    assert lost and 7.0 <= lost[0][0] <= 7.1
+    # While lost, every command is a hover: zero horizontal velocity.
+    lost_cmds = [c for c in vehicle.commands if 7.05 < c.timestamp < 7.95]
+    assert lost_cmds and all(np.allclose(c.velocity[:2], 0.0) for c in lost_cmds)
+    assert states[-1][1] is FollowerState.FOLLOW
+
+
+def test_landing_reaches_done():
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    follower.finish()
+    states = _run(follower, vehicle, perception, 6.0)
+    assert states[-1][1] is FollowerState.DONE
+    assert vehicle.mode is FlightMode.LANDED
+
+
+def test_failsafe_stops_commanding():
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    n = len(vehicle.commands)
+    vehicle.mode = FlightMode.FAILSAFE
+    step = follower.on_frame(Frame(np.zeros((K.height, K.width, 3), np.uint8), vehicle.t, K))
+    assert step.state is FollowerState.FAILSAFE and step.command is None
+    assert len(vehicle.commands) == n
