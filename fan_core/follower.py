@@ -60,17 +60,20 @@ class FollowerStep:
 
 
 class Follower:
-    """Drives a `Vehicle` from the target pixel that perception reports in each frame."""
+    """Drives a `Vehicle` from the target pixel that perception reports in each frame.
+
+    `perception` may be set after take-off: queries are usually encoded on a frame taken
+    at the follow altitude.
+    """
 
     def __init__(
         self,
         vehicle: Vehicle,
-        perception: Perception,
+        perception: Perception | None,
         servo: ServoConfig,
         altitude_m: float,
         mount: CameraMount | None = None,
         altitude_gain: float = 1.0,
-        takeoff_tolerance_m: float = 0.15,
     ) -> None:
         self.vehicle = vehicle
         self.perception = perception
@@ -79,9 +82,9 @@ class Follower:
         self.altitude_m = altitude_m
         self.mount = mount or CameraMount.downward()
         self.altitude_gain = altitude_gain
-        self.takeoff_tolerance_m = takeoff_tolerance_m
         self.state = FollowerState.IDLE
         self._yaw: float | None = None
+        self._hold_z = altitude_m
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
@@ -101,7 +104,10 @@ class Follower:
         if vs.mode is FlightMode.FAILSAFE:
             self.state = FollowerState.FAILSAFE
         elif self.state is FollowerState.TAKEOFF and self._reached_altitude(vs):
+            # Hold the altitude and heading the vehicle reached: its own notion of
+            # "altitude_m above the take-off point" (local frames differ in their origin).
             self._yaw = vs.yaw
+            self._hold_z = float(vs.position[2])
             self.state = FollowerState.ACQUIRE
         elif self.state is FollowerState.LANDING and vs.mode in (
             FlightMode.LANDED, FlightMode.DISARMED
@@ -119,6 +125,9 @@ class Follower:
         self.poll()
         if not self.airborne_and_ready:
             return FollowerStep(frame.timestamp, self.state, None, None, None, None)
+        if self.perception is None:
+            raise RuntimeError("Follower.on_frame: no perception pipeline is set; set "
+                               "`follower.perception` once the queries are encoded")
         vs = self.vehicle.state()
         result = self.perception.process(frame)
         target: Detections = result.target
@@ -138,9 +147,8 @@ class Follower:
 
     # -- helpers -----------------------------------------------------------------------
     def _reached_altitude(self, vs: VehicleState) -> bool:
-        return vs.mode is FlightMode.HOLD and (
-            abs(float(vs.position[2]) - self.altitude_m) <= self.takeoff_tolerance_m
-        )
+        # The vehicle decides when its take-off is complete: it then holds (mode HOLD).
+        return vs.mode is FlightMode.HOLD
 
     def _error(
         self, frame: Frame, vs: VehicleState, pixel: tuple[float, float]
@@ -154,7 +162,7 @@ class Follower:
         return offset + (pose.position[:2] - vs.position[:2])
 
     def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray) -> VelocityCommand:
-        vz = self.altitude_gain * (self.altitude_m - float(vs.position[2]))
+        vz = self.altitude_gain * (self._hold_z - float(vs.position[2]))
         vz = float(np.clip(vz, -1.0, 1.0))
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw)

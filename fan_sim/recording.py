@@ -27,7 +27,13 @@ GROUND_TRUTH_CLASS = 2
 
 
 class Recorder:
-    """Writes one run to an .rrd file. Images and masks go every `image_every` frames."""
+    """Writes one run to an .rrd file.
+
+    Per-frame numbers (positions, camera poses, scalars) are buffered and written as
+    columns at `close()`: one rerun call per series instead of one per frame, which
+    keeps the recorder off the closed loop's critical path. Images and masks are
+    logged as they come, every `image_every` frames.
+    """
 
     def __init__(self, path: Path, run_name: str, image_every: int = 1,
                  jpeg_quality: int = 75) -> None:
@@ -39,7 +45,10 @@ class Recorder:
         self._rec = rr.RecordingStream("fan", recording_id=run_name)
         self._rec.save(str(path))
         self._last_state: str | None = None
-        self._trajectories: dict[str, list[FloatArray]] = {}
+        self._times: list[float] = []
+        self._positions: dict[str, list[FloatArray]] = {}
+        self._camera: list[tuple[float, FloatArray, FloatArray]] = []
+        self._scalars: dict[str, tuple[list[float], list[float]]] = {}
         self._log_static()
 
     def _log_static(self) -> None:
@@ -74,28 +83,25 @@ class Recorder:
         target: Detections | None = None,
         ground_truth_mask: BoolArray | None = None,
     ) -> None:
-        rec = self._rec
-        rec.set_time("sim_time", duration=frame.timestamp)
-        self._point("follower", follower_position, (255, 200, 0))
+        t = frame.timestamp
+        self._times.append(t)
+        self._positions.setdefault("follower", []).append(np.array(follower_position, float))
         for name, pos in target_positions.items():
-            self._point(f"target/{name}", pos, (220, 40, 40))
+            self._positions.setdefault(f"target/{name}", []).append(np.array(pos, float))
         if frame.camera_pose is not None:
-            q = frame.camera_pose.quaternion
-            rec.log("world/camera", rr.Transform3D(
-                translation=frame.camera_pose.position,
-                quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])))
+            self._camera.append((t, frame.camera_pose.position, frame.camera_pose.quaternion))
         for key, value in scalars.items():
             if np.isfinite(value):
-                rec.log(f"series/{key}", rr.Scalars(float(value)))
+                times, values = self._scalars.setdefault(key, ([], []))
+                times.append(t)
+                values.append(float(value))
+        if state != self._last_state or frame.index % self.image_every == 0:
+            self._rec.set_time("sim_time", duration=t)
         if state != self._last_state:
-            rec.log("log/state", rr.TextLog(f"follower state: {state}"))
+            self._rec.log("log/state", rr.TextLog(f"follower state: {state}"))
             self._last_state = state
         if frame.index % self.image_every == 0:
             self._images(frame, target, ground_truth_mask)
-
-    def _point(self, name: str, pos: FloatArray, color: tuple[int, int, int]) -> None:
-        self._trajectories.setdefault(name, []).append(np.asarray(pos, dtype=float).copy())
-        self._rec.log(f"world/{name}", rr.Points3D([pos], colors=[color], radii=0.08))
 
     def _images(self, frame: Frame, target: Detections | None,
                 ground_truth_mask: BoolArray | None) -> None:
@@ -103,7 +109,7 @@ class Recorder:
         rec.log("world/camera/image", rr.Image(frame.image).compress(self.jpeg_quality))
         if target is not None and len(target):
             rec.log("world/camera/image/predicted",
-                    rr.SegmentationImage(target.masks[0].astype(np.uint8) * PREDICTED_CLASS))
+                    rr.SegmentationImage(target.masks[0].view(np.uint8) * PREDICTED_CLASS))
             rec.log("world/camera/image/box",
                     rr.Boxes2D(array=target.boxes[:1], array_format=rr.Box2DFormat.XYXY,
                                labels=[f"{target.scores[0]:.2f}"]))
@@ -112,13 +118,35 @@ class Recorder:
             rec.log("world/camera/image/box", rr.Clear(recursive=False))
         if ground_truth_mask is not None:
             rec.log("world/camera/image/ground_truth",
-                    rr.SegmentationImage(ground_truth_mask.astype(np.uint8) * GROUND_TRUTH_CLASS))
+                    rr.SegmentationImage(ground_truth_mask.view(np.uint8) * GROUND_TRUTH_CLASS))
+
+    def _flush_columns(self) -> None:
+        rec = self._rec
+        times = rr.TimeColumn("sim_time", duration=self._times)
+        colors = {"follower": (255, 200, 0)}
+        for name, points in self._positions.items():
+            pos = np.array(points)
+            color = colors.get(name, (220, 40, 40))
+            rec.send_columns(f"world/{name}", indexes=[times],
+                             columns=rr.Points3D.columns(positions=pos).partition([1] * len(pos)))
+            rec.log(f"world/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.08]),
+                    static=True)
+            if len(pos) > 1:
+                rec.log(f"world/trajectories/{name}", rr.LineStrips3D([pos], colors=[color]),
+                        static=True)
+        if self._camera:
+            t, p, q = zip(*self._camera, strict=True)
+            xyzw = np.array(q)[:, [1, 2, 3, 0]]
+            rec.send_columns("world/camera", indexes=[rr.TimeColumn("sim_time", duration=t)],
+                             columns=rr.Transform3D.columns(translation=np.array(p),
+                                                            quaternion=xyzw))
+        for key, (t, v) in self._scalars.items():
+            rec.send_columns(f"series/{key}", indexes=[rr.TimeColumn("sim_time", duration=t)],
+                             columns=rr.Scalars.columns(scalars=v))
 
     def close(self) -> None:
-        """Write the full trajectories and flush the file."""
-        for name, points in self._trajectories.items():
-            if len(points) > 1:
-                self._rec.log(f"world/trajectories/{name}", rr.LineStrips3D([np.array(points)]),
-                              static=True)
+        """Write the buffered series and trajectories and flush the file."""
+        if self._times:
+            self._flush_columns()
         self._rec.flush()
         self._rec.disconnect()
