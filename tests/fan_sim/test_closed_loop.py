@@ -1,0 +1,96 @@
+"""Closed-loop following in the simulator: the acceptance tests of the follower.
+
+Each run is shared by the tests that read its summary (module-scoped fixtures). The
+default scenario is shortened to include its first tunnel pass (the car is inside at
+about 22-24 s); the full-length runs are marked slow.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fan_sim.runner import RunOptions, RunResult, run_scenario
+from fan_sim.scenario import load_scenario
+
+# Follow long enough for the car to leave the tunnel and be reacquired.
+TUNNEL_PASS_S = 26.0
+
+
+def _run(tmp_path_factory: pytest.TempPathFactory, name: str, **options: object) -> RunResult:
+    out = tmp_path_factory.mktemp(f"{name}-{options.get('controller', 'default')}")
+    opts = RunOptions(progress=False, record=False, **options)  # type: ignore[arg-type]
+    return run_scenario(load_scenario(name), Path(out), opts)
+
+
+@pytest.fixture(scope="module")
+def car_p(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    return _run(tmp_path_factory, "rc_car", controller="p", duration_s=TUNNEL_PASS_S)
+
+
+@pytest.fixture(scope="module")
+def car_pid(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    return _run(tmp_path_factory, "rc_car", controller="pid", duration_s=TUNNEL_PASS_S)
+
+
+def _tunnel_passes(summary: dict) -> list[dict]:
+    return [o for o in summary["occlusions"] if o["end_s"] is not None]
+
+
+def test_car_followed_with_p(car_p: RunResult) -> None:
+    s = car_p.summary
+    assert car_p.completed
+    assert s["following_error_mean_m"] <= 0.30
+    assert s["detection_fp"] == 0
+    assert s["target_in_view_fraction"] >= 0.9
+
+
+def test_car_reacquired_after_tunnel(car_p: RunResult, car_pid: RunResult) -> None:
+    for result in (car_p, car_pid):
+        passes = _tunnel_passes(result.summary)
+        assert len(passes) >= 1, "the shortened run must include a tunnel pass"
+        for occlusion in passes:
+            assert occlusion["end_s"] - occlusion["start_s"] > 1.0  # really hidden a while
+            assert occlusion["reacquired_after_s"] is not None
+            assert occlusion["reacquired_after_s"] <= 1.0
+
+
+def test_pid_tracks_closer_than_p(car_p: RunResult, car_pid: RunResult) -> None:
+    assert car_pid.summary["detection_fp"] == 0
+    assert car_pid.summary["tracking_error_mean_m"] < car_p.summary["tracking_error_mean_m"]
+
+
+def test_summary_has_the_documented_keys(car_p: RunResult) -> None:
+    keys = {"scenario", "seed", "sim_duration_s", "wall_time_s", "real_time_factor",
+            "following_error_mean_m", "tracking_error_mean_m", "tracking_error_p95_m",
+            "target_in_view_fraction", "detection_tp", "detection_fp", "mask_iou_mean",
+            "occlusions"}
+    assert keys <= set(car_p.summary)
+    assert (car_p.out_dir / "summary.json").is_file()
+    assert car_p.summary["detection_tp"] > 0.8 * car_p.summary["frames"]
+
+
+@pytest.mark.parametrize("name,duration", [("drone", 20.0), ("brick", 20.0)])
+def test_other_targets_followed(tmp_path_factory: pytest.TempPathFactory, name: str,
+                                duration: float) -> None:
+    result = _run(tmp_path_factory, name, duration_s=duration)
+    s = result.summary
+    assert result.completed
+    assert s["detection_fp"] == 0
+    assert s["following_error_mean_m"] <= 0.30
+    assert s["target_in_view_fraction"] >= 0.9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["p", "pid"])
+def test_full_default_scenario(tmp_path_factory: pytest.TempPathFactory, controller: str
+                               ) -> None:
+    result = _run(tmp_path_factory, "rc_car", controller=controller)
+    s = result.summary
+    passes = _tunnel_passes(s)
+    assert len(passes) == 2
+    assert all(o["reacquired_after_s"] is not None and o["reacquired_after_s"] <= 1.0
+               for o in passes)
+    assert s["detection_fp"] == 0
+    assert s["following_error_mean_m"] <= 0.30
