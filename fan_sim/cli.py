@@ -18,9 +18,12 @@ import sys
 from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from fan_core.live import LiveRunError
 from fan_sim.scenario import (
     DEFAULT_SCENARIO,
+    Scenario,
     ScenarioError,
     available_scenarios,
     load_scenario,
@@ -28,6 +31,11 @@ from fan_sim.scenario import (
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
+
+
+if TYPE_CHECKING:
+    from fan_core.follower import FollowerStep
+    from fan_core.types import Frame
 
 
 class UsageError(Exception):
@@ -49,8 +57,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, metavar="S",
                      help="simulated seconds to follow (default: the scenario's)")
     run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    run.add_argument("--vehicle", choices=["sim", "px4"], default="sim",
-                     help="sim: in-process vehicle (default); px4: PX4 SITL in lockstep")
+    run.add_argument("--vehicle", choices=["sim", "px4", "mavlink"], default="sim",
+                     help="sim: in-process vehicle (default); px4: PX4 SITL in lockstep with "
+                          "the simulator; mavlink: an external vehicle (hardware, or a SITL "
+                          "started elsewhere) at --connect, with the camera at --camera")
+    run.add_argument("--connect", default=None, metavar="URL",
+                     help="with --vehicle mavlink: udpin:127.0.0.1:14540 (SITL), "
+                          "udpin:0.0.0.0:14550 (telemetry over IP), serial:/dev/ttyUSB0:57600")
+    run.add_argument("--camera", default=None, metavar="SOURCE",
+                     help="with --vehicle mavlink: camera index, device, stream URL or file; "
+                          "its intrinsics come from the scenario's [camera] section")
     run.add_argument("--px4-build", type=Path, default=None, metavar="DIR",
                      help="PX4 SITL build folder holding bin/px4 and etc/ "
                           "(default: $PX4_BUILD_DIR)")
@@ -62,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="local checkpoint folder for dino/dinov2/clip")
     run.add_argument("--no-record", action="store_true", help="do not write a rerun .rrd")
     run.add_argument("--image-every", type=int, default=3, metavar="N",
-                     help="log camera images and masks every N frames (default: 3, i.e. 10 Hz at 30 Hz)")
+                     help="log camera images and masks every N frames (default: 3)")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary table")
     run.add_argument("--force", action="store_true",
                      help="write into --out even if it already holds a run")
@@ -87,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenario = load_scenario(args.scenario)
             print(json.dumps(scenario.model_dump(mode="json"), indent=2))
             return 0
-    except (ScenarioError, UsageError) as exc:
+    except (ScenarioError, UsageError, LiveRunError) as exc:
         _debug_traceback()
         print(f"fan: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -112,6 +128,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from fan_sim.runner import RunOptions, format_summary, run_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.vehicle == "mavlink":
+        return _cmd_live(args, scenario)
+    if args.connect or args.camera:
+        raise UsageError("--connect and --camera are for --vehicle mavlink")
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
     if args.image_every < 1:
@@ -131,6 +151,52 @@ def _cmd_run(args: argparse.Namespace) -> int:
               + (", recording.rrd: open with `rerun " + str(out / "recording.rrd") + "`)"
                  if options.record else ")"))
     return 0 if result.completed else EXIT_FAILURE
+
+
+def _cmd_live(args: argparse.Namespace, scenario: Scenario) -> int:
+    """Fly an external vehicle over MAVLink from a live camera."""
+    import signal
+
+    from fan_core.io.video import LatestFrameReader
+    from fan_core.live import LiveFollower, LiveOptions, check_live_queries
+    from fan_core.types import CameraIntrinsics
+    from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
+    from fan_sim.recording import Recorder
+
+    if not args.connect or args.camera is None:
+        raise UsageError("--vehicle mavlink needs --connect URL and --camera SOURCE")
+    check_live_queries(scenario.perception.queries)
+    cam = scenario.camera
+    intrinsics = CameraIntrinsics.from_fovy(cam.fovy_deg, cam.width, cam.height)
+    out = args.out or _default_out(f"{scenario.scenario.name}-live")
+    _check_out(out, args.force)
+    out.mkdir(parents=True, exist_ok=True)
+    options = LiveOptions(altitude_m=scenario.vehicle.altitude_m,
+                          duration_s=args.duration or scenario.scenario.duration_s)
+    recorder = None if args.no_record else Recorder(out / "recording.rrd", "live",
+                                                    image_every=args.image_every)
+    with LatestFrameReader(args.camera, intrinsics) as reader, \
+            MavlinkVehicle(MavlinkSettings(connection=args.connect)) as vehicle:
+        live = LiveFollower(vehicle, reader, scenario.follower_config(), options)
+        # Ctrl-C: stop following and land (a second Ctrl-C ends the process; PX4's
+        # offboard-loss failsafe then takes over).
+        previous = signal.signal(signal.SIGINT, lambda *_: (
+            live.stop(), signal.signal(signal.SIGINT, previous)))
+        try:
+            def log(frame: Frame, step: FollowerStep) -> None:
+                if recorder is not None:
+                    vs = vehicle.state()
+                    target = step.perception.target if step.perception is not None else None
+                    recorder.log_step(frame, vs.position, {}, step.state.value, {}, target)
+            summary = live.run(log)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+            if recorder is not None:
+                recorder.close()
+    summary = {"scenario": scenario.scenario.name, "vehicle": "mavlink", **summary}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary, indent=2))
+    return 0
 
 
 def _default_out(name: str) -> Path:

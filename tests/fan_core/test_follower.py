@@ -10,63 +10,10 @@ import pytest
 from fan_core.config import ServoConfig
 from fan_core.control.servo import CameraMount
 from fan_core.follower import Follower, FollowerState
-from fan_core.types import (
-    CameraIntrinsics,
-    Detections,
-    FlightMode,
-    Frame,
-    VehicleState,
-    VelocityCommand,
-)
-from fan_core.vehicle.base import Vehicle
+from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame
+from fan_core.vehicle.kinematic import KinematicVehicle
 
 K = CameraIntrinsics.from_fovy(60.0, 160, 120)
-
-
-class KinematicVehicle(Vehicle):
-    """Point mass that flies the commanded velocity with a first-order lag."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-        self.pos = np.zeros(3)
-        self.vel = np.zeros(3)
-        self.mode = FlightMode.DISARMED
-        self.cmd = np.zeros(3)
-        self.altitude = 0.0
-        self.commands: list[VelocityCommand] = []
-
-    def state(self) -> VehicleState:
-        return VehicleState(self.t, self.pos.copy(), self.vel.copy(),
-                            np.array([1.0, 0, 0, 0]), self.mode)
-
-    def takeoff(self, altitude_m: float) -> None:
-        self.mode, self.altitude = FlightMode.TAKEOFF, altitude_m
-
-    def send_velocity(self, command: VelocityCommand) -> None:
-        self.mode, self.cmd = FlightMode.VELOCITY, command.velocity.copy()
-        self.commands.append(command)
-
-    def hold(self) -> None:
-        self.mode, self.cmd = FlightMode.HOLD, np.zeros(3)
-
-    def land(self) -> None:
-        self.mode = FlightMode.LANDING
-
-    def step(self, dt: float) -> None:
-        target = self.cmd
-        if self.mode is FlightMode.TAKEOFF:
-            target = np.array([0.0, 0.0, 1.5 * (self.altitude - self.pos[2])])
-            if abs(self.altitude - self.pos[2]) < 0.02:
-                self.mode = FlightMode.HOLD
-        elif self.mode is FlightMode.LANDING:
-            target = np.array([0.0, 0.0, -1.0])
-            if self.pos[2] <= 0.0:
-                self.pos[2], self.mode = 0.0, FlightMode.LANDED
-        elif self.mode is FlightMode.HOLD:
-            target = np.zeros(3)
-        self.vel += (target - self.vel) * min(dt / 0.15, 1.0)
-        self.pos += self.vel * dt
-        self.t += dt
 
 
 @dataclass
@@ -84,7 +31,7 @@ class ProjectingPerception:
 
     def process(self, frame: Frame) -> FakeResult:
         empty = Detections.empty(K.height, K.width, ("target",))
-        pose = CameraMount.downward().camera_pose(self.vehicle.pos, np.array([1.0, 0, 0, 0]))
+        pose = CameraMount.downward().camera_pose(self.vehicle.position, np.array([1.0, 0, 0, 0]))
         p_cam = pose.rotation().T @ (self.target - pose.position)
         u, v = K.project(p_cam[None])[0]
         if self.hidden or not (2 <= u < K.width - 2 and 2 <= v < K.height - 2):
@@ -104,10 +51,10 @@ def _run(follower: Follower, vehicle: KinematicVehicle, perception: ProjectingPe
         vehicle.step(dt)
         perception.target[:2] += np.asarray(target_velocity) * dt
         if k % frame_every == 0:
-            perception.hidden = hidden(vehicle.t)
-            step = follower.on_frame(Frame(image, vehicle.t, K, None, frame_index))
+            perception.hidden = hidden(vehicle.time)
+            step = follower.on_frame(Frame(image, vehicle.time, K, None, frame_index))
             frame_index += 1
-            states.append((vehicle.t, step.state))
+            states.append((vehicle.time, step.state))
     return states
 
 
@@ -128,8 +75,8 @@ def test_takeoff_then_acquire_then_follow():
     seen = [s for _, s in states]
     assert seen[0] is FollowerState.TAKEOFF
     assert FollowerState.FOLLOW in seen
-    assert vehicle.pos[2] == pytest.approx(4.0, abs=0.1)
-    np.testing.assert_allclose(vehicle.pos[:2], [0.5, 0.3], atol=0.05)
+    assert vehicle.position[2] == pytest.approx(4.0, abs=0.1)
+    np.testing.assert_allclose(vehicle.position[:2], [0.5, 0.3], atol=0.05)
 
 
 @pytest.mark.parametrize("kind", ["p", "pid"])
@@ -138,7 +85,7 @@ def test_follows_moving_target(kind):
     follower.start()
     _run(follower, vehicle, perception, 6.0)
     _run(follower, vehicle, perception, 10.0, target_velocity=(1.0, 0.0))
-    lag = perception.target[0] - vehicle.pos[0]
+    lag = perception.target[0] - vehicle.position[0]
     # P lags by about v / kp; the integral of PID takes most of that lag away.
     if kind == "p":
         assert 0.5 < lag < 1.1
@@ -176,6 +123,6 @@ def test_failsafe_stops_commanding():
     _run(follower, vehicle, perception, 6.0)
     n = len(vehicle.commands)
     vehicle.mode = FlightMode.FAILSAFE
-    step = follower.on_frame(Frame(np.zeros((K.height, K.width, 3), np.uint8), vehicle.t, K))
+    step = follower.on_frame(Frame(np.zeros((K.height, K.width, 3), np.uint8), vehicle.time, K))
     assert step.state is FollowerState.FAILSAFE and step.command is None
     assert len(vehicle.commands) == n
