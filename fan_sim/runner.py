@@ -81,7 +81,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
     options = options or RunOptions()
     scenario = apply_options(scenario, options)
     out_dir.mkdir(parents=True, exist_ok=True)
-    world = World(scenario)
+    world = World(scenario, external_motors=options.vehicle == "px4")
     world.reset()
     recorder = Recorder(out_dir / "recording.rrd", run_name=scenario.scenario.name,
                         image_every=options.image_every) if options.record else None

@@ -1,0 +1,176 @@
+"""Build the MuJoCo model of a scenario: scenes/arena.xml (ground, light, quadrotor) plus
+the scenario's targets (scenes/targets/<kind>.xml, as mocap bodies), tunnels and
+distractors, with the scenario's physics rate, camera and motor lag applied.
+
+Naming in the compiled model: target `car` of kind rc_car is body "car/rc_car"
+(its geoms and materials carry the "car/" prefix); tunnel `t` is body "t" with geoms
+"t/wall_left", "t/wall_right", "t/roof"; a distractor `d` is body "d".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from fan_sim.paths import scenes_dir
+from fan_sim.scenario import DistractorSpec, Scenario, TunnelSpec
+from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES
+
+ARENA_FILE = "arena.xml"
+KIND_BODY = {"rc_car": "rc_car", "drone": "drone", "brick": "brick"}
+# The material that a `color` in the scenario replaces, per model.
+KIND_MAIN_MATERIAL = {"rc_car": "car_paint", "drone": "tdrone_frame", "brick": "brick_clay"}
+MIN_OFFSCREEN = (640, 480)  # room for a 640x480 overview render besides the camera
+
+
+@dataclass(frozen=True)
+class TunnelBox:
+    """A tunnel's inner volume: centre (x, y) on the ground, axis yaw, half sizes."""
+
+    name: str
+    x: float
+    y: float
+    yaw: float
+    half_length: float
+    half_width: float
+    height: float
+
+    def contains(self, px: float, py: float, pz: float) -> bool:
+        dx, dy = px - self.x, py - self.y
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        return abs(u) <= self.half_length and abs(v) <= self.half_width and pz <= self.height
+
+
+def _yaw_quat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def tunnel_box(t: TunnelSpec) -> TunnelBox:
+    return TunnelBox(t.name, t.position[0], t.position[1], math.radians(t.yaw_deg),
+                     t.length_m / 2, t.inner_width_m / 2, t.inner_height_m)
+
+
+def _add_tunnel(spec: mujoco.MjSpec, t: TunnelSpec) -> TunnelBox:
+    body = spec.worldbody.add_body(name=t.name, pos=[t.position[0], t.position[1], 0.0],
+                                   quat=_yaw_quat(math.radians(t.yaw_deg)))
+    hl, hw, h, w = t.length_m / 2, t.inner_width_m / 2, t.inner_height_m, t.wall_m
+    rgba = [*t.color, 1.0]
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        body.add_geom(name=f"{t.name}/wall_{side}", type=box, size=[hl, w / 2, h / 2],
+                      pos=[0.0, sign * (hw + w / 2), h / 2], rgba=rgba)
+    body.add_geom(name=f"{t.name}/roof", type=box, size=[hl, hw + w, w / 2],
+                  pos=[0.0, 0.0, h + w / 2], rgba=rgba)
+    return tunnel_box(t)
+
+
+def _add_distractor(spec: mujoco.MjSpec, d: DistractorSpec) -> None:
+    z0 = d.position[2] if len(d.position) == 3 else 0.0
+    quat = _yaw_quat(math.radians(d.yaw_deg))
+    if d.shape in KIND_BODY:
+        _attach_model(spec, d.shape, d.name, [d.position[0], d.position[1], z0], quat,
+                      mocap=False, color=d.color)
+        return
+    rgba = [*(d.color or (0.6, 0.6, 0.6)), 1.0]
+    if d.shape == "box":
+        size, zc = [s / 2 for s in d.size[:3]], d.size[2] / 2
+        gtype = mujoco.mjtGeom.mjGEOM_BOX
+    elif d.shape == "cylinder":
+        size, zc = [d.size[0], d.size[1] / 2, 0.0], d.size[1] / 2
+        gtype = mujoco.mjtGeom.mjGEOM_CYLINDER
+    else:
+        size, zc = [d.size[0], 0.0, 0.0], d.size[0]
+        gtype = mujoco.mjtGeom.mjGEOM_SPHERE
+    body = spec.worldbody.add_body(name=d.name, pos=[d.position[0], d.position[1], z0 + zc],
+                                   quat=quat)
+    body.add_geom(name=f"{d.name}/geom", type=gtype, size=size, rgba=rgba)
+
+
+def _attach_model(spec: mujoco.MjSpec, kind: str, name: str, pos: list[float],
+                  quat: list[float], mocap: bool, color: tuple[float, ...] | None) -> str:
+    path = scenes_dir() / "targets" / f"{kind}.xml"
+    if not path.is_file():
+        raise FileNotFoundError(f"model of kind {kind!r} not found at {path}; is "
+                                f"FAN_SCENES_DIR pointing at the scenes folder?")
+    child = mujoco.MjSpec.from_file(str(path))
+    frame = spec.worldbody.add_frame(pos=pos, quat=quat)
+    body = frame.attach_body(child.body(KIND_BODY[kind]), f"{name}/", "")
+    body.mocap = mocap
+    if color is not None:
+        spec.material(f"{name}/{KIND_MAIN_MATERIAL[kind]}").rgba = [*color, 1.0]
+    return str(body.name)
+
+
+def target_body_name(name: str, kind: str) -> str:
+    return f"{name}/{KIND_BODY[kind]}"
+
+
+def build_spec(scenario: Scenario) -> tuple[mujoco.MjSpec, list[TunnelBox]]:
+    arena = scenes_dir() / ARENA_FILE
+    if not arena.is_file():
+        raise FileNotFoundError(f"scene {arena} not found; set FAN_SCENES_DIR to the folder "
+                                f"holding {ARENA_FILE} (the repository's scenes/)")
+    spec = mujoco.MjSpec.from_file(str(arena))
+    w, cam, veh = scenario.world, scenario.camera, scenario.vehicle
+    spec.option.timestep = w.physics_dt
+    half = w.ground_size_m / 2
+    ground = spec.geom("ground")
+    ground.size = [half, half, ground.size[2]]
+    spec.material("ground").texrepeat = [w.ground_size_m, w.ground_size_m]  # 1 m tiles
+    if w.shadows:
+        spec.visual.quality.shadowsize = 2048
+        spec.light("sun").castshadow = True
+    spec.visual.global_.offwidth = max(cam.width, MIN_OFFSCREEN[0])
+    spec.visual.global_.offheight = max(cam.height, MIN_OFFSCREEN[1])
+    spec.camera(CAMERA_NAME).fovy = cam.fovy_deg
+    for motor in MOTOR_NAMES:
+        act = spec.actuator(motor)
+        if veh.motor_time_constant_s > 0:
+            act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+            act.dynprm[0] = veh.motor_time_constant_s
+        else:
+            act.dyntype = mujoco.mjtDyn.mjDYN_NONE
+    vehicle = spec.body("vehicle")
+    vehicle.pos = [veh.start[0], veh.start[1], vehicle.pos[2]]
+    vehicle.quat = _yaw_quat(math.radians(veh.yaw_deg))
+    for t in scenario.targets:
+        _attach_model(spec, t.kind, t.name, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
+                      mocap=True, color=t.color)
+    tunnels = [_add_tunnel(spec, t) for t in scenario.tunnels]
+    for d in scenario.distractors:
+        _add_distractor(spec, d)
+    return spec, tunnels
+
+
+def build_model(scenario: Scenario) -> tuple[mujoco.MjModel, list[TunnelBox]]:
+    spec, tunnels = build_spec(scenario)
+    return spec.compile(), tunnels
+
+
+def body_geoms(model: mujoco.MjModel, body_id: int) -> np.ndarray:
+    """Ids of the geoms attached to one body."""
+    start, n = int(model.body_geomadr[body_id]), int(model.body_geomnum[body_id])
+    return np.arange(start, start + n) if start >= 0 else np.zeros(0, dtype=int)
+
+
+def local_box_corners(model: mujoco.MjModel, body_id: int) -> np.ndarray:
+    """(8, 3) corners of the box around a body's geoms, in the body frame."""
+    pts = []
+    for g in body_geoms(model, body_id):
+        center, half = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
+        rot = np.array(model.geom_quat[g])
+        flat = np.zeros(9)
+        mujoco.mju_quat2Mat(flat, rot)
+        mat = flat.reshape(3, 3)
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                for sz in (-1, 1):
+                    pts.append(model.geom_pos[g] + mat @ (center + half * np.array([sx, sy, sz])))
+    p = np.array(pts)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])])

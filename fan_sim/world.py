@@ -1,0 +1,480 @@
+"""The simulated world of a scenario: physics, the in-process vehicle, kinematic targets,
+the downward camera, and the ground truth that metrics need.
+
+    world = World(load_scenario("rc_car"))
+    world.vehicle.takeoff(world.scenario.vehicle.altitude_m)
+    while world.time < 10.0:
+        sim_frame = world.advance_frame()   # steps physics to the next camera tick, renders
+        ...                                 # sim_frame.frame is what fan_core sees
+
+Time is simulated: `step()` advances one physics step (1 / physics_rate_hz); the
+vehicle's controller runs every `control_decimation` steps. Targets are evaluated
+from their trajectories whenever the world is looked at (render, ground truth), so
+they cost nothing between frames and never touch the physics.
+
+With `external_motors=True` (the PX4 bridge) there is no built-in controller: the
+caller sets the four motor commands with `set_motor_commands` and reads the IMU with
+`imu()`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from fan_core.types import BoolArray, CameraIntrinsics, FloatArray, Frame, Pose
+from fan_sim.render import CameraRenderer, Int32Image
+from fan_sim.scenario import Scenario
+from fan_sim.scene import build_model, local_box_corners, target_body_name
+from fan_sim.targets.motion import Trajectory, make_trajectory
+from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES, VEHICLE_BODY
+from fan_sim.vehicle.sim_vehicle import SimVehicle, VehicleLimits
+
+# OpenCV camera axes (x right, y down, z forward) from MuJoCo's (x right, y up, -z forward).
+_MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
+
+
+class WorldError(RuntimeError):
+    """A request the world cannot serve; the message says why and what to do instead."""
+
+
+@dataclass(frozen=True)
+class TargetTruth:
+    """Ground truth of one target at a frame's time."""
+
+    name: str
+    kind: str
+    label: int  # its id in SimFrame.segmentation (target index + 1)
+    pose: Pose
+    center_px: tuple[float, float] | None  # projection of its centre, None if outside
+    in_view: bool  # the centre projects inside the image
+    in_tunnel: bool  # its centre is inside a tunnel: hidden from above
+    pixel_count: int | None  # visible pixels (None when segmentation was not rendered)
+
+    @property
+    def occluded(self) -> bool:
+        return self.in_tunnel
+
+
+@dataclass(frozen=True)
+class SimFrame:
+    frame: Frame
+    segmentation: Int32Image | None  # (H, W): 0 = no target, k + 1 = target k
+    truth: tuple[TargetTruth, ...]
+
+    def truth_of(self, name: str) -> TargetTruth:
+        for t in self.truth:
+            if t.name == name:
+                return t
+        raise KeyError(f"no target {name!r}; targets are {[t.name for t in self.truth]}")
+
+    def mask(self, name: str) -> BoolArray:
+        """Ground-truth (H, W) mask of one target; needs segmentation."""
+        if self.segmentation is None:
+            raise WorldError("this frame was rendered without segmentation; render with "
+                             "segmentation=True to get ground-truth masks")
+        return self.segmentation == self.truth_of(name).label
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """What an IMU on the vehicle reads, ideal (the bridge adds noise). Body FLU, world ENU.
+
+    accel is the specific force over the last physics step (+9.81 on z at rest); the
+    rest is the state at `time`.
+    """
+
+    time: float
+    accel: FloatArray  # m/s^2, body FLU
+    gyro: FloatArray  # rad/s, body FLU
+    mag: FloatArray  # gauss, body FLU (field of the arena, scenes/arena.xml)
+    quaternion: FloatArray  # (w, x, y, z) body -> world
+    position: FloatArray  # m, world ENU
+    velocity: FloatArray  # m/s, world ENU
+
+
+@dataclass(frozen=True)
+class _Object:
+    body_id: int
+    center: FloatArray  # (3,) body frame
+    corners: FloatArray  # (8, 3) body frame
+
+
+class World:
+    """One scenario's simulation. `external_motors`: no in-process vehicle, motors come
+    from `set_motor_commands` (PX4 bridge). `segmentation`: render ground-truth labels
+    by default (each render may override it)."""
+
+    def __init__(self, scenario: Scenario, external_motors: bool = False,
+                 segmentation: bool = True) -> None:
+        self.scenario = scenario
+        self.external_motors = external_motors
+        self.segmentation = segmentation
+        self.model, self.tunnels = build_model(scenario)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._dt = float(m.opt.timestep)
+        self._decimation = scenario.world.control_decimation
+        self._vehicle_id = m.body(VEHICLE_BODY).id
+        joint = int(m.body_jntadr[self._vehicle_id])
+        self._qa, self._va = int(m.jnt_qposadr[joint]), int(m.jnt_dofadr[joint])
+        self._cam_id = m.camera(CAMERA_NAME).id
+        self._accel_adr = int(m.sensor_adr[m.sensor("imu_accel").id])
+        self._motor_ids = [m.actuator(n).id for n in MOTOR_NAMES]
+        cam = scenario.camera
+        self.intrinsics = CameraIntrinsics.from_fovy(float(m.cam_fovy[self._cam_id]),
+                                                     cam.width, cam.height)
+        self._frame_period = 1.0 / cam.rate_hz
+        self._targets = list(scenario.targets)
+        self._target_bodies = [m.body(target_body_name(t.name, t.kind)).id for t in self._targets]
+        self._mocap = [int(m.body_mocapid[b]) for b in self._target_bodies]
+        self._objects = self._index_objects()
+        self._geom_labels = self._make_geom_labels()
+        self._renderer: CameraRenderer | None = None
+        self._stepper: Callable[[], None] | None = None
+        self._vehicle: SimVehicle | None = None
+        if not external_motors:
+            v = scenario.vehicle
+            self._vehicle = SimVehicle(m, self.data, VehicleLimits(
+                max_speed_mps=v.max_speed_mps, max_tilt_deg=v.max_tilt_deg,
+                takeoff_speed_mps=v.takeoff_speed_mps, land_speed_mps=v.land_speed_mps,
+                command_timeout_s=v.command_timeout_s))
+        self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def _index_objects(self) -> dict[str, _Object]:
+        m = self.model
+        bodies = {t.name: b for t, b in zip(self._targets, self._target_bodies, strict=True)}
+        for t in self.scenario.tunnels:
+            bodies[t.name] = m.body(t.name).id
+        for d in self.scenario.distractors:
+            name = d.name if d.shape in ("box", "cylinder", "sphere") else \
+                target_body_name(d.name, d.shape)
+            bodies[d.name] = m.body(name).id
+        out = {}
+        for name, b in bodies.items():
+            corners = local_box_corners(m, b)
+            out[name] = _Object(b, corners.mean(axis=0), corners)
+        return out
+
+    def _make_geom_labels(self) -> npt.NDArray[np.int32]:
+        labels = np.zeros(self.model.ngeom, dtype=np.int32)
+        for k, b in enumerate(self._target_bodies):
+            start, n = int(self.model.body_geomadr[b]), int(self.model.body_geomnum[b])
+            labels[start:start + n] = k + 1
+        return labels
+
+    def reset(self) -> None:
+        """Back to t = 0: vehicle disarmed at its start, targets at their start, the same
+        random draws as any other run of this scenario and seed."""
+        mujoco.mj_resetData(self.model, self.data)
+        self._steps = 0
+        self._frame_index = 0
+        self._tick = 0
+        self._synced_step = -1
+        seed = self.scenario.scenario.seed
+        self._trajectories: list[Trajectory] = [
+            make_trajectory(t, seed, k) for k, t in enumerate(self._targets)]
+        mujoco.mj_forward(self.model, self.data)
+        if self._vehicle is not None:
+            self._vehicle.reset()
+        self._sync()
+
+    # ------------------------------------------------------------------ time
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def physics_dt(self) -> float:
+        return self._dt
+
+    @property
+    def control_dt(self) -> float:
+        return self._dt * self._decimation
+
+    @property
+    def frame_period(self) -> float:
+        return self._frame_period
+
+    @property
+    def vehicle(self) -> SimVehicle:
+        if self._vehicle is None:
+            raise WorldError("this World has external_motors=True: motor commands come from "
+                             "set_motor_commands() and there is no in-process vehicle")
+        return self._vehicle
+
+    def step(self) -> None:
+        """One physics step (the controller runs first when this step is a control tick)."""
+        if self._vehicle is not None and self._steps % self._decimation == 0:
+            self._vehicle.control_step(self.control_dt)
+        mujoco.mj_step(self.model, self.data)
+        self._steps += 1
+
+    def set_stepper(self, stepper: Callable[[], None] | None) -> None:
+        """Let `stepper` drive time: step_until / advance_frame call it once per physics
+        step instead of stepping themselves, and it must advance the world by exactly one
+        step (e.g. the PX4 bridge: exchange messages, set_motor_commands, world.step()).
+        None gives the stepping back to the world."""
+        self._stepper = stepper
+
+    def step_until(self, t: float) -> None:
+        """Step until the next step would pass simulated time `t` (s)."""
+        goal = int(math.floor(t / self._dt + 1e-6))
+        if self._stepper is not None:
+            while self._steps < goal:
+                before = self._steps
+                self._stepper()
+                if self._steps != before + 1:
+                    raise WorldError(f"the stepper set with set_stepper() advanced the world "
+                                     f"by {self._steps - before} steps, not 1; it must call "
+                                     f"world.step() exactly once")
+            return
+        m, d, dec, veh = self.model, self.data, self._decimation, self._vehicle
+        while self._steps < goal:
+            if veh is None:
+                mujoco.mj_step(m, d, goal - self._steps)
+                self._steps = goal
+                break
+            phase = self._steps % dec
+            if phase == 0:
+                veh.control_step(self.control_dt)
+            n = min(dec - phase, goal - self._steps)
+            mujoco.mj_step(m, d, n)
+            self._steps += n
+
+    def place_vehicle(self, position: tuple[float, float, float] | FloatArray,
+                      yaw: float = 0.0, quaternion: FloatArray | None = None) -> None:
+        """Teleport the vehicle (at rest, level, heading `yaw` rad ENU, or the given
+        (w, x, y, z) orientation); the in-process vehicle then holds there (mode HOLD)
+        when it is above the ground. For tests and for runs that start airborne."""
+        qa, va = self._qa, self._va
+        self.data.qpos[qa:qa + 3] = position
+        if quaternion is None:
+            quaternion = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        q = np.asarray(quaternion, dtype=float)
+        self.data.qpos[qa + 3:qa + 7] = q / np.linalg.norm(q)
+        self.data.qvel[va:va + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        self._synced_step = -1
+        if self._vehicle is not None:
+            self._vehicle.reset()
+            rest_z = float(self.model.body_pos[self._vehicle_id][2])
+            if float(position[2]) > rest_z + 0.05:
+                self._vehicle.start_airborne()
+
+    # ------------------------------------------------------------------ external motors
+    def set_motor_commands(self, commands: FloatArray | tuple[float, ...] | list[float]) -> None:
+        """Motor commands 1..4 (PX4's numbering, DESIGN.md) in [0, 1]; values are clipped."""
+        if self._vehicle is not None:
+            raise WorldError("the in-process vehicle drives the motors; build the World with "
+                             "external_motors=True to set motor commands from outside")
+        u = np.asarray(commands, dtype=float).reshape(-1)
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise WorldError(f"set_motor_commands needs 4 finite values, got {u.tolist()}")
+        self.data.ctrl[self._motor_ids] = np.clip(u, 0.0, 1.0)
+
+    def motor_commands(self) -> FloatArray:
+        return self.data.ctrl[self._motor_ids].copy()
+
+    def imu(self) -> ImuSample:
+        d, qa, va = self.data, self._qa, self._va
+        quat = d.qpos[qa + 3:qa + 7].copy()
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        return ImuSample(
+            time=float(d.time),
+            accel=d.sensordata[self._accel_adr:self._accel_adr + 3].copy(),
+            gyro=d.qvel[va + 3:va + 6].copy(),
+            mag=rot.reshape(3, 3).T @ self.model.opt.magnetic,
+            quaternion=quat,
+            position=d.qpos[qa:qa + 3].copy(),
+            velocity=d.qvel[va:va + 3].copy(),
+        )
+
+    # ------------------------------------------------------------------ ground truth
+    @property
+    def target_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self._targets)
+
+    def vehicle_pose(self) -> Pose:
+        qa = self._qa
+        return Pose(self.data.qpos[qa:qa + 3].copy(), self.data.qpos[qa + 3:qa + 7].copy())
+
+    def vehicle_velocity(self) -> FloatArray:
+        return self.data.qvel[self._va:self._va + 3].copy()
+
+    def _target_index(self, name: str) -> int:
+        for k, t in enumerate(self._targets):
+            if t.name == name:
+                return k
+        raise KeyError(f"no target {name!r}; targets are {list(self.target_names)}")
+
+    def target_pose(self, name: str, t: float | None = None) -> Pose:
+        """Pose of a target's body (its origin: on the ground for ground targets) at
+        time t (default: now)."""
+        x, y, z, yaw = self._trajectories[self._target_index(name)].pose(
+            self.time if t is None else t)
+        return Pose(np.array([x, y, z]), np.array([math.cos(yaw / 2), 0.0, 0.0,
+                                                   math.sin(yaw / 2)]))
+
+    def target_velocity(self, name: str, t: float | None = None) -> FloatArray:
+        """World velocity of a target (central difference of its trajectory)."""
+        t = self.time if t is None else t
+        h = 1e-3
+        traj = self._trajectories[self._target_index(name)]
+        a, b = traj.pose(max(t - h, 0.0)), traj.pose(t + h)
+        return (np.array(b[:3]) - np.array(a[:3])) / (t + h - max(t - h, 0.0))
+
+    def target_center(self, name: str) -> FloatArray:
+        """World position of the centre of a target's (or any object's) geometry now."""
+        self._sync()
+        obj = self._object(name)
+        return self.data.xpos[obj.body_id] + self.data.xmat[obj.body_id].reshape(3, 3) @ obj.center
+
+    def in_tunnel(self, name: str) -> bool:
+        p = self.target_center(name)
+        return any(tb.contains(float(p[0]), float(p[1]), float(p[2])) for tb in self.tunnels)
+
+    def tunnel_name(self, name: str) -> str | None:
+        """The tunnel hiding target `name` now, or None."""
+        p = self.target_center(name)
+        for tb in self.tunnels:
+            if tb.contains(float(p[0]), float(p[1]), float(p[2])):
+                return tb.name
+        return None
+
+    # ------------------------------------------------------------------ camera
+    def camera_pose(self) -> Pose:
+        """Pose of the camera (OpenCV axes) in the world now."""
+        self._sync()
+        rot = self.data.cam_xmat[self._cam_id].reshape(3, 3) @ _MJ_TO_CV
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
+        return Pose(self.data.cam_xpos[self._cam_id].copy(), quat)
+
+    def _object(self, name: str) -> _Object:
+        try:
+            return self._objects[name]
+        except KeyError:
+            raise KeyError(f"no object {name!r}; objects are {sorted(self._objects)}") from None
+
+    def _to_camera(self, points_world: FloatArray) -> FloatArray:
+        rot = self.data.cam_xmat[self._cam_id].reshape(3, 3) @ _MJ_TO_CV
+        return (points_world - self.data.cam_xpos[self._cam_id]) @ rot
+
+    def project_point(self, point_world: FloatArray) -> tuple[float, float] | None:
+        """Pixel (u, v) of a world point in the current camera image, None if outside."""
+        self._sync()
+        pc = self._to_camera(np.asarray(point_world, dtype=float).reshape(1, 3))
+        if pc[0, 2] <= 1e-6:
+            return None
+        u, v = self.intrinsics.project(pc)[0]
+        if not (0.0 <= u < self.intrinsics.width and 0.0 <= v < self.intrinsics.height):
+            return None
+        return float(u), float(v)
+
+    def project(self, name: str) -> tuple[float, float] | None:
+        """Pixel (u, v) of the centre of a named object (target, tunnel, distractor) in
+        the current camera image, or None when it is outside the image. This is where a
+        simulated user clicks for a query `on = name`."""
+        return self.project_point(self.target_center(name))
+
+    def project_box(self, name: str) -> tuple[float, float, float, float] | None:
+        """xyxy pixel box around a named object's geometry, clipped to the image; None
+        when no part of it projects into the image."""
+        self._sync()
+        obj = self._object(name)
+        b = obj.body_id
+        pts = self.data.xpos[b] + obj.corners @ self.data.xmat[b].reshape(3, 3).T
+        pc = self._to_camera(pts)
+        pc = pc[pc[:, 2] > 1e-6]
+        if len(pc) < len(obj.corners):  # partly behind the camera: no sensible box
+            return None
+        uv = self.intrinsics.project(pc)
+        w, h = self.intrinsics.width, self.intrinsics.height
+        x0, y0 = max(float(uv[:, 0].min()), 0.0), max(float(uv[:, 1].min()), 0.0)
+        x1, y1 = min(float(uv[:, 0].max()), float(w)), min(float(uv[:, 1].max()), float(h))
+        if x0 >= x1 or y0 >= y1:
+            return None
+        return x0, y0, x1, y1
+
+    def _sync(self) -> None:
+        """Targets to the current time and kinematics (incl. camera) to the current state,
+        once per physics step at most."""
+        if self._synced_step == self._steps:
+            return
+        t = self.time
+        d = self.data
+        for traj, mocap in zip(self._trajectories, self._mocap, strict=True):
+            x, y, z, yaw = traj.pose(t)
+            d.mocap_pos[mocap] = (x, y, z)
+            d.mocap_quat[mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_camlight(self.model, d)
+        self._synced_step = self._steps
+
+    def _ensure_renderer(self) -> CameraRenderer:
+        if self._renderer is None:
+            cam = self.scenario.camera
+            self._renderer = CameraRenderer(self.model, CAMERA_NAME, cam.width, cam.height,
+                                            geom_labels=self._geom_labels)
+        return self._renderer
+
+    def render(self, segmentation: bool | None = None) -> SimFrame:
+        """The camera image now, with intrinsics, camera pose and ground truth."""
+        seg_on = self.segmentation if segmentation is None else segmentation
+        renderer = self._ensure_renderer()
+        self._sync()
+        rgb, seg = renderer.render(self.data, seg_on)
+        counts = None if seg is None else [
+            int(np.count_nonzero(seg == k + 1)) for k in range(len(self._targets))]
+        frame = Frame(image=rgb, timestamp=self.time, intrinsics=self.intrinsics,
+                      camera_pose=self.camera_pose(), index=self._frame_index)
+        truth = tuple(self._truth(k, counts) for k in range(len(self._targets)))
+        self._frame_index += 1
+        return SimFrame(frame=frame, segmentation=seg, truth=truth)
+
+    def _truth(self, k: int, counts: list[int] | None) -> TargetTruth:
+        t = self._targets[k]
+        d = self.data
+        b = self._target_bodies[k]
+        obj = self._objects[t.name]
+        center = d.xpos[b] + d.xmat[b].reshape(3, 3) @ obj.center
+        px = self.project_point(center)
+        cx, cy, cz = (float(v) for v in center)
+        return TargetTruth(
+            name=t.name, kind=t.kind, label=k + 1,
+            pose=Pose(d.xpos[b].copy(), d.xquat[b].copy()),
+            center_px=px, in_view=px is not None,
+            in_tunnel=any(tb.contains(cx, cy, cz) for tb in self.tunnels),
+            pixel_count=None if counts is None else counts[k],
+        )
+
+    def next_frame_time(self) -> float:
+        """Time of the next camera tick (k / rate_hz) not before now."""
+        k = max(self._tick, math.ceil(self.time / self._frame_period - 1e-9))
+        return k * self._frame_period
+
+    def advance_frame(self, segmentation: bool | None = None) -> SimFrame:
+        """Step to the next camera tick (frame k at k / rate_hz) and render it."""
+        t = self.next_frame_time()
+        self._tick = round(t / self._frame_period) + 1
+        self.step_until(t)
+        return self.render(segmentation)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
