@@ -1,0 +1,90 @@
+"""ENU/FLU (fan) <-> NED/FRD (PX4, MAVLink) conversions, used only at the MAVLink boundary.
+
+World: ENU (x east, y north, z up) <-> NED (x north, y east, z down).
+Body: FLU (x forward, y left, z up) <-> FRD (x forward, y right, z down).
+Yaw: ENU 0 = east, counter-clockwise positive; NED 0 = north, clockwise positive.
+Quaternions are (w, x, y, z) rotating body vectors into the world frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fan_core.types import FloatArray, quat_to_matrix
+
+# Both are symmetric permutations/reflections, so each is its own inverse.
+ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_FROM_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def wrap_pi(angle: float) -> float:
+    """Angle wrapped into [-pi, pi)."""
+    return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def enu_to_ned(v: FloatArray) -> FloatArray:
+    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+
+
+def ned_to_enu(v: FloatArray) -> FloatArray:
+    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+
+
+def flu_to_frd(v: FloatArray) -> FloatArray:
+    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+
+
+def frd_to_flu(v: FloatArray) -> FloatArray:
+    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+
+
+def yaw_enu_to_ned(yaw: float) -> float:
+    return wrap_pi(np.pi / 2.0 - yaw)
+
+
+def yaw_ned_to_enu(yaw: float) -> float:
+    return wrap_pi(np.pi / 2.0 - yaw)
+
+
+def matrix_to_quat(r: FloatArray) -> FloatArray:
+    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    m = np.asarray(r, dtype=float)
+    trace = np.trace(m)
+    if trace > 0.0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    quat = np.array(q)
+    quat /= np.linalg.norm(quat)
+    return quat if quat[0] >= 0.0 else -quat
+
+
+def euler_to_quat(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """Z-Y-X (yaw, pitch, roll) Euler angles -> quaternion (w, x, y, z), as MAVLink ATTITUDE."""
+    cr, sr = np.cos(roll / 2.0), np.sin(roll / 2.0)
+    cp, sp = np.cos(pitch / 2.0), np.sin(pitch / 2.0)
+    cy, sy = np.cos(yaw / 2.0), np.sin(yaw / 2.0)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def quat_ned_frd_to_enu_flu(q_ned_frd: FloatArray) -> FloatArray:
+    """Attitude of an FRD body in NED -> attitude of the same body as FLU in ENU."""
+    return matrix_to_quat(ENU_FROM_NED @ quat_to_matrix(q_ned_frd) @ FLU_FROM_FRD)
+
+
+def quat_enu_flu_to_ned_frd(q_enu_flu: FloatArray) -> FloatArray:
+    """Attitude of an FLU body in ENU -> attitude of the same body as FRD in NED."""
+    return matrix_to_quat(ENU_FROM_NED @ quat_to_matrix(q_enu_flu) @ FLU_FROM_FRD)
