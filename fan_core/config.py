@@ -60,7 +60,12 @@ class PerceptionConfig(_Strict):
     target_label: str = "target"
     queries: tuple[QuerySpec, ...] = ()
     min_area_px: int = Field(20, ge=1)
-    checkpoint: Path | None = None
+    stride: int = Field(4, ge=1, description="descriptor grid stride in pixels (color backend)")
+    refine_masks: bool = Field(
+        True, description="re-decide the edges of grid-resolution masks on the frame's pixels")
+    checkpoint: Path | None = Field(
+        None, description="descriptor backend checkpoint (dino, dinov2, clip)")
+    segmenter_checkpoint: Path | None = Field(None, description="SAM checkpoint")
     device: str = "cpu"
     dtype: Literal["float32", "float16", "bfloat16"] = "float32"
     compile: bool = False
@@ -72,8 +77,8 @@ class PerceptionConfig(_Strict):
             raise ValueError(
                 f"target_label {self.target_label!r} is not among the query labels {labels}"
             )
-        if len(set(labels)) != len(labels):
-            raise ValueError(f"query labels must be unique, got {labels}")
+        # Several queries may share a label (several examples of one object): they are
+        # averaged into one query descriptor.
         return self
 
 
@@ -82,7 +87,22 @@ class TrackingConfig(_Strict):
     tau: int = Field(5, ge=1, description="store the target's descriptor every tau frames")
     memory_size: int = Field(50, ge=1)
     lost_after_frames: int = Field(3, ge=1)
-    min_confidence: float = Field(0.5, ge=0.0, le=1.0)
+    min_confidence: float = Field(
+        0.5, ge=0.0, le=1.0,
+        description="confidence = cosine to the target x visible fraction of its expected area")
+    gate_scale: float = Field(2.0, gt=0.0, description="gate radius in target sizes")
+    gate_min_px: float = Field(16.0, ge=0.0, description="gate radius added to the above")
+    appearance_rate: float = Field(0.1, ge=0.0, le=1.0, description="appearance model EMA rate")
+    max_coast_s: float = Field(
+        0.3, ge=0.0, description="motion-model extrapolation when lost: image motion mixes the "
+        "target's with the camera's, so beyond a few frames the gate's growth does better")
+    search_growth_px_s: float = Field(
+        80.0, ge=0.0, description="growth of the re-detection gate while lost (pixels/s)")
+    auto_search: Literal["gated", "frame"] = Field(
+        "gated", description="auto re-detection: accept candidates only inside the gate "
+        "around where the target was lost, widening at search_growth_px_s (a look-alike "
+        "elsewhere is not taken while the target is away), or anywhere in the frame (the "
+        "paper's)")
 
 
 class ServoConfig(_Strict):

@@ -180,7 +180,7 @@ class Detections:
 
     @property
     def areas(self) -> npt.NDArray[np.int64]:
-        return self.masks.reshape(len(self), -1).sum(axis=1)
+        return self.masks.sum(axis=(1, 2))
 
     def with_label(self, name: str) -> Detections:
         """The detections labelled `name` (empty when the name is unknown)."""

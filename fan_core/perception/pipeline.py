@@ -1,0 +1,331 @@
+"""The perception state machine: detect -> track -> lost -> re-detect, one frame at a time.
+
+    DETECTING --target found--> TRACKING --tracker declares lost--> LOST
+    LOST --next frame--> REDETECTING (auto: whole-frame detection with the memory's query;
+                                      tracker: the tracker's own widening gated search)
+    LOST (human: waits) --provide_click / provide_box--> TRACKING
+    REDETECTING --found--> TRACKING
+
+A click or box given with provide_click / provide_box is used at the next frame in any
+state (it also gives the first target when no queries were encoded). Time comes from the
+frames' timestamps only.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from fan_core.config import TrackingConfig
+from fan_core.perception.descriptors.base import DescriptorBackend, DescriptorMap
+from fan_core.perception.detection.base import Detector, grid_components, similarity
+from fan_core.perception.detection.masks import frame_mask
+from fan_core.perception.query import QuerySet, box_to_mask, click_descriptor
+from fan_core.perception.redetection import DescriptorMemory
+from fan_core.perception.segmentation.base import Segmenter
+from fan_core.perception.tracking import MaskTracker, TrackerParams
+from fan_core.types import BoolArray, Detections, FloatArray, Frame, ImageU8
+
+
+class PerceptionState(str, Enum):
+    DETECTING = "detecting"
+    TRACKING = "tracking"
+    LOST = "lost"
+    REDETECTING = "redetecting"
+
+
+@dataclass
+class PerceptionOutput:
+    """One frame of perception. `target` holds 0 or 1 entries (mask, box, score =
+    confidence, extras["cosine"]); `candidates` what the detector found when it ran
+    (else the target); `descriptors` the frame's DescriptorMap, for logging."""
+
+    timestamp: float
+    frame_index: int
+    state: PerceptionState
+    target: Detections
+    candidates: Detections
+    confidence: float
+    descriptors: DescriptorMap
+    predicted_centroid: tuple[float, float] | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Prompt:
+    point: tuple[float, float] | None = None
+    box: FloatArray | None = None
+
+
+@dataclass
+class _Previous:
+    image: ImageU8
+    dmap: DescriptorMap
+    timestamp: float | None  # None: unknown (a seed without a time)
+
+
+class TargetPipeline:
+    """Descriptors -> detection -> tracking -> re-detection for one target.
+
+    queries: the encoded QuerySet (target + environment), or None to wait for a human
+      click / box (provide_click / provide_box) that names the target.
+    tracking: TrackingConfig (re-detection level, tau, memory size, tracker gates).
+    segmenter: turns human clicks / boxes into masks (else a descriptor "magic wand").
+    """
+
+    def __init__(
+        self,
+        backend: DescriptorBackend,
+        detector: Detector,
+        queries: QuerySet | None,
+        tracking: TrackingConfig | None = None,
+        *,
+        alpha: float = 0.6,
+        min_area_px: int = 20,
+        segmenter: Segmenter | None = None,
+        refine_masks: bool = True,
+        target_label: str = "target",
+    ) -> None:
+        self.backend = backend
+        self.detector = detector
+        self.queries = queries
+        self.tracking = tracking or TrackingConfig()
+        self.alpha = alpha
+        self.min_area_px = min_area_px
+        self.segmenter = segmenter
+        self.refine_masks = refine_masks
+        self.target_label = queries.target_label if queries is not None else target_label
+        t = self.tracking
+        self.tracker = MaskTracker(TrackerParams(
+            alpha=alpha, min_area_px=min_area_px, min_confidence=t.min_confidence,
+            lost_after_frames=t.lost_after_frames, gate_scale=t.gate_scale,
+            gate_min_px=t.gate_min_px, appearance_rate=t.appearance_rate,
+            max_coast_s=t.max_coast_s, search_growth_px_s=t.search_growth_px_s,
+            refine=refine_masks))
+        self.memory = DescriptorMemory(t.tau, t.memory_size)
+        self.state = PerceptionState.DETECTING
+        self._prompt: _Prompt | None = None
+        self._previous: _Previous | None = None
+
+    # -- human in the loop ----------------------------------------------------------
+
+    def provide_click(self, u: float, v: float) -> None:
+        """The target is under pixel (u, v) of the last frame shown; used at the next frame."""
+        self._prompt = _Prompt(point=(float(u), float(v)))
+
+    def provide_box(self, box: FloatArray | tuple[float, float, float, float]) -> None:
+        """The target is inside box (x0, y0, x1, y1) of the last frame; used at the next frame."""
+        b = np.asarray(box, dtype=float)
+        if b.shape != (4,) or not (b[2] > b[0] and b[3] > b[1]):
+            raise ValueError(f"provide_box: expected (x0, y0, x1, y1) with x1 > x0, y1 > y0; "
+                             f"got {box}")
+        self._prompt = _Prompt(box=b)
+
+    def seed(self, image: ImageU8, point: tuple[float, float] | None = None,
+             box: FloatArray | tuple[float, float, float, float] | None = None,
+             timestamp: float | None = None) -> None:
+        """Start from a click or box on `image` (the reference frame the queries were made
+        on): the next process() tracks that very object instead of detecting the best
+        match anew, which could be a look-alike elsewhere in view."""
+        if (point is None) == (box is None):
+            raise ValueError("seed: give exactly one of point (u, v) or box (x0, y0, x1, y1)")
+        if box is not None:
+            self.provide_box(box)
+        else:
+            assert point is not None
+            self.provide_click(*point)
+        self._previous = _Previous(image, self.backend.describe(image), timestamp)
+
+    @property
+    def waiting_for_human(self) -> bool:
+        """True while only a click or box can bring the target back."""
+        return self._prompt is None and (
+            self.queries is None or (self.state is PerceptionState.LOST
+                                     and self.tracking.redetection == "human"))
+
+    def reset(self) -> None:
+        """Forget the target and the memory; detect again from the queries."""
+        self.tracker.reset()
+        self.memory.clear()
+        self.state = PerceptionState.DETECTING
+        self._prompt = None
+        self._previous = None
+
+    # -- per frame -------------------------------------------------------------------
+
+    def process(self, frame: Frame) -> PerceptionOutput:
+        image, t = frame.image, frame.timestamp
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        dmap = self.backend.describe(image)
+        timings["descriptors"] = _ms(t0)
+        big_h, big_w = image.shape[:2]
+        names = self.queries.labels if self.queries is not None else (self.target_label,)
+        empty = Detections.empty(big_h, big_w, names)
+        out = PerceptionOutput(t, frame.index, self.state, empty, empty, 0.0, dmap,
+                               timings_ms=timings)
+        if self._prompt is not None:
+            self._apply_prompt(image, dmap, t)
+        if self.state is PerceptionState.TRACKING:
+            self._track(image, dmap, t, out)
+        elif self.state is PerceptionState.DETECTING:
+            self._detect(image, dmap, t, out, self.queries)
+        else:
+            self._redetect(image, dmap, t, out)
+        self._previous = _Previous(image, dmap, t)
+        out.state = self.state
+        return out
+
+    def _detect(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput,
+                queries: QuerySet | None, redetecting: bool = False) -> None:
+        if queries is None:
+            return
+        t0 = time.perf_counter()
+        det = self.detector.detect(image, dmap, queries)
+        out.timings_ms["detection"] = _ms(t0)
+        out.candidates = det
+        det = det[det.labels == queries.target_index] if len(det) else det
+        det = det[det.areas >= self.min_area_px] if len(det) else det
+        if redetecting and self.tracking.auto_search == "gated" and len(det):
+            (pu, pv), radius = self.tracker.search_gate(t)
+            centres = (det.boxes[:, :2] + det.boxes[:, 2:]) / 2.0
+            det = det[np.hypot(centres[:, 0] - pu, centres[:, 1] - pv) <= radius]
+        if len(det) == 0:
+            return
+        mask, box, score = det.masks[0], det.boxes[0], float(det.scores[0])
+        # A re-detected target is often a sliver (coming out of a tunnel): its appearance
+        # is the memory's clean mean, not the sliver's edge-mixed descriptor.
+        appearance = queries.target_vector if redetecting else None
+        self.tracker.start(mask, dmap, t, anchor=self._anchor(), appearance=appearance)
+        self.memory.observe(dmap, mask)
+        self.state = PerceptionState.TRACKING
+        self._set_target(out, mask, box, score, score)
+
+    def _track(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput
+               ) -> None:
+        t0 = time.perf_counter()
+        res = self.tracker.update(image, dmap, self.queries, t)
+        out.timings_ms["tracking"] = _ms(t0)
+        out.predicted_centroid = res.predicted
+        if res.lost:
+            self.state = PerceptionState.LOST
+            return
+        if res.found is None:
+            return
+        if res.confidence >= self.tracking.min_confidence:
+            self.memory.observe(dmap, res.found.mask)
+        self._set_target(out, res.found.mask, res.found.box, res.confidence, res.score)
+        out.candidates = out.target
+
+    def _redetect(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput
+                  ) -> None:
+        level = self.tracking.redetection
+        if level == "human":
+            out.predicted_centroid = self.tracker.predict(t)
+            return
+        self.state = PerceptionState.REDETECTING
+        if level == "tracker":
+            t0 = time.perf_counter()
+            res = self.tracker.search(image, dmap, self.queries, t)
+            out.timings_ms["tracking"] = _ms(t0)
+            out.predicted_centroid = res.predicted
+            if res.found is not None:
+                self.memory.observe(dmap, res.found.mask)
+                self.state = PerceptionState.TRACKING
+                self._set_target(out, res.found.mask, res.found.box, res.confidence, res.score)
+                out.candidates = out.target
+            return
+        out.predicted_centroid = self.tracker.predict(t)
+        self._detect(image, dmap, t, out, self._memory_queries(), redetecting=True)
+
+    def _memory_queries(self) -> QuerySet | None:
+        """The queries with the target's vector replaced by the memory's mean descriptor."""
+        if len(self.memory) == 0:
+            return self.queries
+        if self.queries is None:
+            return QuerySet.single(self.memory.query(), self.target_label)
+        return self.queries.replace(self.target_label, self.memory.query())
+
+    def _anchor(self) -> np.ndarray | None:
+        if self.queries is not None:
+            return self.queries.target_vector
+        return self.memory.query() if len(self.memory) else None
+
+    def _set_target(self, out: PerceptionOutput, mask: BoolArray, box: FloatArray,
+                    confidence: float, cosine: float) -> None:
+        names = self.queries.labels if self.queries is not None else (self.target_label,)
+        label = names.index(self.target_label)
+        det = Detections(mask[None], np.asarray(box, dtype=float)[None], np.array([confidence]),
+                         np.array([label], dtype=np.int64), names)
+        det.extras["cosine"] = np.array([cosine])
+        out.target = det
+        out.confidence = float(confidence)
+
+    # -- prompts -----------------------------------------------------------------------
+
+    def _apply_prompt(self, image: ImageU8, dmap: DescriptorMap, t: float) -> None:
+        """Start tracking from the pending click / box, resolved on the frame it was made
+        on (the previous one) when there is one."""
+        prompt, self._prompt = self._prompt, None
+        assert prompt is not None
+        src = self._previous or _Previous(image, dmap, t)
+        mask = self._prompt_mask(src.image, src.dmap, prompt)
+        if not mask.any():
+            return
+        vector = src.dmap.pool(mask)
+        # The person says what the target is: that replaces the target's query.
+        if self.queries is None:
+            self.queries = QuerySet.single(vector, self.target_label)
+        else:
+            self.queries = self.queries.replace(self.target_label, vector)
+        self.tracker.start(mask, src.dmap, t if src.timestamp is None else src.timestamp,
+                           anchor=vector)
+        self.memory.add(vector)
+        self.state = PerceptionState.TRACKING
+
+    def _prompt_mask(self, image: ImageU8, dmap: DescriptorMap, prompt: _Prompt) -> BoolArray:
+        big_h, big_w = image.shape[:2]
+        if prompt.point is not None:
+            u, v = prompt.point
+            if not (0 <= u < big_w and 0 <= v < big_h):
+                raise ValueError(f"provide_click: ({u:.1f}, {v:.1f}) is outside the "
+                                 f"{big_w}x{big_h} frame")
+        if self.segmenter is not None:
+            mask = self.segmenter.segment_prompt(image, point=prompt.point, box=prompt.box)
+            if prompt.box is not None:
+                mask = mask & box_to_mask(prompt.box, big_h, big_w)
+            if mask.any():
+                return mask
+        return self._wand(image, dmap, prompt)
+
+    def _wand(self, image: ImageU8, dmap: DescriptorMap, prompt: _Prompt) -> BoolArray:
+        """Without a segmenter: the cells like the clicked one (cos >= alpha) that connect to
+        it (inside the box, for a box), upsampled and refined."""
+        big_h, big_w = image.shape[:2]
+        if prompt.point is not None:
+            u, v = prompt.point
+        else:
+            assert prompt.box is not None
+            u, v = (prompt.box[0] + prompt.box[2]) / 2, (prompt.box[1] + prompt.box[3]) / 2
+        h, w = dmap.grid_size
+        similar = (similarity(dmap, click_descriptor(dmap, u, v)[None])[:, 0]
+                   >= self.alpha).reshape(h, w)
+        if prompt.box is not None:
+            similar &= dmap.grid_mask(box_to_mask(prompt.box, big_h, big_w))
+        comp, n, _ = grid_components(similar, 1)
+        row, col = dmap.grid_index(u, v)
+        if n == 0 or comp[row, col] == 0:
+            if prompt.box is not None:
+                return box_to_mask(prompt.box, big_h, big_w)
+            grid = np.zeros((h, w), dtype=bool)
+            grid[row, col] = True
+        else:
+            grid = comp == comp[row, col]
+        return frame_mask(grid, dmap, image if self.refine_masks else None).mask
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3

@@ -1,0 +1,359 @@
+"""Mask tracking on the descriptor grid, with a motion gate and an honest LOST.
+
+Each frame, grid cells are labelled "target" where the tracker's appearance model (the
+mean descriptor of the tracked mask, slowly updated) or its fixed anchor (the query) is
+at least `alpha` similar and beats every environment query (ground, tunnel, ...).
+Among the connected components, the tracker keeps those that overlap the previous mask
+moved by a constant-velocity prediction of the centroid, or else the best one inside a
+gate around that prediction.
+
+confidence = (mean cosine to the appearance) x min(1, area / expected area). When the
+object slides into a tunnel its visible area shrinks and then vanishes, so confidence
+falls below `min_confidence`; after `lost_after_frames` such frames the tracker declares
+the target LOST instead of latching onto the tunnel or the ground (those cells match
+their own queries, or nothing, never the target's appearance).
+
+The motion model lives in image coordinates (pixels, pixels/s, timestamps of the
+frames): while the follower keeps the target centred it predicts little motion, which is
+why the gate is sized by the target and grows while the target is lost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fan_core.perception.descriptors.base import DescriptorMap, F32Array, normalize
+from fan_core.perception.detection.base import cell_area_px, close_gaps, grid_components
+from fan_core.perception.detection.masks import FrameMask, frame_mask
+from fan_core.perception.linalg import rows_matmul
+from fan_core.perception.query import QuerySet
+from fan_core.types import BoolArray, FloatArray, ImageU8
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """alpha: cosine threshold of a target cell. min_area_px: smallest re-detection.
+    min_confidence / lost_after_frames: LOST after this many frames below that confidence.
+    gate_scale / gate_min_px: gate radius = gate_scale * sqrt(expected area) + gate_min_px.
+    appearance_rate / area_rate: EMA rates of the appearance model and the expected area.
+    max_coast_s: how long the prediction extrapolates the velocity while the target is lost.
+    search_growth_px_s: how fast the gate of the tracker's own re-detection widens.
+    refine: sharpen masks on the frame's pixels (detection/masks.py)."""
+
+    alpha: float = 0.6
+    min_area_px: int = 20
+    min_confidence: float = 0.5
+    lost_after_frames: int = 3
+    gate_scale: float = 2.0
+    gate_min_px: float = 16.0
+    appearance_rate: float = 0.1
+    area_rate: float = 0.2
+    velocity_smoothing: float = 0.5
+    max_coast_s: float = 0.3
+    search_growth_px_s: float = 80.0
+    refine: bool = True
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One frame of tracking: the mask found (None: nothing), its mean cosine to the
+    appearance model, the confidence, the predicted centroid, and whether the tracker
+    now declares the target lost."""
+
+    found: FrameMask | None
+    score: float
+    confidence: float
+    predicted: tuple[float, float]
+    lost: bool
+
+    @property
+    def mask(self) -> BoolArray | None:
+        return self.found.mask if self.found is not None else None
+
+    @property
+    def box(self) -> FloatArray | None:
+        return self.found.box if self.found is not None else None
+
+    @property
+    def centroid(self) -> tuple[float, float] | None:
+        return self.found.centroid if self.found is not None else None
+
+
+@dataclass
+class _Component:
+    index: int  # label in `labels`
+    labels: np.ndarray  # (h, w) component image shared by all components of a frame
+    background: np.ndarray  # (h, w) cells surely not the target (for refinement), shared
+    area_px: float
+    centroid: np.ndarray
+    score: float
+
+    @property
+    def grid_mask(self) -> BoolArray:
+        return self.labels == self.index
+
+
+class MaskTracker:
+    """Tracks one object's mask. start() it from a detection, then update() every frame."""
+
+    def __init__(self, params: TrackerParams | None = None) -> None:
+        self.params = params or TrackerParams()
+        self._active = False
+        self._lost = False
+        self.appearance: F32Array | None = None
+        self._anchor: F32Array | None = None
+        self._grid_mask: BoolArray | None = None
+        self._centroid = np.zeros(2)
+        self._velocity = np.zeros(2)
+        self._image_size = (1, 1)
+        self._expected_area = 0.0
+        self._t_last = 0.0
+        self._t_lost = 0.0
+        self._weak_frames = 0
+
+    # -- state ------------------------------------------------------------------------
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def lost(self) -> bool:
+        return self._lost
+
+    @property
+    def expected_area_px(self) -> float:
+        return self._expected_area
+
+    @property
+    def velocity_px_s(self) -> tuple[float, float]:
+        return float(self._velocity[0]), float(self._velocity[1])
+
+    def start(self, mask: BoolArray, dmap: DescriptorMap, timestamp: float,
+              anchor: F32Array | None = None, appearance: F32Array | None = None) -> None:
+        """Begin tracking `mask` (H, W).
+
+        anchor: a fixed descriptor of the target (the query): cells like it always count
+          as target, and the appearance model only learns observations similar to it.
+        appearance: the initial appearance model (default: the mask's mean descriptor;
+          give the memory's query when `mask` is a sliver, e.g. at a tunnel exit).
+        """
+        if not mask.any():
+            raise ValueError("MaskTracker.start: the mask is empty; start from a detection")
+        self.appearance = normalize(appearance) if appearance is not None else dmap.pool(mask)
+        self._anchor = normalize(anchor) if anchor is not None else self.appearance.copy()
+        self._grid_mask = dmap.grid_mask(mask)
+        self._image_size = dmap.image_size
+        ys, xs = np.nonzero(mask)
+        self._centroid = np.array([xs.mean() + 0.5, ys.mean() + 0.5])
+        self._velocity = np.zeros(2)
+        self._expected_area = float(len(xs))
+        self._t_last = timestamp
+        self._weak_frames = 0
+        self._active, self._lost = True, False
+
+    def reset(self) -> None:
+        """Forget the target (the next call must be start())."""
+        self._active = self._lost = False
+        self.appearance = self._anchor = self._grid_mask = None
+        self._weak_frames = 0
+
+    def predict(self, timestamp: float) -> tuple[float, float]:
+        """Centroid (u, v) extrapolated at constant velocity (at most max_coast_s ahead),
+        kept inside the frame: image motion includes the camera's own, so a long coast
+        can point far off; a target that left the view comes back at its edge."""
+        dt = float(np.clip(timestamp - self._t_last, 0.0, self.params.max_coast_s))
+        c = self._centroid + self._velocity * dt
+        big_h, big_w = self._image_size
+        return float(np.clip(c[0], 0.0, big_w - 1.0)), float(np.clip(c[1], 0.0, big_h - 1.0))
+
+    def search_gate(self, timestamp: float) -> tuple[tuple[float, float], float]:
+        """Where to look for the target while it is lost: the coasted prediction and a
+        radius that widens at search_growth_px_s from the moment it was lost."""
+        radius = self._gate_radius() + self.params.search_growth_px_s * max(
+            timestamp - self._t_lost, 0.0)
+        return self.predict(timestamp), float(radius)
+
+    # -- per frame -----------------------------------------------------------------
+
+    def update(self, image: ImageU8, dmap: DescriptorMap, queries: QuerySet | None,
+               timestamp: float) -> TrackResult:
+        """Track into this frame (environment vectors of `queries` compete for cells)."""
+        if not self._active:
+            raise RuntimeError("MaskTracker.update: not tracking; call start() first")
+        pred = self.predict(timestamp)
+        radius = self._gate_radius()
+        comps = self._components(dmap, queries, pred, radius)
+        chosen = self._associate(comps, np.array(pred), radius, dmap)
+        if not chosen:
+            return self._weak(None, 0.0, 0.0, pred, timestamp)
+        grid_mask = np.isin(chosen[0].labels, [c.index for c in chosen])
+        score = sum(c.score * c.area_px for c in chosen) / sum(c.area_px for c in chosen)
+        fm = frame_mask(grid_mask, dmap, image if self.params.refine else None,
+                        chosen[0].background)
+        ratio = fm.area / max(self._expected_area, 1.0)
+        # Cut by the image border, the object is not hidden but partly out of view: its
+        # visible area says nothing about occlusion (nor its centroid about its motion).
+        at_border = fm.area > 0 and _touches_border(fm.box, dmap.image_size)
+        confidence = float(score * (1.0 if at_border else min(1.0, ratio)))
+        if fm.area == 0 or confidence < self.params.min_confidence:
+            return self._weak(fm if fm.area else None, score, confidence, pred, timestamp)
+        self._confirm(fm, grid_mask, dmap, 0.0 if at_border else ratio, timestamp)
+        return TrackResult(fm, float(score), confidence, pred, False)
+
+    def search(self, image: ImageU8, dmap: DescriptorMap, queries: QuerySet | None,
+               timestamp: float) -> TrackResult:
+        """The tracker's own re-detection while lost: the best target-like component inside
+        a gate around the coasted prediction that widens with the time since the loss."""
+        if self.appearance is None:
+            raise RuntimeError("MaskTracker.search: never started; call start() first")
+        pred, radius = self.search_gate(timestamp)
+        gated = [c for c in self._components(dmap, queries, pred, radius)
+                 if c.area_px >= self.params.min_area_px
+                 and np.linalg.norm(c.centroid - np.array(pred)) <= radius]
+        if not gated:
+            return TrackResult(None, 0.0, 0.0, pred, True)
+        best = max(gated, key=lambda c: c.score)
+        fm = frame_mask(best.grid_mask, dmap, image if self.params.refine else None,
+                        best.background)
+        if fm.area == 0:
+            return TrackResult(None, 0.0, 0.0, pred, True)
+        self.start(fm.mask, dmap, timestamp, self._anchor, self.appearance)
+        return TrackResult(fm, best.score, best.score, pred, False)
+
+    # -- internals --------------------------------------------------------------------
+
+    def _components(self, dmap: DescriptorMap, queries: QuerySet | None,
+                    centre: tuple[float, float], radius: float) -> list[_Component]:
+        """Target-like components of the grid within `radius` (pixels, plus the target's
+        size and a margin for refinement) of `centre`: the tracker never needs the rest
+        of the frame, and the region of interest makes tracking several times cheaper."""
+        assert self.appearance is not None and self._anchor is not None
+        (h, w), (big_h, big_w) = dmap.grid_size, dmap.image_size
+        reach = radius + 1.5 * np.sqrt(max(self._expected_area, 1.0))
+        r0, r1 = _span(centre[1], reach, big_h, h)
+        c0, c1 = _span(centre[0], reach, big_w, w)
+        if r1 <= r0 or c1 <= c0:
+            return []
+        feats = dmap.features[r0:r1, c0:c1].reshape(-1, dmap.dim)
+        env = queries.environment_vectors if queries is not None else np.zeros((0, dmap.dim))
+        vectors = np.vstack([self.appearance[None, :], self._anchor[None, :], env])
+        sims = rows_matmul(feats, vectors.astype(np.float32).T)
+        s_t = np.maximum(sims[:, 0], sims[:, 1])
+        target = s_t >= self.params.alpha
+        background = s_t < 0.5 * self.params.alpha
+        if sims.shape[1] > 2:
+            # Column by column: numpy's max(axis=1) over a few columns is ~20x slower.
+            best_env = sims[:, 2].copy()
+            for k in range(3, sims.shape[1]):
+                np.maximum(best_env, sims[:, k], out=best_env)
+            target &= s_t >= best_env
+            background |= best_env > s_t
+        rh, rw = r1 - r0, c1 - c0
+        sub, n, stats = grid_components(close_gaps(target.reshape(rh, rw)), 1)
+        if n == 0:
+            return []
+        flat = sub.ravel()
+        sums = np.bincount(flat, weights=s_t, minlength=n + 1)[1:]
+        rows, cols = np.divmod(np.arange(rh * rw), rw)
+        cu = np.bincount(flat, weights=(cols + c0 + 0.5) * big_w / w, minlength=n + 1)[1:]
+        cv = np.bincount(flat, weights=(rows + r0 + 0.5) * big_h / h, minlength=n + 1)[1:]
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+        comp = np.zeros((h, w), dtype=np.int64)
+        comp[r0:r1, c0:c1] = sub
+        bg = np.zeros((h, w), dtype=bool)
+        bg[r0:r1, c0:c1] = background.reshape(rh, rw)
+        cell = cell_area_px(dmap)
+        return [_Component(k + 1, comp, bg, areas[k] * cell,
+                           np.array([cu[k] / areas[k], cv[k] / areas[k]]), sums[k] / areas[k])
+                for k in range(n)]
+
+    def _gate_radius(self) -> float:
+        p = self.params
+        return float(p.gate_scale * np.sqrt(max(self._expected_area, 1.0)) + p.gate_min_px)
+
+    def _associate(self, comps: list[_Component], pred: np.ndarray, radius: float,
+                   dmap: DescriptorMap) -> list[_Component]:
+        """Components overlapping the previous mask moved to the prediction (one cell of
+        slack), else the best gated one by score, size and distance."""
+        if not comps:
+            return []
+        assert self._grid_mask is not None
+        moved = _shift(self._grid_mask, pred - self._centroid, dmap)
+        moved = cv2.dilate(moved.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        hit = set(np.unique(comps[0].labels[moved]).tolist())
+        gated = [c for c in comps if np.linalg.norm(c.centroid - pred) <= radius]
+        overlapping = [c for c in gated if c.index in hit]
+        if overlapping:
+            return overlapping
+        if not gated:
+            return []
+        expected = max(self._expected_area, 1.0)
+
+        def merit(c: _Component) -> float:
+            d = np.linalg.norm(c.centroid - pred) / radius
+            return c.score * min(1.0, c.area_px / expected) * float(np.exp(-d * d))
+
+        return [max(gated, key=merit)]
+
+    def _confirm(self, fm: FrameMask, grid_mask: BoolArray, dmap: DescriptorMap,
+                 ratio: float, timestamp: float) -> None:
+        p = self.params
+        centroid = np.array(fm.centroid)
+        dt = timestamp - self._t_last
+        if ratio >= 0.95 and dt > 0:  # a partly hidden object's centroid is not its motion
+            v = (centroid - self._centroid) / dt
+            self._velocity = p.velocity_smoothing * self._velocity + (1 - p.velocity_smoothing) * v
+        if ratio >= 1.0:
+            self._expected_area = float(fm.area)
+        elif ratio >= 0.7:  # below that it is occlusion (or the border), not a change of size
+            self._expected_area += p.area_rate * (fm.area - self._expected_area)
+        observed = dmap.pool(grid_mask)
+        assert self.appearance is not None and self._anchor is not None
+        if float(observed @ self._anchor) >= p.alpha:
+            self.appearance = normalize((1 - p.appearance_rate) * self.appearance +
+                                        p.appearance_rate * observed)
+        self._grid_mask = grid_mask
+        self._centroid = centroid
+        self._t_last = timestamp
+        self._weak_frames = 0
+
+    def _weak(self, fm: FrameMask | None, score: float, confidence: float,
+              pred: tuple[float, float], timestamp: float) -> TrackResult:
+        """A frame without a confident match: count it; declare lost after enough of them."""
+        self._weak_frames += 1
+        if self._weak_frames >= self.params.lost_after_frames and not self._lost:
+            self._lost = True
+            self._t_lost = timestamp
+        return TrackResult(fm, float(score), float(confidence), pred, self._lost)
+
+
+def _shift(grid_mask: BoolArray, delta_px: np.ndarray, dmap: DescriptorMap) -> BoolArray:
+    """A grid mask moved by delta_px (image pixels), rounded to whole cells."""
+    (h, w), (big_h, big_w) = dmap.grid_size, dmap.image_size
+    dc, dr = int(round(delta_px[0] * w / big_w)), int(round(delta_px[1] * h / big_h))
+    if dc == 0 and dr == 0:
+        return grid_mask
+    out = np.zeros_like(grid_mask)
+    if abs(dr) >= h or abs(dc) >= w:
+        return out
+    src = grid_mask[max(-dr, 0): h - max(dr, 0), max(-dc, 0): w - max(dc, 0)]
+    out[max(dr, 0): max(dr, 0) + src.shape[0], max(dc, 0): max(dc, 0) + src.shape[1]] = src
+    return out
+
+
+def _span(centre_px: float, reach_px: float, size_px: int, cells: int) -> tuple[int, int]:
+    """Grid cells [lo, hi) covering centre +- reach (pixels), with two cells of margin."""
+    scale = cells / size_px
+    lo = int(np.floor((centre_px - reach_px) * scale)) - 2
+    hi = int(np.ceil((centre_px + reach_px) * scale)) + 2
+    return max(lo, 0), min(hi, cells)
+
+
+def _touches_border(box: np.ndarray, image_size: tuple[int, int]) -> bool:
+    big_h, big_w = image_size
+    x0, y0, x1, y1 = box
+    return bool(x0 <= 1 or y0 <= 1 or x1 >= big_w - 1 or y1 >= big_h - 1)

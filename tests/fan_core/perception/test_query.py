@@ -1,0 +1,152 @@
+"""Query encoding: clicks, boxes, example images with masks, text; QuerySet checks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from fan_core.config import PerceptionConfig, QuerySpec
+from fan_core.perception.descriptors.color import ColorDescriptor
+from fan_core.perception.query import QuerySet, encode_queries
+from fan_core.perception.segmentation.classical import ClassicalSegmenter
+
+
+@pytest.fixture(scope="module")
+def backend() -> ColorDescriptor:
+    return ColorDescriptor()
+
+
+def _car_vector(backend: ColorDescriptor, image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return backend.describe(image).pool(mask)
+
+
+def test_click_on_the_car_matches_the_car(scene, backend, click_specs) -> None:
+    image, masks = scene()
+    qs = encode_queries(click_specs, image, backend)
+    assert qs.labels == ("target", "ground", "tunnel")
+    assert qs.target_label == "target" and qs.target_index == 0
+    assert qs.vectors.shape == (3, 96)
+    np.testing.assert_allclose(np.linalg.norm(qs.vectors, axis=1), 1.0, atol=1e-5)
+    car = _car_vector(backend, image, masks["car"])
+    assert float(qs.target_vector @ car) > 0.8  # the pooled car includes its mixed edge cells
+    assert float(qs.vectors[1] @ car) < 0.3 and float(qs.vectors[2] @ car) < 0.3
+
+
+@pytest.mark.parametrize("use_segmenter", [False, True])
+def test_box_query(scene, backend, use_segmenter: bool) -> None:
+    image, masks = scene()
+    # A loose box: about half of it is ground.
+    spec = QuerySpec(label="target", kind="box", box=(44.0, 110.0, 76.0, 130.0))
+    seg = ClassicalSegmenter() if use_segmenter else None
+    qs = encode_queries([spec], image, backend, seg)
+    cos = float(qs.target_vector @ _car_vector(backend, image, masks["car"]))
+    # Pooled over the whole box the ground dilutes the query; the prompted mask does not.
+    assert cos > (0.95 if use_segmenter else 0.6)
+
+
+def test_click_with_segmenter_pools_the_object(scene, backend) -> None:
+    image, masks = scene()
+    spec = QuerySpec(label="target", kind="click", pixel=(60.0, 120.0))
+    qs = encode_queries([spec], image, backend, ClassicalSegmenter())
+    assert float(qs.target_vector @ _car_vector(backend, image, masks["car"])) > 0.95
+
+
+def test_example_image_with_mask(tmp_path: Path, scene, backend) -> None:
+    image, masks = scene()
+    cv2.imwrite(str(tmp_path / "car.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(tmp_path / "car_mask.png"), masks["car"].astype(np.uint8) * 255)
+    spec = QuerySpec(label="target", kind="image", image=Path("car.png"),
+                     mask=Path("car_mask.png"))
+    qs = encode_queries([spec], None, backend, base_dir=tmp_path)
+    # The example image is a different frame (car elsewhere): the query still matches.
+    other, other_masks = scene(car_x=250.0, car_y=60.0)
+    assert float(qs.target_vector @ _car_vector(backend, other, other_masks["car"])) > 0.9
+
+
+def test_example_image_without_mask_is_the_whole_image(tmp_path: Path, backend) -> None:
+    red = np.full((40, 40, 3), (200, 40, 40), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "red.png"), cv2.cvtColor(red, cv2.COLOR_RGB2BGR))
+    qs = encode_queries([QuerySpec(label="t", kind="image", image=tmp_path / "red.png")], None,
+                        backend)
+    assert float(qs.target_vector @ backend.describe(red).features[3, 3]) > 0.99
+
+
+def test_several_examples_of_one_label_are_averaged(scene, backend) -> None:
+    image, _ = scene()
+    specs = [QuerySpec(label="target", kind="click", pixel=(60.0, 120.0)),
+             QuerySpec(label="target", kind="click", pixel=(30.0, 30.0))]
+    qs = encode_queries(specs, image, backend)
+    one = encode_queries(specs[:1], image, backend).target_vector
+    two = encode_queries(specs[1:], image, backend).target_vector
+    assert qs.labels == ("target",)
+    np.testing.assert_allclose(qs.target_vector, (one + two) / np.linalg.norm(one + two),
+                               atol=1e-5)
+    assert PerceptionConfig(queries=tuple(specs)).queries == tuple(specs)  # allowed in config
+
+
+def test_target_label_defaults_to_first_when_no_target(scene, backend) -> None:
+    image, _ = scene()
+    specs = [QuerySpec(label="car", kind="click", pixel=(60.0, 120.0)),
+             QuerySpec(label="ground", kind="click", pixel=(30.0, 30.0))]
+    assert encode_queries(specs, image, backend).target_label == "car"
+    assert encode_queries(specs, image, backend, target_label="ground").target_index == 1
+
+
+@pytest.mark.parametrize(("spec", "reference", "error", "message"), [
+    (QuerySpec(label="target", kind="click", on="rc_car"), True, ValueError, "rc_car"),
+    (QuerySpec(label="target", kind="box", on="rc_car"), True, ValueError, "box"),
+    (QuerySpec(label="target", kind="click", pixel=(400.0, 10.0)), True, ValueError, "outside"),
+    (QuerySpec(label="target", kind="click", pixel=(10.0, 10.0)), False, ValueError,
+     "reference image"),
+    (QuerySpec(label="target", kind="box", box=(50.0, 50.0, 40.0, 60.0)), True, ValueError,
+     "x1 > x0"),
+    (QuerySpec(label="target", kind="text", text="a red car"), True, ValueError, "text encoder"),
+    (QuerySpec(label="target", kind="image", image=Path("/nonexistent/car.png")), False,
+     FileNotFoundError, "does not exist"),
+])
+def test_bad_specs_have_clear_errors(scene, backend, spec, reference: bool, error, message: str
+                                     ) -> None:
+    image, _ = scene()
+    with pytest.raises(error, match=message):
+        encode_queries([spec], image if reference else None, backend)
+
+
+def test_bad_example_masks(tmp_path: Path, backend) -> None:
+    img = np.full((20, 30, 3), 100, dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    cv2.imwrite(str(tmp_path / "small.png"), np.full((10, 10), 255, np.uint8))
+    cv2.imwrite(str(tmp_path / "empty.png"), np.zeros((20, 30), np.uint8))
+    (tmp_path / "junk.png").write_text("not an image")
+    for mask, message in (("small.png", "must match"), ("empty.png", "empty"),
+                          ("missing.png", "does not exist")):
+        spec = QuerySpec(label="t", kind="image", image=tmp_path / "a.png", mask=tmp_path / mask)
+        with pytest.raises((ValueError, FileNotFoundError), match=message):
+            encode_queries([spec], None, backend)
+    with pytest.raises(ValueError, match="not an image"):
+        encode_queries([QuerySpec(label="t", kind="image", image=tmp_path / "junk.png")], None,
+                       backend)
+    with pytest.raises(ValueError, match="no query specs"):
+        encode_queries([], None, backend)
+
+
+def test_queryset_validation_and_replace() -> None:
+    v = np.eye(3, 8, dtype=np.float32) * 2.0
+    qs = QuerySet(("a", "b", "c"), v, "b")
+    np.testing.assert_allclose(np.linalg.norm(qs.vectors, axis=1), 1.0)
+    assert qs.environment_vectors.shape == (2, 8)
+    new = qs.replace("b", np.ones(8))
+    assert float(new.target_vector @ (np.ones(8) / np.sqrt(8))) == pytest.approx(1.0)
+    assert float(qs.target_vector[1]) == pytest.approx(1.0)  # the original is unchanged
+    with pytest.raises(ValueError, match="2 labels but 3"):
+        QuerySet(("a", "b"), v, "a")
+    with pytest.raises(ValueError, match="not among"):
+        QuerySet(("a", "b", "c"), v, "z")
+    with pytest.raises(ValueError, match="unique"):
+        QuerySet(("a", "a", "c"), v, "a")
+    with pytest.raises(ValueError, match="non-zero"):
+        QuerySet(("a",), np.zeros((1, 8)), "a")
+    with pytest.raises(KeyError, match="no query labelled"):
+        qs.index("z")

@@ -1,0 +1,121 @@
+"""The mask tracker: follows, gates, declares LOST under occlusion, re-detects itself."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fan_core.perception.descriptors.color import ColorDescriptor
+from fan_core.perception.detection import PixelDetector
+from fan_core.perception.query import encode_queries
+from fan_core.perception.synthetic import Blob
+from fan_core.perception.tracking import MaskTracker, TrackerParams
+from fan_core.types import mask_iou
+
+
+@pytest.fixture(scope="module")
+def backend() -> ColorDescriptor:
+    return ColorDescriptor()
+
+
+def _start(scene, backend, specs, x: float = 60.0, params: TrackerParams | None = None,
+           extra=()):
+    reference, _ = scene()  # the clicks are on this frame (car at x = 60)
+    queries = encode_queries(specs, reference, backend)
+    image, _ = scene(car_x=x, extra=extra)
+    dmap = backend.describe(image)
+    det = PixelDetector(alpha=0.5).detect(image, dmap, queries)
+    tracker = MaskTracker(params or TrackerParams(alpha=0.5))
+    tracker.start(det.masks[0], dmap, 0.0, anchor=queries.target_vector)
+    return tracker, queries
+
+
+def test_follows_a_moving_target(scene, backend, click_specs) -> None:
+    tracker, queries = _start(scene, backend, click_specs)
+    ious = []
+    for i in range(1, 30):  # 3 px per frame, turning: 90 px/s
+        image, masks = scene(car_x=60.0 + 3 * i, car_y=120.0 - 1.5 * i, angle=2.0 * i)
+        res = tracker.update(image, backend.describe(image), queries, i / 30)
+        assert not res.lost and res.found is not None
+        ious.append(mask_iou(res.mask, masks["car"]))
+        assert res.confidence >= 0.7
+    assert min(ious) >= 0.8
+    vu, vv = tracker.velocity_px_s
+    assert vu == pytest.approx(90.0, abs=20.0) and vv == pytest.approx(-45.0, abs=20.0)
+
+
+def test_declares_lost_in_the_tunnel_without_drifting(scene, backend, click_specs) -> None:
+    """The car drives into the tunnel: tracked while mostly visible, LOST once mostly hidden,
+    and no frame's mask ever lies on the tunnel or the ground."""
+    tracker, queries = _start(scene, backend, click_specs, x=120.0)
+    lost_at = None
+    for i in range(1, 40):
+        x = 120.0 + 2.0 * i  # the car's front reaches the tunnel (x = 160) at i = 14
+        image, masks = scene(car_x=x)
+        res = tracker.update(image, backend.describe(image), queries, i / 30)
+        visible = masks["car"].sum() / 312.0
+        if res.mask is not None:
+            off_target = (res.mask & ~masks["car"]).sum()
+            assert off_target <= 0.2 * res.mask.sum()
+            assert not (res.mask & masks["tunnel"]).sum() > 10
+        if visible > 0.8:
+            assert not res.lost and res.confidence >= 0.5
+        if res.lost and lost_at is None:
+            lost_at = i
+            assert visible < 0.5  # not before the car is mostly hidden
+    assert lost_at is not None and lost_at <= 30  # fully hidden from i = 26: 3 frames later
+
+
+def test_gating_ignores_a_look_alike_far_away(scene, backend, click_specs) -> None:
+    twin = Blob("twin", (200, 40, 40), (260.0, 200.0), (24.0, 12.0), 0.0)
+    tracker, queries = _start(scene, backend, click_specs, extra=(twin,))
+    for i in range(1, 15):
+        image, masks = scene(car_x=60.0 + 2 * i, extra=(twin,))
+        res = tracker.update(image, backend.describe(image), queries, i / 30)
+        assert mask_iou(res.mask, masks["car"]) >= 0.8
+        assert not (res.mask & masks["twin"]).any()
+
+
+def test_tracker_level_search_reacquires_near_the_prediction(scene, backend, click_specs
+                                                             ) -> None:
+    params = TrackerParams(alpha=0.5, lost_after_frames=2, search_growth_px_s=200.0)
+    tracker, queries = _start(scene, backend, click_specs, params=params)
+    for i in range(1, 5):
+        image, _ = scene(car_x=60.0 + 2 * i)
+        tracker.update(image, backend.describe(image), queries, i / 30)
+    t = 5
+    empty, _ = scene(car_x=None)
+    while not tracker.lost:
+        tracker.update(empty, backend.describe(empty), queries, t / 30)
+        t += 1
+    assert tracker.lost
+    # Still hidden: nothing to find.
+    assert tracker.search(empty, backend.describe(empty), queries, t / 30).found is None
+    # It reappears 40 px further on: within the widening gate.
+    image, masks = scene(car_x=110.0)
+    res = tracker.search(image, backend.describe(image), queries, (t + 10) / 30)
+    assert res.found is not None and not res.lost and not tracker.lost
+    assert mask_iou(res.mask, masks["car"]) >= 0.8
+    # Tracking resumes.
+    image, masks = scene(car_x=112.0)
+    res = tracker.update(image, backend.describe(image), queries, (t + 11) / 30)
+    assert mask_iou(res.mask, masks["car"]) >= 0.8
+
+
+def test_tracker_level_search_ignores_objects_outside_the_gate(scene, backend, click_specs
+                                                               ) -> None:
+    params = TrackerParams(alpha=0.5, lost_after_frames=1, search_growth_px_s=10.0)
+    tracker, queries = _start(scene, backend, click_specs, params=params)
+    empty, _ = scene(car_x=None)
+    tracker.update(empty, backend.describe(empty), queries, 1 / 30)
+    assert tracker.lost
+    image, _ = scene(car_x=280.0, car_y=200.0)  # far from where it was lost
+    assert tracker.search(image, backend.describe(image), queries, 2 / 30).found is None
+
+
+def test_update_before_start_is_an_error(scene, backend) -> None:
+    image, _ = scene()
+    with pytest.raises(RuntimeError, match="start"):
+        MaskTracker().update(image, backend.describe(image), None, 0.0)
+    with pytest.raises(ValueError, match="empty"):
+        MaskTracker().start(np.zeros((240, 320), bool), backend.describe(image), 0.0)
