@@ -53,22 +53,27 @@ class QuerySpec(_Strict):
 
 
 class PerceptionConfig(_Strict):
-    descriptor: Literal["color", "dino", "dinov2", "clip"] = "color"
-    detector: Literal["pixel", "mask", "majority", "kmeans"] = "pixel"
-    segmenter: Literal["classical", "sam"] = "classical"
+    descriptor: Literal["color", "dino", "dinov2", "clip"] = Field(
+        "color", description="per-pixel descriptor backend (color: weights-free)")
+    detector: Literal["pixel", "mask", "majority", "kmeans"] = Field(
+        "pixel", description="pixel: DINO-SOLO; mask: Seg masks x mean descriptor; "
+        "majority / kmeans: the paper's baselines on Seg masks")
+    segmenter: Literal["classical", "sam"] = Field(
+        "classical", description="class-agnostic masks for the mask-level detectors and clicks")
     alpha: float = Field(0.6, ge=-1.0, le=1.0, description="cosine threshold")
-    target_label: str = "target"
-    queries: tuple[QuerySpec, ...] = ()
-    min_area_px: int = Field(20, ge=1)
+    target_label: str = Field("target", description="the label of the query to follow")
+    queries: tuple[QuerySpec, ...] = Field((), description="[[perception.queries]] entries")
+    min_area_px: int = Field(20, ge=1, description="smallest detection kept (pixels)")
     stride: int = Field(4, ge=1, description="descriptor grid stride in pixels (color backend)")
     refine_masks: bool = Field(
         True, description="re-decide the edges of grid-resolution masks on the frame's pixels")
     checkpoint: Path | None = Field(
         None, description="descriptor backend checkpoint (dino, dinov2, clip)")
     segmenter_checkpoint: Path | None = Field(None, description="SAM checkpoint")
-    device: str = "cpu"
-    dtype: Literal["float32", "float16", "bfloat16"] = "float32"
-    compile: bool = False
+    device: str = Field("cpu", description="torch device of the open-set backends")
+    dtype: Literal["float32", "float16", "bfloat16"] = Field(
+        "float32", description="precision of the open-set backends")
+    compile: bool = Field(False, description="torch.compile the open-set backends")
 
     @model_validator(mode="after")
     def _target_among_queries(self) -> PerceptionConfig:
@@ -83,10 +88,12 @@ class PerceptionConfig(_Strict):
 
 
 class TrackingConfig(_Strict):
-    redetection: Literal["auto", "tracker", "human"] = "auto"
+    redetection: Literal["auto", "tracker", "human"] = Field(
+        "auto", description="when lost: auto (stored descriptors), tracker (its own gated "
+        "search) or human (wait for provide_click / provide_box)")
     tau: int = Field(5, ge=1, description="store the target's descriptor every tau frames")
-    memory_size: int = Field(50, ge=1)
-    lost_after_frames: int = Field(3, ge=1)
+    memory_size: int = Field(50, ge=1, description="stored descriptors kept (newest)")
+    lost_after_frames: int = Field(3, ge=1, description="missed frames before LOST")
     min_confidence: float = Field(
         0.5, ge=0.0, le=1.0,
         description="confidence = cosine to the target x visible fraction of its expected area")
@@ -106,13 +113,17 @@ class TrackingConfig(_Strict):
 
 
 class ServoConfig(_Strict):
-    kind: Literal["p", "pid"] = "p"
-    kp: float = Field(1.0, ge=0.0)
-    ki: float = Field(0.0, ge=0.0)
-    kd: float = Field(0.0, ge=0.0)
+    kind: Literal["p", "pid"] = Field(
+        "p", description="p uses kp alone; pid adds ki and kd (so a file can hold both)")
+    kp: float = Field(1.0, ge=0.0, description="1/s: m/s of command per metre of offset")
+    ki: float = Field(0.0, ge=0.0, description="1/s^2, pid only")
+    kd: float = Field(0.0, ge=0.0, description="s (unitless gain on m/s), pid only")
     integral_limit: float = Field(1.0, ge=0.0, description="m*s, anti-windup clamp")
     filter_cutoff_hz: float = Field(5.0, gt=0.0, description="low-pass on the command")
-    max_speed_mps: float = Field(3.0, gt=0.0)
+    max_speed_mps: float = Field(3.0, gt=0.0, description="horizontal speed clamp")
+    max_accel_mps2: float = Field(
+        6.0, gt=0.0, description="slew limit on the command: bounds the tilt that tips the "
+        "rigidly mounted camera away from the target")
     target_height_m: float = Field(0.0, ge=0.0, description="target height above ground")
 
 

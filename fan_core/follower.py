@@ -9,19 +9,22 @@ States (see `FollowerState`):
 
 While the target is not tracked (ACQUIRE, LOST) the vehicle hovers at the follow
 altitude: a zero-velocity setpoint, not a mode change, so PX4 stays in OFFBOARD and
-following resumes in the very frame the target is found again.
+following resumes in the very frame the target is found again. A frame in which the
+tracker misses the target but has not yet declared it lost (perception state still
+TRACKING) repeats the last command instead: one missed frame is no reason to brake.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from fan_core.config import ServoConfig
 from fan_core.control.servo import CameraMount, Servo, ground_offset
+from fan_core.perception.pipeline import PerceptionState
 from fan_core.types import Detections, FlightMode, FloatArray, Frame, VehicleState, VelocityCommand
 from fan_core.vehicle.base import Vehicle
 
@@ -41,10 +44,11 @@ class PerceptionStep(Protocol):
     """What the follower needs of one perception result (fan_core.perception.pipeline)."""
 
     target: Detections
+    state: PerceptionState
 
 
 class Perception(Protocol):
-    def process(self, frame: Frame) -> Any: ...
+    def process(self, frame: Frame) -> PerceptionStep: ...
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,7 @@ class FollowerStep:
 
     timestamp: float
     state: FollowerState
-    perception: Any | None
+    perception: PerceptionStep | None
     target_pixel: tuple[float, float] | None
     error: FloatArray | None  # world xy, target minus vehicle (m)
     command: VelocityCommand | None
@@ -85,6 +89,7 @@ class Follower:
         self.state = FollowerState.IDLE
         self._yaw: float | None = None
         self._hold_z = altitude_m
+        self._last_xy = np.zeros(2)
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
@@ -133,14 +138,17 @@ class Follower:
         target: Detections = result.target
         pixel = _mask_centroid(target) if len(target) else None
         error = self._error(frame, vs, pixel) if pixel is not None else None
-        if error is None:
+        if error is not None:
+            self.state = FollowerState.FOLLOW
+            xy = self.servo.update(error, frame.timestamp)
+        elif self.state is FollowerState.FOLLOW and result.state is PerceptionState.TRACKING:
+            xy = self._last_xy  # a missed frame: the tracker still has the target
+        else:
             if self.state is FollowerState.FOLLOW:
                 self.state = FollowerState.LOST
             self.servo.pause(frame.timestamp)
             xy = np.zeros(2)
-        else:
-            self.state = FollowerState.FOLLOW
-            xy = self.servo.update(error, frame.timestamp)
+        self._last_xy = xy
         command = self._command(frame.timestamp, vs, xy)
         self.vehicle.send_velocity(command)
         return FollowerStep(frame.timestamp, self.state, result, pixel, error, command)

@@ -124,7 +124,7 @@ class LowPassFilter:
 
 
 class Servo:
-    """P or PID on the metric ground offset, then low-pass and a speed clamp.
+    """P or PID on the metric ground offset, then low-pass, a speed clamp and a slew limit.
 
     The derivative acts on the measured error (no kick when the target is reacquired
     far away); the integral is clamped (anti-windup) and frozen while the target is
@@ -137,6 +137,8 @@ class Servo:
         self._integral = np.zeros(2)
         self._last_error: FloatArray | None = None
         self._last_time: float | None = None
+        self._output = np.zeros(2)
+        self._output_time: float | None = None
 
     @property
     def integral(self) -> FloatArray:
@@ -146,11 +148,13 @@ class Servo:
         self._filter.reset()
         self._integral = np.zeros(2)
         self._last_error, self._last_time = None, None
+        self._output, self._output_time = np.zeros(2), None
 
     def pause(self, timestamp: float) -> None:
         """Target lost: forget the derivative history, let the output decay to zero."""
         self._last_error, self._last_time = None, None
         self._filter.reset(np.zeros(2), timestamp)
+        self._output, self._output_time = np.zeros(2), timestamp
 
     def update(self, error: FloatArray, timestamp: float) -> FloatArray:
         """Velocity (world xy, m/s) that drives `error` (target minus vehicle, m) to zero."""
@@ -164,7 +168,17 @@ class Servo:
                 command = command + cfg.kd * (error - self._last_error) / dt
             command = command + cfg.ki * self._integral
         self._last_error, self._last_time = error, timestamp
-        return _clamp_norm(self._filter.update(command, timestamp), cfg.max_speed_mps)
+        command = _clamp_norm(self._filter.update(command, timestamp), cfg.max_speed_mps)
+        return self._slew(command, timestamp)
+
+    def _slew(self, command: FloatArray, timestamp: float) -> FloatArray:
+        """Limit the change of the output to max_accel_mps2 (from rest on the first call)."""
+        dt = 0.0 if self._output_time is None else max(timestamp - self._output_time, 0.0)
+        if self._output_time is not None:
+            step = _clamp_norm(command - self._output, self.config.max_accel_mps2 * dt)
+            command = self._output + step
+        self._output, self._output_time = command, timestamp
+        return command
 
 
 def _clamp_norm(v: FloatArray, limit: float) -> FloatArray:

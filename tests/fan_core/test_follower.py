@@ -10,6 +10,7 @@ import pytest
 from fan_core.config import ServoConfig
 from fan_core.control.servo import CameraMount
 from fan_core.follower import Follower, FollowerState
+from fan_core.perception.pipeline import PerceptionState
 from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame
 from fan_core.vehicle.kinematic import KinematicVehicle
 
@@ -19,6 +20,7 @@ K = CameraIntrinsics.from_fovy(60.0, 160, 120)
 @dataclass
 class FakeResult:
     target: Detections
+    state: PerceptionState = PerceptionState.TRACKING
 
 
 class ProjectingPerception:
@@ -35,7 +37,7 @@ class ProjectingPerception:
         p_cam = pose.rotation().T @ (self.target - pose.position)
         u, v = K.project(p_cam[None])[0]
         if self.hidden or not (2 <= u < K.width - 2 and 2 <= v < K.height - 2):
-            return FakeResult(empty)
+            return FakeResult(empty, PerceptionState.LOST)
         mask = np.zeros((1, K.height, K.width), bool)
         mask[0, int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3] = True
         return FakeResult(Detections.from_masks(mask, np.array([0.9]), np.array([0]),
@@ -126,3 +128,20 @@ def test_failsafe_stops_commanding():
     step = follower.on_frame(Frame(np.zeros((K.height, K.width, 3), np.uint8), vehicle.time, K))
     assert step.state is FollowerState.FAILSAFE and step.command is None
     assert len(vehicle.commands) == n
+
+
+def test_missed_frame_while_tracking_repeats_the_last_command():
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 2.0, target_velocity=(1.0, 0.0))
+    before = vehicle.commands[-1].velocity.copy()
+    assert before[0] > 0.3
+    blank = np.zeros((K.height, K.width, 3), np.uint8)
+    original = perception.process
+    perception.process = lambda frame: FakeResult(  # type: ignore[method-assign]
+        Detections.empty(K.height, K.width, ("target",)), PerceptionState.TRACKING)
+    step = follower.on_frame(Frame(blank, vehicle.time + 0.03, K))
+    assert step.state is FollowerState.FOLLOW
+    np.testing.assert_allclose(step.command.velocity[:2], before[:2])
+    perception.process = original  # type: ignore[method-assign]

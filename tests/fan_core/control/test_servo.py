@@ -102,7 +102,8 @@ def test_low_pass_rejects_bad_cutoff():
 
 
 def test_p_servo_is_proportional_and_clamped():
-    servo = Servo(ServoConfig(kind="p", kp=0.8, filter_cutoff_hz=1e6, max_speed_mps=2.0))
+    servo = Servo(ServoConfig(kind="p", kp=0.8, filter_cutoff_hz=1e6, max_speed_mps=2.0,
+                                max_accel_mps2=1e6))
     np.testing.assert_allclose(servo.update(np.array([1.0, -0.5]), 0.0), [0.8, -0.4])
     v = servo.update(np.array([10.0, 0.0]), 0.1)
     assert np.linalg.norm(v) == pytest.approx(2.0)
@@ -110,7 +111,7 @@ def test_p_servo_is_proportional_and_clamped():
 
 def test_pid_integral_removes_steady_lag_and_is_clamped():
     cfg = ServoConfig(kind="pid", kp=1.0, ki=0.5, kd=0.0, integral_limit=0.4,
-                      filter_cutoff_hz=1e6, max_speed_mps=10.0)
+                      filter_cutoff_hz=1e6, max_speed_mps=10.0, max_accel_mps2=1e6)
     servo = Servo(cfg)
     for k in range(200):
         v = servo.update(np.array([1.0, 0.0]), k * 0.05)
@@ -119,7 +120,8 @@ def test_pid_integral_removes_steady_lag_and_is_clamped():
 
 
 def test_pid_derivative_damps_approach():
-    cfg = ServoConfig(kind="pid", kp=1.0, ki=0.0, kd=0.5, filter_cutoff_hz=1e6)
+    cfg = ServoConfig(kind="pid", kp=1.0, ki=0.0, kd=0.5, filter_cutoff_hz=1e6,
+                      max_accel_mps2=1e6)
     servo = Servo(cfg)
     servo.update(np.array([1.0, 0.0]), 0.0)
     v = servo.update(np.array([0.9, 0.0]), 0.1)  # closing at 1 m/s
@@ -135,3 +137,13 @@ def test_pause_resets_derivative_and_output():
     # starts from zero, so the first command after reacquisition is small.
     v = servo.update(np.array([-3.0, 0.0]), 1.05)
     assert -1.3 < v[0] < 0.0
+
+
+def test_slew_limit_bounds_acceleration():
+    servo = Servo(ServoConfig(kp=1.0, filter_cutoff_hz=1e6, max_speed_mps=10.0,
+                              max_accel_mps2=2.0))
+    servo.pause(0.0)  # from rest
+    outputs = [servo.update(np.array([3.0, 0.0]), 0.1 * k)[0] for k in range(1, 21)]
+    steps = np.diff([0.0, *outputs])
+    assert np.all(steps <= 2.0 * 0.1 + 1e-9)
+    assert outputs[9] == pytest.approx(2.0) and outputs[-1] == pytest.approx(3.0)
