@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from fan_core.live import LiveRunError
+from fan_core.perception.errors import BackendError
 from fan_sim.scenario import (
     DEFAULT_SCENARIO,
     Scenario,
@@ -75,7 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--detector", choices=["pixel", "mask", "majority", "kmeans"],
                      default=None, help="detector (default: the scenario's)")
     run.add_argument("--checkpoint", type=Path, default=None,
-                     help="local checkpoint folder for dino/dinov2/clip")
+                     help="local checkpoint folder for dino/dinov2/clip (docs/backends.md)")
+    run.add_argument("--segmenter", choices=["classical", "sam"], default=None,
+                     help="segmenter for the mask-level detectors (default: the scenario's)")
+    run.add_argument("--segmenter-checkpoint", type=Path, default=None,
+                     help="local SAM checkpoint folder")
+    run.add_argument("--device", default=None, help="torch device for dino/clip/sam: cpu, cuda")
+    run.add_argument("--dtype", choices=["float32", "float16", "bfloat16"], default=None,
+                     help="precision of dino/clip/sam")
     run.add_argument("--no-record", action="store_true", help="do not write a rerun .rrd")
     run.add_argument("--image-every", type=int, default=3, metavar="N",
                      help="log camera images and masks every N frames (default: 3)")
@@ -103,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenario = load_scenario(args.scenario)
             print(json.dumps(scenario.model_dump(mode="json"), indent=2))
             return 0
-    except (ScenarioError, UsageError, LiveRunError) as exc:
+    except (ScenarioError, UsageError, LiveRunError, BackendError) as exc:
         _debug_traceback()
         print(f"fan: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -141,7 +149,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(
         controller=args.controller, duration_s=args.duration, seed=args.seed,
         vehicle=args.vehicle, px4_build=args.px4_build, descriptor=args.descriptor,
-        detector=args.detector, checkpoint=args.checkpoint, record=not args.no_record,
+        detector=args.detector, checkpoint=args.checkpoint, segmenter=args.segmenter,
+        segmenter_checkpoint=args.segmenter_checkpoint, device=args.device, dtype=args.dtype,
+        record=not args.no_record,
         image_every=args.image_every, progress=not args.quiet,
     )
     result = run_scenario(scenario, out, options)

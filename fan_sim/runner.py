@@ -26,7 +26,7 @@ from fan_core.vehicle.base import Vehicle
 from fan_sim.metrics import MetricsRecorder
 from fan_sim.recording import Recorder
 from fan_sim.scenario import Scenario
-from fan_sim.world import SimFrame, World
+from fan_sim.world import SimFrame, TargetTruth, World
 
 TAKEOFF_TIMEOUT_S = 30.0
 LANDING_TIMEOUT_S = 30.0
@@ -46,6 +46,10 @@ class RunOptions:
     descriptor: str | None = None
     detector: str | None = None
     checkpoint: Path | None = None
+    segmenter: str | None = None
+    segmenter_checkpoint: Path | None = None
+    device: str | None = None
+    dtype: str | None = None
     record: bool = True
     image_every: int = 3
     progress: bool = True
@@ -68,7 +72,8 @@ def apply_options(scenario: Scenario, options: RunOptions) -> Scenario:
         data["scenario"]["duration_s"] = options.duration_s
     if options.seed is not None:
         data["scenario"]["seed"] = options.seed
-    for key in ("descriptor", "detector", "checkpoint"):
+    for key in ("descriptor", "detector", "checkpoint", "segmenter", "segmenter_checkpoint",
+                "device", "dtype"):
         if getattr(options, key) is not None:
             data["perception"][key] = getattr(options, key)
     updated = type(scenario).model_validate(data)
@@ -116,6 +121,32 @@ def _vehicle_for(world: World, scenario: Scenario, out_dir: Path, options: RunOp
         yield session.vehicle
 
 
+class SimulatedOperator:
+    """The human in the loop, simulated: when the pipeline waits for a click (tracking
+    level "human"), click on the target's centre once it has been in plain view for
+    `reaction_s` of simulated time."""
+
+    def __init__(self, reaction_s: float = 0.5, min_pixels: int = 30) -> None:
+        self.reaction_s = reaction_s
+        self.min_pixels = min_pixels
+        self.clicks = 0
+        self._visible_since: float | None = None
+
+    def observe(self, pipeline: object, truth: TargetTruth, t: float) -> None:
+        waiting = getattr(pipeline, "waiting_for_human", False)
+        visible = (truth.center_px is not None and not truth.occluded
+                   and (truth.pixel_count or 0) >= self.min_pixels)
+        if not (waiting and visible):
+            self._visible_since = None
+            return
+        if self._visible_since is None:
+            self._visible_since = t
+        if t - self._visible_since >= self.reaction_s:
+            pipeline.provide_click(*truth.center_px)  # type: ignore[attr-defined]
+            self.clicks += 1
+            self._visible_since = None
+
+
 class ClosedLoop:
     """Takes off, encodes queries, follows, lands; records metrics as it goes."""
 
@@ -129,6 +160,7 @@ class ClosedLoop:
         self.follow_started_s: float | None = None
         self.frame_period = 1.0 / scenario.camera.rate_hz
         self.states: dict[str, int] = {}
+        self.operator = SimulatedOperator()
 
     def run(self, vehicle: Vehicle) -> None:
         cfg = self.scenario.follower_config()
@@ -190,6 +222,8 @@ class ClosedLoop:
                 sim = self.world.advance_frame(segmentation=True)
                 step = follower.on_frame(sim.frame)
                 self._record(sim, step)
+                self.operator.observe(follower.perception, sim.truth_of(self.scenario.target_name),
+                                      sim.frame.timestamp)
                 if follower.state is FollowerState.FAILSAFE:
                     raise RunError("the vehicle went into failsafe while following")
                 bar.n = round(min(self.world.time - (end_s - total), total), 1)
@@ -241,6 +275,7 @@ class ClosedLoop:
             "wall_time_s": round(wall_time_s, 3),
             "real_time_factor": round(self.world.time / wall_time_s, 3) if wall_time_s else 0.0,
             "follower_states": self.states,
+            "operator_clicks": self.operator.clicks,
         }
         if self.metrics.times:
             head.update(self.metrics.summary())

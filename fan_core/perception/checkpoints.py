@@ -28,6 +28,8 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from fan_core.perception.errors import BackendError, CheckpointError
+
 DTypeName = Literal["float32", "float16", "bfloat16"]
 Accelerate = Literal["none", "trace", "compile"]
 
@@ -36,14 +38,6 @@ SAFETENSORS_INDEX = "model.safetensors.index.json"
 PICKLE_WEIGHTS = ("pytorch_model.bin", "pytorch_model.bin.index.json")
 _REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 _DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
-
-
-class BackendError(RuntimeError):
-    """An open-set backend cannot be built: bad device, dtype, option or checkpoint."""
-
-
-class CheckpointError(BackendError):
-    """A checkpoint is missing, incomplete, corrupt, unsafe or of the wrong model type."""
 
 
 @dataclass(frozen=True)

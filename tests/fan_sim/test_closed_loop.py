@@ -2,7 +2,7 @@
 
 Each run is shared by the tests that read its summary (module-scoped fixtures). The
 default scenario is shortened to include its first tunnel pass (the car is inside at
-about 22-24 s); the full-length runs are marked slow.
+25.4-26.9 s, following starts at about 6 s); the full-length runs are marked slow.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from fan_sim.runner import RunOptions, RunResult, run_scenario
 from fan_sim.scenario import load_scenario
 
 # Follow long enough for the car to leave the tunnel and be reacquired.
-TUNNEL_PASS_S = 26.0
+TUNNEL_PASS_S = 24.0
 
 
 def _run(tmp_path_factory: pytest.TempPathFactory, name: str, **options: object) -> RunResult:
@@ -94,3 +94,19 @@ def test_full_default_scenario(tmp_path_factory: pytest.TempPathFactory, control
                for o in passes)
     assert s["detection_fp"] == 0
     assert s["following_error_mean_m"] <= 0.30
+
+
+def test_human_in_the_loop_redetection(tmp_path: Path) -> None:
+    """Tracking level "human": the simulated operator clicks on the car 0.5 s after it
+    leaves the tunnel; following resumes from that click."""
+    sc = load_scenario("rc_car")
+    sc = sc.model_copy(update={"tracking": sc.tracking.model_copy(
+        update={"redetection": "human"})})
+    result = run_scenario(sc, tmp_path, RunOptions(duration_s=TUNNEL_PASS_S, progress=False,
+                                                   record=False))
+    s = result.summary
+    assert s["operator_clicks"] >= 1
+    (occlusion,) = _tunnel_passes(s)
+    assert occlusion["reacquired_after_s"] is not None
+    assert 0.5 <= occlusion["reacquired_after_s"] <= 1.0
+    assert s["detection_fp"] == 0

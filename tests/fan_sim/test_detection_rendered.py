@@ -107,14 +107,14 @@ def test_distractors_and_tunnel_are_not_detected(world: World, queries: QuerySet
 
 @pytest.fixture(scope="module")
 def tunnel_pass() -> list[tuple[float, np.ndarray, np.ndarray, bool]]:
-    """The default scenario's first tunnel pass (about 22-24 s), seen by a camera hovering
-    4 m above the tunnel: (time, image, car mask, car hidden) at 30 Hz from 20.5 s."""
+    """The default scenario's first tunnel pass (25.4-26.9 s), seen by a camera hovering
+    4 m above the tunnel: (time, image, car mask, car hidden) at 30 Hz from 23.5 s."""
     sc = load_scenario("rc_car")
     frames = []
     with World(sc) as w:
         w.place_vehicle((1.5, -1.8, 4.0), yaw=math.pi / 2)
-        w.step_until(20.5)
-        while w.time < 26.0:
+        w.step_until(23.5)
+        while w.time < 29.0:
             sim = w.advance_frame(segmentation=True)
             truth = sim.truth_of("car")
             frames.append((sim.frame.timestamp, sim.frame, sim.mask("car"), truth.occluded))
