@@ -158,6 +158,7 @@ class ClosedLoop:
         self.options = options
         self.metrics = MetricsRecorder()
         self.follow_started_s: float | None = None
+        self.follow_ended_s: float | None = None
         self.frame_period = 1.0 / scenario.camera.rate_hz
         self.states: dict[str, int] = {}
         self.operator = SimulatedOperator()
@@ -176,6 +177,7 @@ class ClosedLoop:
             self.recorder.log_intrinsics(reference.frame.intrinsics)
         self.follow_started_s = self.world.time
         self._follow(follower, self.follow_started_s + self.scenario.scenario.duration_s)
+        self.follow_ended_s = self.world.time
         if self.options.land:
             follower.finish()
             self._advance_until(follower, FollowerState.DONE, LANDING_TIMEOUT_S, "land")
@@ -261,7 +263,9 @@ class ClosedLoop:
 
     def summary(self, wall_time_s: float, completed: bool) -> dict[str, Any]:
         sc = self.scenario
-        followed = (self.world.time - self.follow_started_s) if self.follow_started_s else 0.0
+        start = self.follow_started_s
+        end = self.follow_ended_s if self.follow_ended_s is not None else self.world.time
+        followed = end - start if start is not None else 0.0
         head: dict[str, Any] = {
             "scenario": sc.scenario.name,
             "seed": sc.scenario.seed,

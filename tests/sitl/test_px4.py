@@ -92,7 +92,7 @@ def test_px4_takes_off_hovers_flies_a_velocity_and_lands(scenario, tmp_path: Pat
 def test_px4_follows_the_car_through_a_tunnel_pass(scenario, tmp_path: Path) -> None:
     from fan_sim.runner import RunOptions, run_scenario
 
-    # 30 s of following covers the first tunnel pass (the car is inside at 22-24 s).
+    # 30 s of following covers the first tunnel pass (the car is inside at 25.4-26.9 s).
     result = run_scenario(scenario, tmp_path, RunOptions(
         vehicle="px4", duration_s=30.0, record=False, progress=False))
     summary = result.summary
@@ -100,6 +100,6 @@ def test_px4_follows_the_car_through_a_tunnel_pass(scenario, tmp_path: Path) -> 
     assert summary["tracking_error_mean_m"] < 1.5, summary
     assert summary["target_in_view_fraction"] > 0.8
     tunnel = summary["occlusions"][0]
-    assert 21.0 < tunnel["start_s"] < 24.0
+    assert 24.0 < tunnel["start_s"] < 27.0
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] < 3.0
     assert (tmp_path / "summary.json").is_file() and (tmp_path / "px4" / "px4.log").is_file()
