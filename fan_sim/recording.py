@@ -14,9 +14,12 @@ Entity layout (open the .rrd with `rerun FILE`):
 
 from __future__ import annotations
 
+import queue
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rerun as rr
 
@@ -30,9 +33,10 @@ class Recorder:
     """Writes one run to an .rrd file.
 
     Per-frame numbers (positions, camera poses, scalars) are buffered and written as
-    columns at `close()`: one rerun call per series instead of one per frame, which
-    keeps the recorder off the closed loop's critical path. Images and masks are
-    logged as they come, every `image_every` frames.
+    columns at `close()`: one rerun call per series instead of one per frame. Images and
+    masks, every `image_every` frames, go to a writer thread that JPEG-encodes and logs
+    them (OpenCV's encoder releases the GIL), so they cost the loop little more than a
+    queue put. Both keep the recorder off the closed loop's critical path.
     """
 
     def __init__(self, path: Path, run_name: str, image_every: int = 1,
@@ -50,6 +54,10 @@ class Recorder:
         self._camera: list[tuple[float, FloatArray, FloatArray]] = []
         self._scalars: dict[str, tuple[list[float], list[float]]] = {}
         self._log_static()
+        self._queue: queue.Queue[tuple | None] = queue.Queue(maxsize=32)
+        self._writer = threading.Thread(target=self._write_images, name="rerun-images",
+                                        daemon=True)
+        self._writer.start()
 
     def _log_static(self) -> None:
         rec = self._rec
@@ -105,20 +113,34 @@ class Recorder:
 
     def _images(self, frame: Frame, target: Detections | None,
                 ground_truth_mask: BoolArray | None) -> None:
-        rec = self._rec
-        rec.log("world/camera/image", rr.Image(frame.image).compress(self.jpeg_quality))
+        predicted = None
         if target is not None and len(target):
-            rec.log("world/camera/image/predicted",
-                    rr.SegmentationImage(target.masks[0].view(np.uint8) * PREDICTED_CLASS))
-            rec.log("world/camera/image/box",
-                    rr.Boxes2D(array=target.boxes[:1], array_format=rr.Box2DFormat.XYXY,
-                               labels=[f"{target.scores[0]:.2f}"]))
-        else:
-            rec.log("world/camera/image/predicted", rr.Clear(recursive=False))
-            rec.log("world/camera/image/box", rr.Clear(recursive=False))
-        if ground_truth_mask is not None:
-            rec.log("world/camera/image/ground_truth",
-                    rr.SegmentationImage(ground_truth_mask.view(np.uint8) * GROUND_TRUTH_CLASS))
+            predicted = (target.masks[0], target.boxes[:1].copy(), float(target.scores[0]))
+        self._queue.put((frame.timestamp, frame.image, predicted, ground_truth_mask))
+
+    def _write_images(self) -> None:
+        rec = self._rec
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
+        while (item := self._queue.get()) is not None:
+            t, image, predicted, truth = item
+            rec.set_time("sim_time", duration=t)  # the time context is per thread
+            ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params)
+            if ok:
+                rec.log("world/camera/image",
+                        rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"))
+            if predicted is not None:
+                mask, box, score = predicted
+                rec.log("world/camera/image/predicted",
+                        rr.SegmentationImage(mask.view(np.uint8) * PREDICTED_CLASS))
+                rec.log("world/camera/image/box",
+                        rr.Boxes2D(array=box, array_format=rr.Box2DFormat.XYXY,
+                                   labels=[f"{score:.2f}"]))
+            else:
+                rec.log("world/camera/image/predicted", rr.Clear(recursive=False))
+                rec.log("world/camera/image/box", rr.Clear(recursive=False))
+            if truth is not None:
+                rec.log("world/camera/image/ground_truth",
+                        rr.SegmentationImage(truth.view(np.uint8) * GROUND_TRUTH_CLASS))
 
     def _flush_columns(self) -> None:
         rec = self._rec
@@ -145,7 +167,9 @@ class Recorder:
                              columns=rr.Scalars.columns(scalars=v))
 
     def close(self) -> None:
-        """Write the buffered series and trajectories and flush the file."""
+        """Write the queued images, the buffered series and trajectories; flush the file."""
+        self._queue.put(None)
+        self._writer.join()
         if self._times:
             self._flush_columns()
         self._rec.flush()
