@@ -190,8 +190,11 @@ def _cmd_live(args: argparse.Namespace, scenario: Scenario) -> int:
         live = LiveFollower(vehicle, reader, scenario.follower_config(), options)
         # Ctrl-C: stop following and land (a second Ctrl-C ends the process; PX4's
         # offboard-loss failsafe then takes over).
-        previous = signal.signal(signal.SIGINT, lambda *_: (
-            live.stop(), signal.signal(signal.SIGINT, previous)))
+        def on_interrupt(signum: int, frame: object) -> None:
+            live.stop()
+            signal.signal(signal.SIGINT, previous)
+
+        previous = signal.signal(signal.SIGINT, on_interrupt)
         try:
             def log(frame: Frame, step: FollowerStep) -> None:
                 if recorder is not None:

@@ -157,9 +157,11 @@ class Recorder:
                 rec.log(f"world/trajectories/{name}", rr.LineStrips3D([pos], colors=[color]),
                         static=True)
         if self._camera:
-            t, p, q = zip(*self._camera, strict=True)
-            xyzw = np.array(q)[:, [1, 2, 3, 0]]
-            rec.send_columns("world/camera", indexes=[rr.TimeColumn("sim_time", duration=t)],
+            stamps = [c[0] for c in self._camera]
+            p = [c[1] for c in self._camera]
+            xyzw = np.array([c[2] for c in self._camera])[:, [1, 2, 3, 0]]
+            rec.send_columns("world/camera",
+                             indexes=[rr.TimeColumn("sim_time", duration=stamps)],
                              columns=rr.Transform3D.columns(translation=np.array(p),
                                                             quaternion=xyzw))
         for key, (t, v) in self._scalars.items():

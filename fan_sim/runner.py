@@ -141,8 +141,9 @@ class SimulatedOperator:
             return
         if self._visible_since is None:
             self._visible_since = t
-        if t - self._visible_since >= self.reaction_s:
-            pipeline.provide_click(*truth.center_px)  # type: ignore[attr-defined]
+        if t - self._visible_since >= self.reaction_s and truth.center_px is not None:
+            u, v = truth.center_px
+            pipeline.provide_click(u, v)  # type: ignore[attr-defined]
             self.clicks += 1
             self._visible_since = None
 
@@ -254,7 +255,8 @@ class ClosedLoop:
             "command/vy": float(command.velocity[1]) if command else np.nan,
             "command/vz": float(command.velocity[2]) if command else np.nan,
             "mask_iou": score.iou if score.reported else np.nan,
-            "confidence": float(target.scores[0]) if predicted is not None else np.nan,
+            "confidence": float(target.scores[0])
+            if target is not None and predicted is not None else np.nan,
             "target_occluded": float(truth.occluded),
         }
         self.recorder.log_step(

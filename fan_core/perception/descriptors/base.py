@@ -88,7 +88,8 @@ class DescriptorMap:
         big_h, big_w = self.image_size
         if scores.shape[:2] == (big_h, big_w):
             return scores
-        return cv2.resize(scores, (big_w, big_h), interpolation=cv2.INTER_LINEAR)
+        resized = cv2.resize(scores, (big_w, big_h), interpolation=cv2.INTER_LINEAR)
+        return np.asarray(resized, dtype=np.float32)
 
 
 def normalize(x: F32Array, axis: int = -1, eps: float = 1e-8) -> F32Array:
