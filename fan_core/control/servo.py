@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fan_core.config import ServoConfig
-from fan_core.types import CameraIntrinsics, FloatArray, Pose, quat_to_matrix
+from fan_core.types import CameraIntrinsics, FloatArray, Pose, matrix_to_quat, quat_to_matrix
 
 
 def ground_offset(
@@ -76,25 +76,6 @@ class CameraMount:
         r_wb = quat_to_matrix(quaternion)
         r_wc = r_wb @ self.rotation
         return Pose(position=position + r_wb @ self.offset, quaternion=matrix_to_quat(r_wc))
-
-
-def matrix_to_quat(r: FloatArray) -> FloatArray:
-    """Rotation matrix -> quaternion (w, x, y, z), w >= 0 (Shepperd's method)."""
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > 0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    quat = np.array(q)
-    return quat if quat[0] >= 0 else -quat
 
 
 class LowPassFilter:

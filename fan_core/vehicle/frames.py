@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fan_core.types import FloatArray, quat_to_matrix
+from fan_core.types import FloatArray, matrix_to_quat, quat_to_matrix
 
 # Both are symmetric permutations/reflections, so each is its own inverse.
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -44,27 +44,6 @@ def yaw_enu_to_ned(yaw: float) -> float:
 
 def yaw_ned_to_enu(yaw: float) -> float:
     return wrap_pi(np.pi / 2.0 - yaw)
-
-
-def matrix_to_quat(r: FloatArray) -> FloatArray:
-    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
-    m = np.asarray(r, dtype=float)
-    trace = np.trace(m)
-    if trace > 0.0:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    quat = np.array(q)
-    quat /= np.linalg.norm(quat)
-    return quat if quat[0] >= 0.0 else -quat
 
 
 def euler_to_quat(roll: float, pitch: float, yaw: float) -> FloatArray:

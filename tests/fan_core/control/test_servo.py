@@ -14,9 +14,8 @@ from fan_core.control.servo import (
     Servo,
     ground_offset,
     ground_offset_untilted,
-    matrix_to_quat,
 )
-from fan_core.types import CameraIntrinsics, Pose, quat_to_matrix
+from fan_core.types import CameraIntrinsics, Pose, matrix_to_quat, quat_to_matrix
 
 K = CameraIntrinsics.from_fovy(60.0, 320, 240)
 

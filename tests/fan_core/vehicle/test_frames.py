@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fan_core.types import quat_to_matrix, quat_to_yaw
+from fan_core.types import matrix_to_quat, quat_to_matrix, quat_to_yaw
 from fan_core.vehicle.frames import (
     enu_to_ned,
     euler_to_quat,
     frd_to_flu,
-    matrix_to_quat,
     ned_to_enu,
     quat_enu_flu_to_ned_frd,
     quat_ned_frd_to_enu_flu,
