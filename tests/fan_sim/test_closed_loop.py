@@ -71,7 +71,8 @@ def test_summary_has_the_documented_keys(car_p: RunResult) -> None:
     assert car_p.summary["detection_tp"] > 0.8 * car_p.summary["frames"]
 
 
-@pytest.mark.parametrize("name,duration", [("drone", 20.0), ("brick", 20.0)])
+@pytest.mark.parametrize("name,duration",
+                         [("drone", 20.0), ("brick", 20.0), ("distractors", 26.0)])
 def test_other_targets_followed(tmp_path_factory: pytest.TempPathFactory, name: str,
                                 duration: float) -> None:
     result = _run(tmp_path_factory, name, duration_s=duration)
