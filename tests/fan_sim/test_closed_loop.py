@@ -111,3 +111,15 @@ def test_human_in_the_loop_redetection(tmp_path: Path) -> None:
     assert occlusion["reacquired_after_s"] is not None
     assert 0.5 <= occlusion["reacquired_after_s"] <= 1.0
     assert s["detection_fp"] == 0
+
+
+@pytest.mark.parametrize("name", ["rc_car", "drone", "brick", "distractors", "live_click"])
+def test_closed_loop_is_deterministic(tmp_path: Path, name: str) -> None:
+    """The same scenario and seed give the same run: every metric, to the last bit."""
+    runs = [run_scenario(load_scenario(name), tmp_path / str(k),
+                         RunOptions(duration_s=3.0, progress=False, record=False, land=False))
+            for k in range(2)]
+    a, b = ({k: v for k, v in r.summary.items() if k not in ("wall_time_s", "real_time_factor")}
+            for r in runs)
+    assert a == b
+    assert a["frames"] == 90
