@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -82,37 +82,38 @@ def apply_options(scenario: Scenario, options: RunOptions) -> Scenario:
 
 def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None = None
                  ) -> RunResult:
-    """Fly `scenario` in closed loop; write summary.json (always) and recording.rrd."""
+    """Fly `scenario` in closed loop; write summary.json and recording.rrd.
+
+    The summary is written whatever happens (an error, Ctrl-C), with `completed` false
+    when the run did not finish; the exception then propagates.
+    """
     options = options or RunOptions()
     scenario = apply_options(scenario, options)
     out_dir.mkdir(parents=True, exist_ok=True)
-    world = World(scenario, external_motors=options.vehicle == "px4")
-    world.reset()
-    recorder = Recorder(out_dir / "recording.rrd", run_name=scenario.scenario.name,
-                        image_every=options.image_every) if options.record else None
-    loop = ClosedLoop(scenario, world, recorder, options)
-    started = time.perf_counter()
-    completed = False
-    try:
-        with _vehicle_for(world, scenario, out_dir, options) as vehicle:
-            loop.run(vehicle)
-        completed = True
-    finally:
-        # Whatever happened, keep what was measured: the summary and the recording.
-        wall = time.perf_counter() - started
-        summary = loop.summary(wall, completed)
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        if recorder is not None:
-            recorder.close()
+    with World(scenario, external_motors=options.vehicle == "px4") as world:
+        world.reset()
+        recorder = Recorder(out_dir / "recording.rrd", run_name=scenario.scenario.name,
+                            image_every=options.image_every) if options.record else None
+        loop = ClosedLoop(scenario, world, recorder, options)
+        started = time.perf_counter()
+        completed = False
+        try:
+            with _vehicle_for(world, out_dir, options) as vehicle:
+                loop.run(vehicle)
+            completed = True
+        finally:
+            # Whatever happened, keep what was measured: the summary and the recording.
+            summary = loop.summary(time.perf_counter() - started, completed)
+            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            if recorder is not None:
+                recorder.close()
     return RunResult(summary, out_dir, completed)
 
 
 @contextmanager
-def _vehicle_for(world: World, scenario: Scenario, out_dir: Path, options: RunOptions
-                 ) -> Iterator[Vehicle]:
+def _vehicle_for(world: World, out_dir: Path, options: RunOptions) -> Iterator[Vehicle]:
     if options.vehicle == "sim":
-        with nullcontext(world.vehicle) as vehicle:
-            yield vehicle
+        yield world.vehicle
         return
     from sitl.session import Px4Session  # only with --vehicle px4: keeps sitl optional
 
