@@ -20,7 +20,7 @@ from typing import Any
 from fan_core.config import FollowerConfig, QuerySpec
 from fan_core.follower import Follower, FollowerState, FollowerStep
 from fan_core.io.video import LatestFrameReader
-from fan_core.perception.factory import build_pipeline
+from fan_core.perception.factory import build_models, build_pipeline
 from fan_core.types import Frame
 from fan_core.vehicle.base import Vehicle
 
@@ -73,11 +73,13 @@ class LiveFollower:
     def run(self, on_step: Callable[[Frame, FollowerStep], None] | None = None
             ) -> dict[str, Any]:
         started = self.clock()
+        models = build_models(self.config)  # on the ground: a bad checkpoint never flies
         try:
             self.follower.start()
             self._wait_for(FollowerState.ACQUIRE, self.options.takeoff_timeout_s, "take off")
             reference = self._next_frame()
-            self.follower.perception = build_pipeline(self.config, reference.image)
+            self.follower.perception = build_pipeline(self.config, reference.image,
+                                                      models=models)
             end = self.clock() + self.options.duration_s
             while self.clock() < end and not self._stop.is_set():
                 frame = self._next_frame()

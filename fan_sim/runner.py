@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from fan_core.config import QuerySpec
 from fan_core.follower import Follower, FollowerState, FollowerStep
-from fan_core.perception.factory import build_pipeline
+from fan_core.perception.factory import build_models, build_pipeline
 from fan_core.vehicle.base import Vehicle
 from fan_sim.metrics import MetricsRecorder
 from fan_sim.recording import Recorder
@@ -167,6 +167,7 @@ class ClosedLoop:
 
     def run(self, vehicle: Vehicle) -> None:
         cfg = self.scenario.follower_config()
+        models = build_models(cfg)  # before take-off: a bad checkpoint fails on the ground
         follower = Follower(vehicle, perception=None, servo=cfg.servo,
                             altitude_m=self.scenario.vehicle.altitude_m)
         follower.start()
@@ -174,7 +175,8 @@ class ClosedLoop:
         reference = self.world.render(segmentation=False)
         follower.perception = build_pipeline(
             cfg, reference.frame.image, self._resolve_queries(cfg.perception.queries),
-            base_dir=self.scenario.source.parent if self.scenario.source else None)
+            base_dir=self.scenario.source.parent if self.scenario.source else None,
+            models=models)
         if self.recorder is not None:
             self.recorder.log_intrinsics(reference.frame.intrinsics)
         self.follow_started_s = self.world.time

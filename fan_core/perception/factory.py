@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +98,24 @@ def build_detector(cfg: PerceptionConfig, segmenter: Segmenter | None = None) ->
     return cls(segmenter, alpha=cfg.alpha, min_area_px=cfg.min_area_px)
 
 
+@dataclass(frozen=True)
+class PerceptionModels:
+    """The configured segmenter, descriptor backend and detector, loaded once."""
+
+    segmenter: Segmenter
+    backend: DescriptorBackend
+    detector: Detector
+
+
+def build_models(config: FollowerConfig | PerceptionConfig) -> PerceptionModels:
+    """Load the models a configuration names. Call it before take-off: a missing or
+    corrupt checkpoint then fails on the ground, not in the air."""
+    perception = config.perception if isinstance(config, FollowerConfig) else config
+    segmenter = build_segmenter(perception)
+    return PerceptionModels(segmenter, build_descriptor(perception, segmenter),
+                            build_detector(perception, segmenter))
+
+
 def build_pipeline(
     config: FollowerConfig | PerceptionConfig,
     reference_image: ImageU8 | None = None,
@@ -105,6 +124,7 @@ def build_pipeline(
     tracking: TrackingConfig | None = None,
     base_dir: Path | None = None,
     seed_target: bool = True,
+    models: PerceptionModels | None = None,
 ) -> TargetPipeline:
     """A TargetPipeline from configuration.
 
@@ -115,14 +135,14 @@ def build_pipeline(
     into masks; for the pixel detector it is used for nothing else.
     seed_target: when the target's query is a click or box on `reference_image`, track
     that object from the first frame (TargetPipeline.seed) rather than detect anew.
+    models: already loaded by `build_models` (else loaded here).
     """
     if isinstance(config, FollowerConfig):
         perception, tracking = config.perception, tracking or config.tracking
     else:
         perception = config
-    segmenter = build_segmenter(perception)
-    backend = build_descriptor(perception, segmenter)
-    detector = build_detector(perception, segmenter)
+    models = models or build_models(perception)
+    segmenter, backend, detector = models.segmenter, models.backend, models.detector
     specs = perception.queries if queries is None else queries
     if isinstance(specs, QuerySet):
         encoded: QuerySet | None = specs

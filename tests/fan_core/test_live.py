@@ -12,7 +12,7 @@ from fan_core.config import FollowerConfig, PerceptionConfig, QuerySpec, ServoCo
 from fan_core.follower import FollowerState
 from fan_core.io.video import LatestFrameReader
 from fan_core.live import LiveFollower, LiveOptions, LiveRunError
-from fan_core.types import CameraIntrinsics
+from fan_core.types import CameraIntrinsics, FlightMode
 from fan_core.vehicle.kinematic import KinematicVehicle
 
 K = CameraIntrinsics.from_fovy(60.0, 160, 120)
@@ -63,3 +63,18 @@ def test_live_refuses_simulated_click(tmp_path: Path) -> None:
     with pytest.raises(LiveRunError, match="simulated object 'car'"):
         LiveFollower(KinematicVehicle(), None, _config(queries),  # type: ignore[arg-type]
                      LiveOptions(altitude_m=1.0, duration_s=1.0))
+
+
+def test_bad_checkpoint_fails_before_take_off(tmp_path: Path) -> None:
+    from fan_core.perception.errors import BackendError
+
+    queries = (QuerySpec(label="target", kind="click", pixel=SQUARE),)
+    config = FollowerConfig(perception=PerceptionConfig(
+        target_label="target", queries=queries, descriptor="dino",
+        checkpoint=tmp_path / "missing"))
+    vehicle = KinematicVehicle()
+    live = LiveFollower(vehicle, None, config,  # type: ignore[arg-type]
+                        LiveOptions(altitude_m=1.0, duration_s=1.0))
+    with pytest.raises(BackendError, match="missing"):
+        live.run()
+    assert vehicle.mode is FlightMode.DISARMED and not vehicle.commands
