@@ -220,25 +220,24 @@ class ClosedLoop:
         return tuple(resolved)
 
     def _follow(self, follower: Follower, end_s: float) -> None:
-        total = end_s - self.world.time
-        bar = tqdm(total=round(total, 1), unit="sim s", disable=not self.options.progress,
+        start, name = self.world.time, self.scenario.target_name
+        total = round(end_s - start, 1)
+        bar = tqdm(total=total, unit="sim s", disable=not self.options.progress,
                    desc=self.scenario.scenario.name, leave=False)
         with bar:
             while self.world.next_frame_time() < end_s - 1e-9:
                 sim = self.world.advance_frame(segmentation=True)
                 step = follower.on_frame(sim.frame)
-                self._record(sim, step)
-                self.operator.observe(follower.perception, sim.truth_of(self.scenario.target_name),
-                                      sim.frame.timestamp)
+                truth = sim.truth_of(name)
+                self._record(sim, truth, step)
+                self.operator.observe(follower.perception, truth, sim.frame.timestamp)
                 if follower.state is FollowerState.FAILSAFE:
                     raise RunError("the vehicle went into failsafe while following")
-                bar.n = round(min(self.world.time - (end_s - total), total), 1)
-                bar.set_postfix_str(step.state.value, refresh=False)
-                bar.refresh() if sim.frame.index % 15 == 0 else None
+                bar.n = min(round(self.world.time - start, 1), total)
+                bar.set_postfix_str(step.state.value, refresh=sim.frame.index % 15 == 0)
 
-    def _record(self, sim: SimFrame, step: FollowerStep) -> None:
-        name = self.scenario.target_name
-        truth = sim.truth_of(name)
+    def _record(self, sim: SimFrame, truth: TargetTruth, step: FollowerStep) -> None:
+        name = truth.name
         truth_mask = sim.mask(name)
         target = step.perception.target if step.perception is not None else None
         predicted = target.masks[0] if target is not None and len(target) else None
