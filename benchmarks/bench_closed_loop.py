@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import fan_sim  # noqa: F401 - sets MUJOCO_GL before mujoco loads
+from fan_core.mission import Mission
 from fan_core.perception.pipeline import TargetPipeline
 from fan_sim import runner
 from fan_sim.scenario import DEFAULT_SCENARIO, load_scenario
@@ -48,7 +49,7 @@ def run_once(scenario_name: str, duration: float, record: bool
     spent: dict[str, float] = defaultdict(float)
     patched = [(World, "step_until", "physics+control"), (World, "render", "render"),
                (TargetPipeline, "process", "perception"),
-               (runner.ClosedLoop, "_follow", "follow loop")]
+               (Mission, "_follow", "follow loop")]
     originals = [(cls, name, getattr(cls, name)) for cls, name, _ in patched]
     for cls, name, key in patched:
         setattr(cls, name, _timed(spent, key, getattr(cls, name)))

@@ -11,6 +11,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+# The choices of each option, named once: the fields below, the CLI's choices and
+# fan_sim's RunOptions all use these (typing.get_args gives the values).
+DescriptorName = Literal["color", "dino", "dinov2", "clip"]
+DetectorName = Literal["pixel", "mask", "majority", "kmeans"]
+SegmenterName = Literal["classical", "sam"]
+Dtype = Literal["float32", "float16", "bfloat16"]
+RedetectionName = Literal["auto", "tracker", "human"]
+ServoKind = Literal["p", "pid"]
+
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -53,12 +62,12 @@ class QuerySpec(_Strict):
 
 
 class PerceptionConfig(_Strict):
-    descriptor: Literal["color", "dino", "dinov2", "clip"] = Field(
+    descriptor: DescriptorName = Field(
         "color", description="per-pixel descriptor backend (color: weights-free)")
-    detector: Literal["pixel", "mask", "majority", "kmeans"] = Field(
+    detector: DetectorName = Field(
         "pixel", description="pixel: DINO-SOLO; mask: Seg masks x mean descriptor; "
         "majority / kmeans: the paper's baselines on Seg masks")
-    segmenter: Literal["classical", "sam"] = Field(
+    segmenter: SegmenterName = Field(
         "classical", description="class-agnostic masks for the mask-level detectors and clicks")
     alpha: float = Field(0.6, ge=-1.0, le=1.0, description="cosine threshold")
     target_label: str = Field("target", description="the label of the query to follow")
@@ -71,7 +80,7 @@ class PerceptionConfig(_Strict):
         None, description="descriptor backend checkpoint (dino, dinov2, clip)")
     segmenter_checkpoint: Path | None = Field(None, description="SAM checkpoint")
     device: str = Field("cpu", description="torch device of the open-set backends")
-    dtype: Literal["float32", "float16", "bfloat16"] = Field(
+    dtype: Dtype = Field(
         "float32", description="precision of the open-set backends")
     compile: bool = Field(False, description="torch.compile the open-set backends")
 
@@ -88,7 +97,7 @@ class PerceptionConfig(_Strict):
 
 
 class TrackingConfig(_Strict):
-    redetection: Literal["auto", "tracker", "human"] = Field(
+    redetection: RedetectionName = Field(
         "auto", description="when lost: auto (stored descriptors), tracker (its own gated "
         "search) or human (wait for provide_click / provide_box)")
     tau: int = Field(5, ge=1, description="store the target's descriptor every tau frames")
@@ -113,7 +122,7 @@ class TrackingConfig(_Strict):
 
 
 class ServoConfig(_Strict):
-    kind: Literal["p", "pid"] = Field(
+    kind: ServoKind = Field(
         "p", description="p uses kp alone; pid adds ki and kd (so a file can hold both)")
     kp: float = Field(1.0, ge=0.0, description="1/s: m/s of command per metre of offset")
     ki: float = Field(0.0, ge=0.0, description="1/s^2, pid only")

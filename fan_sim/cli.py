@@ -4,8 +4,11 @@
     fan scenarios
     fan check SCENARIO
 
-Errors in what the user gave (a scenario, a flag, an output folder) print one message
-and exit with status 2; a failure while running exits with status 1. Neither prints a
+Errors in what the user gave (a scenario, a flag, a query's file, an output folder)
+print one message and exit with status 2, before anything flies; a failure while
+running exits with status 1. SIGINT (Ctrl-C) and SIGTERM stop the run at the next frame
+(on a real vehicle: and land), write the summary (completed false) and the recording,
+and exit with 130 / 143; a repeated signal does not cut that short. Nothing prints a
 traceback unless FAN_DEBUG=1 is set.
 """
 
@@ -13,15 +16,36 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import NoReturn
 
-from fan_core.live import LiveRunError
+from fan_core.config import (
+    DescriptorName,
+    DetectorName,
+    Dtype,
+    RedetectionName,
+    SegmenterName,
+    ServoKind,
+)
+from fan_core.mission import MissionError
 from fan_core.perception.errors import BackendError
+from fan_core.preflight import PreflightError
+from fan_core.stop import Interrupted, StopRequest, stop_on_signals
+from fan_sim.outdir import OutDirError, check_out_dir
+from fan_sim.runner import (
+    RunOptions,
+    VehicleKind,
+    VehicleUnavailable,
+    apply_options,
+    choices,
+    format_summary,
+    run_scenario,
+)
 from fan_sim.scenario import (
     DEFAULT_SCENARIO,
     Scenario,
@@ -32,19 +56,42 @@ from fan_sim.scenario import (
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
-
-
-if TYPE_CHECKING:
-    from fan_core.follower import FollowerStep
-    from fan_core.types import Frame
+VEHICLES = (*choices(VehicleKind), "mavlink")
 
 
 class UsageError(Exception):
     """Bad input from the user; str() says what and how to fix it."""
 
 
+def _number(*, integer: bool = False, minimum: float | None = None,
+            exclusive: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number (>= or > minimum); argparse names the flag."""
+
+    def parse(text: str) -> float:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'a whole number' if integer else 'a number'}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+        if minimum is not None and (value <= minimum if exclusive else value < minimum):
+            raise argparse.ArgumentTypeError(
+                f"{text} must be {'>' if exclusive else '>='} {minimum:g}")
+        return value
+
+    return parse
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad flags get one line naming the flag (argparse would print the whole usage)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fan", description=__doc__.split("\n\n")[0])
+    parser = _Parser(prog="fan", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="fly a scenario in closed loop and write its results")
@@ -53,12 +100,14 @@ def build_parser() -> argparse.ArgumentParser:
                           f"(default: {DEFAULT_SCENARIO})")
     run.add_argument("--out", type=Path, default=None,
                      help="output folder (default: a new folder under runs/)")
-    run.add_argument("--controller", choices=["p", "pid"], default=None,
+    run.add_argument("--controller", choices=choices(ServoKind), default=None,
                      help="servo controller (default: the scenario's)")
-    run.add_argument("--duration", type=float, default=None, metavar="S",
-                     help="simulated seconds to follow (default: the scenario's)")
-    run.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    run.add_argument("--vehicle", choices=["sim", "px4", "mavlink"], default="sim",
+    run.add_argument("--duration", type=_number(minimum=0, exclusive=True),
+                     default=None, metavar="S",
+                     help="seconds to follow (default: the scenario's)")
+    run.add_argument("--seed", type=_number(integer=True, minimum=0), default=None,
+                     help="override the scenario's seed (>= 0)")
+    run.add_argument("--vehicle", choices=VEHICLES, default="sim",
                      help="sim: in-process vehicle (default); px4: PX4 SITL in lockstep with "
                           "the simulator; mavlink: an external vehicle (hardware, or a SITL "
                           "started elsewhere) at --connect, with the camera at --camera")
@@ -71,21 +120,28 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--px4-build", type=Path, default=None, metavar="DIR",
                      help="PX4 SITL build folder holding bin/px4 and etc/ "
                           "(default: $PX4_BUILD_DIR)")
-    run.add_argument("--descriptor", choices=["color", "dino", "dinov2", "clip"], default=None,
+    run.add_argument("--descriptor", choices=choices(DescriptorName), default=None,
                      help="descriptor backend (default: the scenario's)")
-    run.add_argument("--detector", choices=["pixel", "mask", "majority", "kmeans"],
-                     default=None, help="detector (default: the scenario's)")
+    run.add_argument("--detector", choices=choices(DetectorName), default=None,
+                     help="detector (default: the scenario's)")
     run.add_argument("--checkpoint", type=Path, default=None,
                      help="local checkpoint folder for dino/dinov2/clip (docs/backends.md)")
-    run.add_argument("--segmenter", choices=["classical", "sam"], default=None,
+    run.add_argument("--segmenter", choices=choices(SegmenterName), default=None,
                      help="segmenter for the mask-level detectors (default: the scenario's)")
     run.add_argument("--segmenter-checkpoint", type=Path, default=None,
                      help="local SAM checkpoint folder")
     run.add_argument("--device", default=None, help="torch device for dino/clip/sam: cpu, cuda")
-    run.add_argument("--dtype", choices=["float32", "float16", "bfloat16"], default=None,
+    run.add_argument("--dtype", choices=choices(Dtype), default=None,
                      help="precision of dino/clip/sam")
+    run.add_argument("--redetection", choices=choices(RedetectionName), default=None,
+                     help="re-detection after a loss (default: the scenario's)")
+    run.add_argument("--watchdog", type=_number(minimum=0, exclusive=True),
+                     default=None, metavar="S",
+                     help="wall-clock seconds after which the run is stopped as hung "
+                          "(default: 60 + 10 x (duration + take-off and landing timeouts))")
     run.add_argument("--no-record", action="store_true", help="do not write a rerun .rrd")
-    run.add_argument("--image-every", type=int, default=3, metavar="N",
+    run.add_argument("--image-every", type=_number(integer=True, minimum=1),
+                     default=3, metavar="N",
                      help="log camera images and masks every N frames (default: 3)")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary table")
     run.add_argument("--force", action="store_true",
@@ -111,13 +167,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenario = load_scenario(args.scenario)
             print(json.dumps(scenario.model_dump(mode="json"), indent=2))
             return 0
-    except (ScenarioError, UsageError, LiveRunError, BackendError) as exc:
+    except (ScenarioError, UsageError, PreflightError, OutDirError, BackendError,
+            VehicleUnavailable) as exc:
         _debug_traceback()
         print(f"fan: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except Interrupted as exc:
+        print(f"fan: stopped by {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("fan: interrupted", file=sys.stderr)
         return 130
+    except MissionError as exc:
+        _debug_traceback()
+        print(f"fan: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except Exception as exc:  # noqa: BLE001 - one message at the top, never a traceback
         _debug_traceback()
         print(f"fan: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -133,83 +197,70 @@ def _debug_traceback() -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from fan_sim.runner import RunOptions, format_summary, run_scenario
-
     scenario = load_scenario(args.scenario)
-    if args.vehicle == "mavlink":
-        return _cmd_live(args, scenario)
-    if args.connect or args.camera:
+    live = args.vehicle == "mavlink"
+    if live and (not args.connect or args.camera is None):
+        raise UsageError("--vehicle mavlink needs --connect URL and --camera SOURCE")
+    if not live and (args.connect or args.camera):
         raise UsageError("--connect and --camera are for --vehicle mavlink")
-    if args.duration is not None and args.duration <= 0:
-        raise UsageError(f"--duration must be > 0 seconds, got {args.duration}")
-    if args.image_every < 1:
-        raise UsageError(f"--image-every must be >= 1, got {args.image_every}")
-    out = args.out or _default_out(scenario.scenario.name)
-    _check_out(out, args.force)
+    stop = StopRequest()
     options = RunOptions(
         controller=args.controller, duration_s=args.duration, seed=args.seed,
-        vehicle=args.vehicle, px4_build=args.px4_build, descriptor=args.descriptor,
-        detector=args.detector, checkpoint=args.checkpoint, segmenter=args.segmenter,
-        segmenter_checkpoint=args.segmenter_checkpoint, device=args.device, dtype=args.dtype,
-        record=not args.no_record,
-        image_every=args.image_every, progress=not args.quiet,
-    )
+        vehicle="sim" if live else args.vehicle, px4_build=args.px4_build,
+        descriptor=args.descriptor, detector=args.detector, checkpoint=args.checkpoint,
+        segmenter=args.segmenter, segmenter_checkpoint=args.segmenter_checkpoint,
+        device=args.device, dtype=args.dtype, redetection=args.redetection,
+        record=not args.no_record, image_every=args.image_every, progress=not args.quiet,
+        watchdog_s=args.watchdog, stop=stop)
+    # Every input is checked before anything flies or is written: the overrides now, the
+    # queries (and, in the runner, the vehicle) next, then --out.
+    updated = apply_options(scenario, options)
+    _check_queries(updated, live)
+    out = args.out or _default_out(scenario.scenario.name + ("-live" if live else ""))
+    check_out_dir(out, args.force)
+    with stop_on_signals(stop):
+        completed = _fly_live(args, updated, out, stop) if live else \
+            _fly_sim(args, scenario, out, options)
+    if stop.exit_code is not None:
+        print(f"fan: stopped by {stop.reason}; results in {out}/", file=sys.stderr)
+        return stop.exit_code
+    return 0 if completed else EXIT_FAILURE
+
+
+def _check_queries(scenario: Scenario, live: bool) -> None:
+    from fan_core.preflight import check_queries
+    from fan_sim.hardware import check_live_inputs
+
+    if live:
+        check_live_inputs(scenario)
+        return
+    cam = scenario.camera
+    check_queries(scenario.perception.queries, (cam.width, cam.height),
+                  scenario.source.parent if scenario.source is not None else None,
+                  object_queries=True)
+
+
+def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,
+             options: RunOptions) -> bool:
     result = run_scenario(scenario, out, options)
     if not args.quiet:
         print(format_summary(result.summary))
         print(f"\nresults in {out}/ (summary.json"
               + (", recording.rrd: open with `rerun " + str(out / "recording.rrd") + "`)"
                  if options.record else ")"))
-    return 0 if result.completed else EXIT_FAILURE
+    return result.completed
 
 
-def _cmd_live(args: argparse.Namespace, scenario: Scenario) -> int:
-    """Fly an external vehicle over MAVLink from a live camera."""
-    import signal
+def _fly_live(args: argparse.Namespace, scenario: Scenario, out: Path,
+              stop: StopRequest) -> bool:
+    from fan_sim.hardware import LiveRunOptions, run_live
 
-    from fan_core.io.video import LatestFrameReader
-    from fan_core.live import LiveFollower, LiveOptions, check_live_queries
-    from fan_core.types import CameraIntrinsics
-    from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
-    from fan_sim.recording import Recorder
-
-    if not args.connect or args.camera is None:
-        raise UsageError("--vehicle mavlink needs --connect URL and --camera SOURCE")
-    check_live_queries(scenario.perception.queries)
-    cam = scenario.camera
-    intrinsics = CameraIntrinsics.from_fovy(cam.fovy_deg, cam.width, cam.height)
-    out = args.out or _default_out(f"{scenario.scenario.name}-live")
-    _check_out(out, args.force)
-    out.mkdir(parents=True, exist_ok=True)
-    options = LiveOptions(altitude_m=scenario.vehicle.altitude_m,
-                          duration_s=args.duration or scenario.scenario.duration_s)
-    recorder = None if args.no_record else Recorder(out / "recording.rrd", "live",
-                                                    image_every=args.image_every)
-    with LatestFrameReader(args.camera, intrinsics) as reader, \
-            MavlinkVehicle(MavlinkSettings(connection=args.connect)) as vehicle:
-        live = LiveFollower(vehicle, reader, scenario.follower_config(), options)
-        # Ctrl-C: stop following and land (a second Ctrl-C ends the process; PX4's
-        # offboard-loss failsafe then takes over).
-        def on_interrupt(signum: int, frame: object) -> None:
-            live.stop()
-            signal.signal(signal.SIGINT, previous)
-
-        previous = signal.signal(signal.SIGINT, on_interrupt)
-        try:
-            def log(frame: Frame, step: FollowerStep) -> None:
-                if recorder is not None:
-                    vs = vehicle.state()
-                    target = step.perception.target if step.perception is not None else None
-                    recorder.log_step(frame, vs.position, {}, step.state.value, {}, target)
-            summary = live.run(log)
-        finally:
-            signal.signal(signal.SIGINT, previous)
-            if recorder is not None:
-                recorder.close()
-    summary = {"scenario": scenario.scenario.name, "vehicle": "mavlink", **summary}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps(summary, indent=2))
-    return 0
+    summary = run_live(scenario, out, LiveRunOptions(
+        connect=args.connect, camera=args.camera, record=not args.no_record,
+        image_every=args.image_every, watchdog_s=args.watchdog, stop=stop))
+    if not args.quiet:
+        print(json.dumps(summary, indent=2))
+    return bool(summary["completed"])
 
 
 def _default_out(name: str) -> Path:
@@ -219,14 +270,6 @@ def _default_out(name: str) -> Path:
     while out.exists():
         out, k = Path(f"{base}-{k}"), k + 1
     return out
-
-
-def _check_out(out: Path, force: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file, not a folder; give a folder path")
-    if (out / "summary.json").exists() and not force:
-        raise UsageError(f"--out {out} already holds a run (summary.json); choose another "
-                         f"folder or pass --force to overwrite it")
 
 
 if __name__ == "__main__":

@@ -19,11 +19,15 @@ All samples count from the first frame the follower is airborne at altitude.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fan_core.types import BoolArray, FloatArray
+from fan_core.types import BoolArray, FloatArray, Pose
+
+if TYPE_CHECKING:
+    from fan_core.follower import FollowerStep
+    from fan_sim.world import SimFrame
 
 ON_TARGET_FRACTION = 0.5
 
@@ -69,6 +73,17 @@ class MetricsRecorder:
     occluded: list[bool] = field(default_factory=list)
     scores: list[FrameScore] = field(default_factory=list)
     occlusions: list[Occlusion] = field(default_factory=list)
+    target_name: str | None = None
+
+    def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> None:
+        """fan_sim.observers.SimObserver: one sample against the followed target's truth."""
+        if self.target_name is None:
+            raise ValueError("MetricsRecorder.on_frame needs target_name")
+        truth = sim.truth_of(self.target_name)
+        target = step.perception.target if step.perception is not None else None
+        predicted = target.masks[0] if target is not None and len(target) else None
+        self.add(sim.frame.timestamp, vehicle_pose.position, truth.pose.position,
+                 sim.mask(self.target_name), truth.occluded, predicted)
 
     def add(self, t: float, follower_pos: FloatArray, target_pos: FloatArray,
             truth_mask: BoolArray, occluded: bool, predicted: BoolArray | None) -> FrameScore:

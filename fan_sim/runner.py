@@ -1,59 +1,96 @@
-"""The closed loop: simulated world -> camera frames -> fan_core follower -> vehicle.
+"""A closed-loop run in simulation: the mission of fan_core (fan_core.mission) flown with
+the simulator's frame source and clock, observed by metrics and the recording.
 
-One run: take off, encode the scenario's queries on a reference frame at altitude,
-follow for the scenario's duration, land, and write summary.json and recording.rrd.
-The loop is single-threaded and paced by simulated time only, so it runs as fast as
-the machine allows and gives the same result for the same scenario and seed.
+One run: check the inputs, take off, encode the scenario's queries on a reference frame
+at altitude, follow for the scenario's duration, land, and write summary.json and
+recording.rrd. The loop is single-threaded and paced by simulated time only, so it runs
+as fast as the machine allows and gives the same result for the same scenario and seed.
+
+Vehicles: "sim" is the world's in-process quadrotor; "px4" is PX4 SITL in lockstep, found
+through the entry point group `fan.vehicles` (name `px4`, provided by the sitl package),
+so fan_sim never imports sitl.
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
+from functools import partial
+from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
-import numpy as np
-from tqdm import tqdm
+from pydantic import ValidationError
 
-from fan_core.config import QuerySpec
-from fan_core.follower import Follower, FollowerState, FollowerStep
-from fan_core.perception.factory import build_models, build_pipeline
+from fan_core.config import (
+    DescriptorName,
+    DetectorName,
+    Dtype,
+    RedetectionName,
+    SegmenterName,
+    ServoKind,
+)
+from fan_core.mission import Mission, MissionError, MissionOptions
+from fan_core.perception.factory import build_models
+from fan_core.preflight import check_queries
+from fan_core.stop import Interrupted, StopRequest
 from fan_core.vehicle.base import Vehicle
+from fan_sim.frame_source import SimClock, SimFrameSource
 from fan_sim.metrics import MetricsRecorder
+from fan_sim.observers import ProgressBar, RecordingObserver, SimObserver, SimObservers
+from fan_sim.operator import SimulatedOperator, resolve_object_queries
 from fan_sim.recording import Recorder
-from fan_sim.scenario import Scenario
-from fan_sim.world import SimFrame, TargetTruth, World
+from fan_sim.scenario import Scenario, ScenarioError
+from fan_sim.scene import camera_mount
+from fan_sim.world import World
 
 TAKEOFF_TIMEOUT_S = 30.0
 LANDING_TIMEOUT_S = 30.0
+VEHICLE_ENTRY_POINTS = "fan.vehicles"
+
+VehicleKind = Literal["sim", "px4"]
 
 
-class RunError(RuntimeError):
+class RunError(MissionError):
     """The run could not proceed (take-off failed, target not in view, ...)."""
+
+
+class VehicleUnavailable(RuntimeError):
+    """The vehicle asked for is not installed; the message says how to install it."""
+
+
+def default_watchdog_s(duration_s: float) -> float:
+    """Wall-clock limit of a run: ten times its simulated time budget (following plus
+    the take-off and landing timeouts) and a minute, so a run slower than a tenth of
+    real time (a hang, a stuck bridge) ends instead of running on."""
+    return 60.0 + 10.0 * (duration_s + TAKEOFF_TIMEOUT_S + LANDING_TIMEOUT_S)
 
 
 @dataclass(frozen=True)
 class RunOptions:
-    controller: Literal["p", "pid"] | None = None
+    controller: ServoKind | None = None
     duration_s: float | None = None
     seed: int | None = None
-    vehicle: Literal["sim", "px4"] = "sim"
+    vehicle: VehicleKind = "sim"
     px4_build: Path | None = None
-    descriptor: str | None = None
-    detector: str | None = None
+    descriptor: DescriptorName | None = None
+    detector: DetectorName | None = None
     checkpoint: Path | None = None
-    segmenter: str | None = None
+    segmenter: SegmenterName | None = None
     segmenter_checkpoint: Path | None = None
     device: str | None = None
-    dtype: str | None = None
+    dtype: Dtype | None = None
+    redetection: RedetectionName | None = None
     record: bool = True
     image_every: int = 3
     progress: bool = True
     land: bool = True
+    watchdog_s: float | None = None  # wall-clock limit; None: default_watchdog_s(duration)
+    stop: StopRequest | None = None  # set it (e.g. from a signal handler) to end the run
 
 
 @dataclass
@@ -63,213 +100,169 @@ class RunResult:
     completed: bool
 
 
+# Where each override lands in the scenario, and the command-line flag that sets it.
+_OVERRIDES: dict[str, tuple[str, str, str]] = {
+    "controller": ("servo", "kind", "--controller"),
+    "duration_s": ("scenario", "duration_s", "--duration"),
+    "seed": ("scenario", "seed", "--seed"),
+    "redetection": ("tracking", "redetection", "--redetection"),
+    **{key: ("perception", key, "--" + key.replace("_", "-"))
+       for key in ("descriptor", "detector", "checkpoint", "segmenter", "segmenter_checkpoint",
+                   "device", "dtype")},
+}
+
+
 def apply_options(scenario: Scenario, options: RunOptions) -> Scenario:
-    """The scenario with the command-line overrides applied (and validated again)."""
+    """The scenario with the command-line overrides applied (and validated again); a bad
+    value raises ScenarioError naming the flag."""
     data = scenario.model_dump()
-    if options.controller is not None:
-        data["servo"]["kind"] = options.controller
-    if options.duration_s is not None:
-        data["scenario"]["duration_s"] = options.duration_s
-    if options.seed is not None:
-        data["scenario"]["seed"] = options.seed
-    for key in ("descriptor", "detector", "checkpoint", "segmenter", "segmenter_checkpoint",
-                "device", "dtype"):
-        if getattr(options, key) is not None:
-            data["perception"][key] = getattr(options, key)
-    updated = type(scenario).model_validate(data)
+    given = {key: getattr(options, key) for key in _OVERRIDES
+             if getattr(options, key) is not None}
+    for key, value in given.items():
+        section, field_name, _ = _OVERRIDES[key]
+        data[section][field_name] = value
+    try:
+        updated = type(scenario).model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_override_error(err, given)) from None
     return updated.model_copy(update={"source": scenario.source})
+
+
+def _override_error(err: ValidationError, given: dict[str, Any]) -> str:
+    flags = {(_OVERRIDES[k][0], _OVERRIDES[k][1]): (_OVERRIDES[k][2], v) for k, v in given.items()}
+    lines = []
+    for e in err.errors():
+        loc = tuple(str(x) for x in e["loc"][:2])
+        flag, value = flags.get(loc, (".".join(loc), e.get("input")))  # type: ignore[arg-type]
+        lines.append(f"{flag} {value}: {e['msg'].removeprefix('Value error, ')}")
+    return "; ".join(lines)
+
+
+def vehicle_session_factory(name: str) -> Callable[..., Any]:
+    """The session class registered for vehicle `name` in the entry point group
+    `fan.vehicles` (px4: sitl.session:Px4Session(port, run_dir, build_dir))."""
+    found = [ep for ep in entry_points(group=VEHICLE_ENTRY_POINTS) if ep.name == name]
+    if not found:
+        raise VehicleUnavailable(
+            f"--vehicle {name} needs the {name!r} entry point of group "
+            f"{VEHICLE_ENTRY_POINTS!r} (the sitl package), which is not installed; run "
+            f"`pip install -e .` in the fan repository, which installs sitl with it")
+    try:
+        factory: Callable[..., Any] = found[0].load()
+    except ImportError as exc:
+        raise VehicleUnavailable(
+            f"--vehicle {name}: entry point {found[0].value!r} cannot be imported ({exc}); "
+            f"is sitl installed? run `pip install -e .` in the fan repository") from exc
+    return factory
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None = None
                  ) -> RunResult:
     """Fly `scenario` in closed loop; write summary.json and recording.rrd.
 
-    The summary is written whatever happens (an error, Ctrl-C), with `completed` false
-    when the run did not finish; the exception then propagates.
+    Bad inputs (an override, a query's file or pixel, a missing vehicle) raise before
+    anything is written. From then on the summary is written whatever happens (an error,
+    a stop, Ctrl-C), with `completed` false when the run did not finish; an exception
+    then propagates.
     """
     options = options or RunOptions()
     scenario = apply_options(scenario, options)
+    cam = scenario.camera
+    check_queries(scenario.perception.queries, (cam.width, cam.height), _base_dir(scenario),
+                  object_queries=True)
+    factory = vehicle_session_factory("px4") if options.vehicle == "px4" else None
     out_dir.mkdir(parents=True, exist_ok=True)
-    with World(scenario, external_motors=options.vehicle == "px4") as world:
-        world.reset()
-        recorder = Recorder(out_dir / "recording.rrd", run_name=scenario.scenario.name,
-                            image_every=options.image_every) if options.record else None
-        loop = ClosedLoop(scenario, world, recorder, options)
-        started = time.perf_counter()
-        completed = False
-        try:
-            with _vehicle_for(world, out_dir, options) as vehicle:
-                loop.run(vehicle)
-            completed = True
-        finally:
-            # Whatever happened, keep what was measured: the summary and the recording.
-            summary = loop.summary(time.perf_counter() - started, completed)
-            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-            if recorder is not None:
-                recorder.close()
-    return RunResult(summary, out_dir, completed)
+    run = _SimRun(scenario, options, out_dir)
+    try:
+        run.fly(factory)
+    except Interrupted as exc:  # a signal before the mission polled for stops
+        run.stopped = signal.Signals(exc.signum).name
+        raise
+    except BaseException as exc:
+        run.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        raise
+    finally:
+        # Whatever happened, keep what was measured.
+        summary = run.summary()
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return RunResult(summary, out_dir, run.completed)
 
 
-@contextmanager
-def _vehicle_for(world: World, out_dir: Path, options: RunOptions) -> Iterator[Vehicle]:
-    if options.vehicle == "sim":
-        yield world.vehicle
-        return
-    from sitl.session import Px4Session  # only with --vehicle px4: keeps sitl optional
-
-    with Px4Session(world, out_dir / "px4", options.px4_build) as session:
-        world.set_stepper(session.step)
-        yield session.vehicle
+def _base_dir(scenario: Scenario) -> Path | None:
+    return scenario.source.parent if scenario.source is not None else None
 
 
-class SimulatedOperator:
-    """The human in the loop, simulated: when the pipeline waits for a click (tracking
-    level "human"), click on the target's centre once it has been in plain view for
-    `reaction_s` of simulated time."""
+class _SimRun:
+    """One run's pieces, kept so the summary can be written at any point."""
 
-    def __init__(self, reaction_s: float = 0.5, min_pixels: int = 30) -> None:
-        self.reaction_s = reaction_s
-        self.min_pixels = min_pixels
-        self.clicks = 0
-        self._visible_since: float | None = None
-
-    def observe(self, pipeline: object, truth: TargetTruth, t: float) -> None:
-        waiting = getattr(pipeline, "waiting_for_human", False)
-        visible = (truth.center_px is not None and not truth.occluded
-                   and (truth.pixel_count or 0) >= self.min_pixels)
-        if not (waiting and visible):
-            self._visible_since = None
-            return
-        if self._visible_since is None:
-            self._visible_since = t
-        if t - self._visible_since >= self.reaction_s and truth.center_px is not None:
-            u, v = truth.center_px
-            pipeline.provide_click(u, v)  # type: ignore[attr-defined]
-            self.clicks += 1
-            self._visible_since = None
-
-
-class ClosedLoop:
-    """Takes off, encodes queries, follows, lands; records metrics as it goes."""
-
-    def __init__(self, scenario: Scenario, world: World, recorder: Recorder | None,
-                 options: RunOptions) -> None:
+    def __init__(self, scenario: Scenario, options: RunOptions, out_dir: Path) -> None:
         self.scenario = scenario
-        self.world = world
-        self.recorder = recorder
         self.options = options
-        self.metrics = MetricsRecorder()
-        self.follow_started_s: float | None = None
-        self.follow_ended_s: float | None = None
-        self.frame_period = 1.0 / scenario.camera.rate_hz
-        self.states: dict[str, int] = {}
-        self.operator = SimulatedOperator()
+        self.out_dir = out_dir
+        self.metrics = MetricsRecorder(target_name=scenario.target_name)
+        self.world: World | None = None
+        self.mission: Mission | None = None
+        self.operator: SimulatedOperator | None = None
+        self.completed = False
+        self.error: str | None = None
+        self.stopped: str | None = None
+        self.started = time.perf_counter()
+        self.ended: float | None = None
 
-    def run(self, vehicle: Vehicle) -> None:
-        cfg = self.scenario.follower_config()
-        models = build_models(cfg)  # before take-off: a bad checkpoint fails on the ground
-        follower = Follower(vehicle, perception=None, servo=cfg.servo,
-                            altitude_m=self.scenario.vehicle.altitude_m)
-        follower.start()
-        self._advance_until(follower, FollowerState.ACQUIRE, TAKEOFF_TIMEOUT_S, "take off")
-        reference = self.world.render(segmentation=False)
-        follower.perception = build_pipeline(
-            cfg, reference.frame.image, self._resolve_queries(cfg.perception.queries),
-            base_dir=self.scenario.source.parent if self.scenario.source else None,
-            models=models)
-        if self.recorder is not None:
-            self.recorder.log_intrinsics(reference.frame.intrinsics)
-        self.follow_started_s = self.world.time
-        self._follow(follower, self.follow_started_s + self.scenario.scenario.duration_s)
-        self.follow_ended_s = self.world.time
-        if self.options.land:
-            follower.finish()
-            self._advance_until(follower, FollowerState.DONE, LANDING_TIMEOUT_S, "land")
+    def fly(self, factory: Callable[..., Any] | None) -> None:
+        sc, options = self.scenario, self.options
+        config = sc.follower_config()
+        with ExitStack() as stack:
+            world = self.world = stack.enter_context(
+                World(sc, external_motors=options.vehicle == "px4"))
+            world.reset()
+            sim_observers: list[SimObserver] = [self.metrics]
+            if options.record:
+                recorder = Recorder(self.out_dir / "recording.rrd", run_name=sc.scenario.name,
+                                    image_every=options.image_every)
+                stack.callback(recorder.close)
+                sim_observers.append(RecordingObserver(recorder, sc.target_name))
+            self.started = time.perf_counter()  # wall time counts from a built world
+            models = build_models(config)  # before take-off (and PX4): fails on the ground
+            vehicle = stack.enter_context(_vehicle_for(world, self.out_dir, options, factory))
+            source = SimFrameSource(world)
+            self.operator = SimulatedOperator(source, sc.target_name)
+            progress = ProgressBar(sc.scenario.duration_s, sc.scenario.name, options.progress)
+            stack.callback(progress.close)
+            self.mission = Mission(
+                vehicle, source, SimClock(world), config, self._mission_options(world),
+                mount=camera_mount(world.model),
+                observers=[SimObservers(world, source, sim_observers), self.operator,
+                           progress],
+                resolve_queries=partial(resolve_object_queries, world), models=models,
+                stop=options.stop)
+            try:
+                report = self.mission.run()
+            finally:
+                self.ended = time.perf_counter()
+            self.completed = report.completed
 
-    def _advance_until(self, follower: Follower, state: FollowerState, timeout_s: float,
-                       what: str) -> None:
-        deadline = self.world.time + timeout_s
-        while follower.poll() is not state:
-            if follower.state is FollowerState.FAILSAFE:
-                raise RunError(f"the vehicle went into failsafe while trying to {what}")
-            if self.world.time > deadline:
-                raise RunError(f"the vehicle did not {what} within {timeout_s:.0f} s of "
-                               f"simulated time (follower state {follower.state.value}, "
-                               f"vehicle mode {follower.vehicle.state().mode.value})")
-            self.world.step_until(self.world.time + self.frame_period)
+    def _mission_options(self, world: World) -> MissionOptions:
+        sc, options = self.scenario, self.options
+        duration = sc.scenario.duration_s
+        return MissionOptions(
+            altitude_m=sc.vehicle.altitude_m, duration_s=duration,
+            takeoff_timeout_s=TAKEOFF_TIMEOUT_S, landing_timeout_s=LANDING_TIMEOUT_S,
+            # Poll the vehicle once a frame; a period beyond a second would step the
+            # world for that long without a look (a camera rate no scenario should have).
+            poll_interval_s=min(world.frame_period, 1.0),
+            land=options.land, land_on_abort=False,  # nothing to bring down safely here
+            wall_limit_s=options.watchdog_s or default_watchdog_s(duration),
+            query_base_dir=_base_dir(sc))
 
-    def _resolve_queries(self, queries: tuple[QuerySpec, ...]) -> tuple[QuerySpec, ...]:
-        """The simulated user clicks on (or boxes) the named objects in the reference frame."""
-        resolved = []
-        for q in queries:
-            if q.on is None:
-                resolved.append(q)
-                continue
-            if q.kind == "box":
-                box = self.world.project_box(q.on)
-                where = {"box": tuple(float(x) for x in box)} if box is not None else None
-            else:
-                uv = self.world.project(q.on)
-                where = {"pixel": (float(uv[0]), float(uv[1]))} if uv is not None else None
-            if where is None:
-                raise RunError(
-                    f"query {q.label!r}: {q.on!r} is not in the camera's view at the reference "
-                    f"frame (t = {self.world.time:.2f} s); move the vehicle's start or the "
-                    f"object, or give the query as a pixel")
-            resolved.append(q.model_copy(update={"on": None, **where}))
-        return tuple(resolved)
-
-    def _follow(self, follower: Follower, end_s: float) -> None:
-        start, name = self.world.time, self.scenario.target_name
-        total = round(end_s - start, 1)
-        bar = tqdm(total=total, unit="sim s", disable=not self.options.progress,
-                   desc=self.scenario.scenario.name, leave=False)
-        with bar:
-            while self.world.next_frame_time() < end_s - 1e-9:
-                sim = self.world.advance_frame(segmentation=True)
-                step = follower.on_frame(sim.frame)
-                truth = sim.truth_of(name)
-                self._record(sim, truth, step)
-                self.operator.observe(follower.perception, truth, sim.frame.timestamp)
-                if follower.state is FollowerState.FAILSAFE:
-                    raise RunError("the vehicle went into failsafe while following")
-                bar.n = min(round(self.world.time - start, 1), total)
-                bar.set_postfix_str(step.state.value, refresh=sim.frame.index % 15 == 0)
-
-    def _record(self, sim: SimFrame, truth: TargetTruth, step: FollowerStep) -> None:
-        name = truth.name
-        truth_mask = sim.mask(name)
-        target = step.perception.target if step.perception is not None else None
-        predicted = target.masks[0] if target is not None and len(target) else None
-        vehicle = self.world.vehicle_pose()
-        score = self.metrics.add(sim.frame.timestamp, vehicle.position, truth.pose.position,
-                                 truth_mask, truth.occluded, predicted)
-        self.states[step.state.value] = self.states.get(step.state.value, 0) + 1
-        if self.recorder is None:
-            return
-        error = step.error
-        command = step.command
-        scalars = {
-            "tracking_error_m": float(np.linalg.norm(vehicle.position[:2]
-                                                     - truth.pose.position[:2])),
-            "servo_error_m": float(np.linalg.norm(error)) if error is not None else np.nan,
-            "command/vx": float(command.velocity[0]) if command else np.nan,
-            "command/vy": float(command.velocity[1]) if command else np.nan,
-            "command/vz": float(command.velocity[2]) if command else np.nan,
-            "mask_iou": score.iou if score.reported else np.nan,
-            "confidence": float(target.scores[0])
-            if target is not None and predicted is not None else np.nan,
-            "target_occluded": float(truth.occluded),
-        }
-        self.recorder.log_step(
-            sim.frame, vehicle.position, {name: truth.pose.position}, step.state.value,
-            scalars, target=target, ground_truth_mask=truth_mask)
-
-    def summary(self, wall_time_s: float, completed: bool) -> dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
         sc = self.scenario
-        start = self.follow_started_s
-        end = self.follow_ended_s if self.follow_ended_s is not None else self.world.time
-        followed = end - start if start is not None else 0.0
+        wall = (self.ended or time.perf_counter()) - self.started
+        sim_time = self.world.time if self.world is not None else 0.0
+        report = self.mission.report if self.mission is not None else None
+        start = report.follow_started_s if report is not None else None
+        end = report.follow_ended_s if report is not None else None
+        followed = (end if end is not None else sim_time) - start if start is not None else 0.0
         head: dict[str, Any] = {
             "scenario": sc.scenario.name,
             "seed": sc.scenario.seed,
@@ -277,22 +270,38 @@ class ClosedLoop:
             "descriptor": sc.perception.descriptor,
             "detector": sc.perception.detector,
             "vehicle": self.options.vehicle,
-            "completed": completed,
-            "sim_duration_s": round(self.world.time, 4),
+            "completed": self.completed,
+            "stopped": report.stopped if report is not None and report.stopped
+            else self.stopped,
+            "error": self.error,
+            "sim_duration_s": round(sim_time, 4),
             "follow_duration_s": round(followed, 4),
-            "wall_time_s": round(wall_time_s, 3),
-            "real_time_factor": round(self.world.time / wall_time_s, 3) if wall_time_s else 0.0,
-            "follower_states": self.states,
-            "operator_clicks": self.operator.clicks,
+            "wall_time_s": round(wall, 3),
+            "real_time_factor": round(sim_time / wall, 3) if wall else 0.0,
+            "follower_states": dict(report.follower_states) if report is not None else {},
+            "operator_clicks": self.operator.clicks if self.operator is not None else 0,
         }
-        if self.metrics.times:
+        if report is not None and report.frames:
             head.update(self.metrics.summary())
         return head
 
 
+@contextmanager
+def _vehicle_for(world: World, out_dir: Path, options: RunOptions,
+                 factory: Callable[..., Any] | None) -> Iterator[Vehicle]:
+    if factory is None:
+        yield world.vehicle
+        return
+    # The world is the motor and IMU port PX4 flies through.
+    with factory(world, out_dir / "px4", options.px4_build) as session:
+        world.set_stepper(session.step)
+        yield session.vehicle
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     """A small table for the terminal."""
-    rows = [(k, v) for k, v in summary.items() if not isinstance(v, (dict, list))]
+    rows = [(k, v) for k, v in summary.items()
+            if v is not None and not isinstance(v, (dict, list))]
     occl = summary.get("occlusions", [])
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {_fmt(v)}" for k, v in rows]
@@ -306,3 +315,8 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 def _fmt(v: Any) -> str:
     return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def choices(literal: Any) -> tuple[str, ...]:
+    """The values of a Literal type, for a command line's choices."""
+    return tuple(str(v) for v in get_args(literal))

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from fan_core.control.servo import CameraMount
 from fan_sim.paths import scenes_dir
 from fan_sim.scenario import DistractorSpec, Scenario, TunnelSpec
-from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES
+from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES, VEHICLE_BODY
 
 ARENA_FILE = "arena.xml"
 KIND_BODY = {"rc_car": "rc_car", "drone": "drone", "brick": "brick"}
@@ -174,3 +175,19 @@ def local_box_corners(model: mujoco.MjModel, body_id: int) -> np.ndarray:
     lo, hi = p.min(axis=0), p.max(axis=0)
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                      for z in (lo[2], hi[2])])
+
+
+def camera_mount(model: mujoco.MjModel) -> CameraMount:
+    """The vehicle camera's mount as the model defines it (scenes/quadrotor.xml): its
+    position in the vehicle body and its orientation with OpenCV axes, which is what
+    fan_core needs to turn the vehicle's pose into the camera's."""
+    cam, body = model.camera(CAMERA_NAME), model.body(VEHICLE_BODY)
+    if int(cam.bodyid[0]) != body.id or int(model.cam_mode[cam.id]) != int(
+            mujoco.mjtCamLight.mjCAMLIGHT_FIXED):
+        raise ValueError(f"camera {CAMERA_NAME!r} must be fixed to body {VEHICLE_BODY!r} "
+                         f"(mode fixed) for its mount to be known; check scenes/quadrotor.xml")
+    flat = np.empty(9)
+    mujoco.mju_quat2Mat(flat, model.cam_quat[cam.id])
+    # MuJoCo's camera looks along its -z with y up; OpenCV's along +z with y down.
+    rotation = flat.reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+    return CameraMount(rotation=rotation, offset=model.cam_pos[cam.id].copy())

@@ -4,6 +4,10 @@ OpenCV's VideoCapture queues frames; a consumer slower than the camera then work
 ever older images and the follower reacts to where the target was seconds ago. This
 reader grabs on its own thread and keeps a buffer of one: read() always returns the
 newest frame, and the frames it skipped are counted in `dropped`.
+
+It is also the mission's frame source on hardware (fan_core.mission.FrameSource):
+`reference_frame()` and `next_frame(until)` wait at most `frame_timeout_s` for a frame
+and raise VideoSourceError when none comes.
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ class LatestFrameReader:
     timestamps: "clock" stamps each frame with clock() right after it is grabbed (live
       sources); "stream" uses the container's position (CAP_PROP_POS_MSEC), for files.
     realtime: pace a file at its own frame rate, as a live camera would deliver it.
+    clock: the time base of "clock" timestamps and of `next_frame(until)`.
+    frame_timeout_s: how long `reference_frame` / `next_frame` wait for a frame.
     """
 
     def __init__(
@@ -45,6 +51,7 @@ class LatestFrameReader:
         realtime: bool = False,
         clock: Callable[[], float] = time.monotonic,
         api_preference: int = cv2.CAP_ANY,
+        frame_timeout_s: float = 2.0,
     ) -> None:
         if isinstance(source, Path):
             source = str(source)
@@ -56,6 +63,7 @@ class LatestFrameReader:
         self.realtime = realtime
         self.clock = clock
         self.api_preference = api_preference
+        self.frame_timeout_s = frame_timeout_s
         self._cap: cv2.VideoCapture | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -141,6 +149,27 @@ class LatestFrameReader:
                 if remaining is not None and remaining <= 0:
                     return None
                 self._cond.wait(remaining)
+
+    def reference_frame(self) -> Frame:
+        """FrameSource: the newest frame (the queries are given on it)."""
+        return self._wait_frame()
+
+    def next_frame(self, until: float) -> Frame | None:
+        """FrameSource: the newest frame, or None once `clock()` has reached `until`."""
+        if self.clock() >= until:
+            return None
+        return self._wait_frame()
+
+    def _wait_frame(self) -> Frame:
+        frame = self.read(timeout_s=self.frame_timeout_s)
+        if frame is not None:
+            return frame
+        if self.finished and not self._stop.is_set():
+            raise VideoSourceError(f"video source {self.source!r} ended (end of the file, or "
+                                   f"the camera went away)")
+        raise VideoSourceError(f"no camera frame from {self.source!r} within "
+                               f"{self.frame_timeout_s} s; check the stream URL / device and "
+                               f"that it is streaming")
 
     def latest(self) -> Frame | None:
         """The newest frame without waiting (may be one already returned)."""
