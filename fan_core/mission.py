@@ -309,7 +309,7 @@ class Mission:
         elapsed = self._wall() - self._wall_start
         if elapsed > limit:
             raise MissionError(
-                f"the run exceeded its wall-clock watchdog of {limit:.0f} s while trying to "
+                f"the run exceeded its wall-clock watchdog of {limit:g} s while trying to "
                 f"{what} (at t = {self.clock.now():.2f} s of its clock); if it is merely "
                 f"slow, raise the limit (fan run --watchdog S)")
 

@@ -58,7 +58,11 @@ class StopRequest:
 def stop_on_signals(stop: StopRequest,
                     signums: Sequence[int] = (signal.SIGINT, signal.SIGTERM),
                     ) -> Iterator[StopRequest]:
-    """Route `signums` to `stop` for the duration of the block (main thread only)."""
+    """Route `signums` to `stop` for the duration of the block (main thread only).
+
+    Once a signal has stopped the run, later ones stay ignored after the block too (and
+    through the interpreter's shutdown): the process is on its way out, exiting with
+    `stop.exit_code`, and a late signal must not turn that into a kill."""
 
     def handler(signum: int, frame: FrameType | None) -> None:
         name = signal.Signals(signum).name
@@ -76,4 +80,4 @@ def stop_on_signals(stop: StopRequest,
         yield stop
     finally:
         for s, old in previous.items():
-            signal.signal(s, old)
+            signal.signal(s, signal.SIG_IGN if stop.is_set() else old)

@@ -1,4 +1,5 @@
-"""Live following: a video source, a wall-clock vehicle, the whole take-off/follow/land."""
+"""Live following: the mission with a video source, the wall clock and a vehicle that
+flies on it, the whole take-off/follow/land."""
 
 from __future__ import annotations
 
@@ -9,10 +10,13 @@ import numpy as np
 import pytest
 
 from fan_core.config import FollowerConfig, PerceptionConfig, QuerySpec, ServoConfig
-from fan_core.follower import FollowerState
+from fan_core.follower import FollowerStep
 from fan_core.io.video import LatestFrameReader
-from fan_core.live import LiveFollower, LiveOptions, LiveRunError
-from fan_core.types import CameraIntrinsics, FlightMode
+from fan_core.live import fly_live, live_options
+from fan_core.mission import MissionObserver
+from fan_core.preflight import PreflightError
+from fan_core.stop import StopRequest
+from fan_core.types import CameraIntrinsics, FlightMode, Frame
 from fan_core.vehicle.kinematic import KinematicVehicle
 
 K = CameraIntrinsics.from_fovy(60.0, 160, 120)
@@ -38,31 +42,64 @@ def _config(queries: tuple[QuerySpec, ...]) -> FollowerConfig:
     )
 
 
-def test_live_follower_takes_off_follows_and_lands(tmp_path: Path) -> None:
-    queries = (QuerySpec(label="target", kind="click", pixel=SQUARE),
-               QuerySpec(label="ground", kind="click", pixel=(20.0, 100.0)))
+class Steps(MissionObserver):
+    def __init__(self, stop_after: int | None = None, stop: StopRequest | None = None) -> None:
+        self.steps: list[FollowerStep] = []
+        self.stop_after, self.stop = stop_after, stop
+
+    def on_step(self, frame: Frame, step: FollowerStep) -> None:
+        self.steps.append(step)
+        if self.stop is not None and len(self.steps) == self.stop_after:
+            self.stop.set("SIGINT")
+
+
+def _fly(tmp_path: Path, queries: tuple[QuerySpec, ...], duration_s: float = 1.5,
+         observer: Steps | None = None, stop: StopRequest | None = None,
+         config: FollowerConfig | None = None) -> tuple[KinematicVehicle, dict]:
     vehicle = KinematicVehicle(climb_gain=4.0, land_speed_mps=4.0).start_realtime()
-    steps = []
-    with LatestFrameReader(_video(tmp_path / "v.avi"), K, timestamps="stream",
-                           realtime=True) as reader:
-        live = LiveFollower(vehicle, reader, _config(queries),
-                            LiveOptions(altitude_m=1.0, duration_s=1.5, frame_timeout_s=3.0))
-        summary = live.run(lambda frame, step: steps.append(step))
-    vehicle.close()
-    assert live.follower.state is FollowerState.DONE
-    assert summary["frames"] >= 10 and summary["tracked_fraction"] >= 0.8
+    try:
+        with LatestFrameReader(_video(tmp_path / "v.avi"), K, timestamps="stream",
+                               realtime=True, frame_timeout_s=3.0) as reader:
+            report = fly_live(vehicle, reader, config or _config(queries),
+                              live_options(1.0, duration_s), observers=[observer or Steps()],
+                              stop=stop)
+    finally:
+        vehicle.close()
+    return vehicle, report.__dict__
+
+
+QUERIES = (QuerySpec(label="target", kind="click", pixel=SQUARE),
+           QuerySpec(label="ground", kind="click", pixel=(20.0, 100.0)))
+
+
+def test_live_mission_takes_off_follows_and_lands(tmp_path: Path) -> None:
+    steps = Steps()
+    vehicle, report = _fly(tmp_path, QUERIES, observer=steps)
+    assert vehicle.mode is FlightMode.LANDED and report["completed"]
+    assert report["frames"] >= 10 and report["tracked_frames"] >= 0.8 * report["frames"]
     # The square sits right of (body -y) and above (body +x) the image centre, with the
     # vehicle's yaw 0 (east): commands go east (+x) and south (-y).
-    follows = [s for s in steps if s.state is FollowerState.FOLLOW]
+    follows = [s for s in steps.steps if s.command is not None and s.error is not None]
     vx, vy = np.mean([s.command.velocity[:2] for s in follows], axis=0)
     assert vx > 0.05 and vy < -0.05
 
 
-def test_live_refuses_simulated_click(tmp_path: Path) -> None:
+def test_ctrl_c_on_a_live_vehicle_stops_following_and_lands(tmp_path: Path) -> None:
+    stop = StopRequest()
+    vehicle, report = _fly(tmp_path, QUERIES, duration_s=30.0, observer=Steps(5, stop),
+                           stop=stop)
+    assert report["stopped"] == "SIGINT" and not report["completed"]
+    assert report["frames"] == 5
+    assert vehicle.mode is FlightMode.LANDED
+
+
+def test_live_refuses_simulated_click_before_take_off(tmp_path: Path) -> None:
     queries = (QuerySpec(label="target", kind="click", on="car"),)
-    with pytest.raises(LiveRunError, match="simulated object 'car'"):
-        LiveFollower(KinematicVehicle(), None, _config(queries),  # type: ignore[arg-type]
-                     LiveOptions(altitude_m=1.0, duration_s=1.0))
+    vehicle = KinematicVehicle()
+    with pytest.raises(PreflightError, match="simulated object 'car'"), \
+            LatestFrameReader(_video(tmp_path / "v.avi", 10), K, timestamps="stream") as reader:
+        fly_live(vehicle, reader, _config(queries), live_options(1.0, 1.0))
+    assert vehicle.mode is FlightMode.DISARMED and not vehicle.commands
 
 
 def test_bad_checkpoint_fails_before_take_off(tmp_path: Path) -> None:
@@ -73,8 +110,19 @@ def test_bad_checkpoint_fails_before_take_off(tmp_path: Path) -> None:
         target_label="target", queries=queries, descriptor="dino",
         checkpoint=tmp_path / "missing"))
     vehicle = KinematicVehicle()
-    live = LiveFollower(vehicle, None, config,  # type: ignore[arg-type]
-                        LiveOptions(altitude_m=1.0, duration_s=1.0))
-    with pytest.raises(BackendError, match="missing"):
-        live.run()
+    with pytest.raises(BackendError, match="missing"), \
+            LatestFrameReader(_video(tmp_path / "v.avi", 10), K, timestamps="stream") as reader:
+        fly_live(vehicle, reader, config, live_options(1.0, 1.0))
     assert vehicle.mode is FlightMode.DISARMED and not vehicle.commands
+
+
+def test_a_camera_of_another_size_is_refused_before_take_off(tmp_path: Path) -> None:
+    from fan_core.io.video import VideoSourceError
+
+    vehicle = KinematicVehicle()
+    other = CameraIntrinsics.from_fovy(60.0, 320, 240)
+    with pytest.raises(VideoSourceError, match="160x120 frames but the intrinsics are for "
+                                               "320x240"), \
+            LatestFrameReader(_video(tmp_path / "v.avi", 10), other) as reader:
+        fly_live(vehicle, reader, _config(QUERIES), live_options(1.0, 1.0))
+    assert vehicle.mode is FlightMode.DISARMED

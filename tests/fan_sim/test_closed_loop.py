@@ -7,6 +7,8 @@ default scenario is shortened to include its first tunnel pass (the car is insid
 
 from __future__ import annotations
 
+import json
+import time
 from pathlib import Path
 
 import pytest
@@ -123,3 +125,70 @@ def test_closed_loop_is_deterministic(tmp_path: Path, name: str) -> None:
             for r in runs)
     assert a == b
     assert a["frames"] == 90
+
+
+def test_a_hung_run_is_stopped_by_the_wall_clock_watchdog(tmp_path: Path) -> None:
+    from fan_core.mission import MissionError
+
+    started = time.perf_counter()
+    with pytest.raises(MissionError, match="wall-clock watchdog of 0.3 s while trying to"):
+        run_scenario(load_scenario("rc_car"), tmp_path, RunOptions(
+            duration_s=20.0, progress=False, record=False, watchdog_s=0.3))
+    assert time.perf_counter() - started < 3.0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["completed"] is False and "watchdog" in summary["error"]
+    assert summary["sim_duration_s"] < 10.0  # of 6 s climbing and 20 s following
+
+
+def test_a_run_whose_simulated_time_stops_ends_with_an_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """MuJoCo resets unstable physics (here a NaN start, which validation also refuses)
+    and time stays at one step: the take-off deadline alone would never fire."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the warnings to MUJOCO_LOG.TXT here
+    from fan_sim.frame_source import SimulationStuck
+
+    sc = load_scenario("rc_car")
+    bad = sc.model_copy(update={"vehicle": sc.vehicle.model_copy(
+        update={"start": (float("nan"), 0.0)})})
+    with pytest.raises(SimulationStuck, match="simulated time stopped advancing"):
+        run_scenario(bad, tmp_path, RunOptions(progress=False, record=False))
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["completed"] is False and summary["sim_duration_s"] < 0.01
+
+
+def test_px4_is_found_through_its_entry_point(monkeypatch: pytest.MonkeyPatch,
+                                              tmp_path: Path) -> None:
+    from importlib.metadata import EntryPoint
+
+    from fan_sim import runner
+
+    def fake_entry_points(group: str) -> list[EntryPoint]:
+        assert group == "fan.vehicles"
+        return [EntryPoint(name="px4", value="collections:OrderedDict", group=group)]
+
+    monkeypatch.setattr(runner, "entry_points", fake_entry_points)
+    from collections import OrderedDict
+
+    assert runner.vehicle_session_factory("px4") is OrderedDict
+    # Without it: a clear error before anything is written.
+    monkeypatch.setattr(runner, "entry_points", lambda group: [])
+    out = tmp_path / "out"
+    with pytest.raises(runner.VehicleUnavailable, match="pip install -e"):
+        run_scenario(load_scenario("rc_car"), out, RunOptions(vehicle="px4", progress=False))
+    assert not out.exists()
+
+
+def test_fan_sim_never_imports_sitl() -> None:
+    """PX4 comes in through the fan.vehicles entry point, so fan_sim works without sitl."""
+    import ast
+
+    import fan_sim
+
+    root = Path(fan_sim.__file__).parent
+    offenders = []
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            offenders += [f"{path.name}: {n}" for n in names if n.split(".")[0] == "sitl"]
+    assert offenders == []
