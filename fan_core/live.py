@@ -17,6 +17,7 @@ from fan_core.config import FollowerConfig
 from fan_core.control.servo import CameraMount
 from fan_core.io.video import LatestFrameReader
 from fan_core.mission import Mission, MissionObserver, MissionOptions, MissionReport
+from fan_core.perception.factory import PerceptionModels
 from fan_core.stop import StopRequest
 from fan_core.vehicle.base import Vehicle
 
@@ -35,10 +36,10 @@ def live_options(altitude_m: float, duration_s: float, *, query_base_dir: Path |
 def live_mission(vehicle: Vehicle, reader: LatestFrameReader, config: FollowerConfig,
                  options: MissionOptions, *, mount: CameraMount | None = None,
                  observers: Sequence[MissionObserver] = (), stop: StopRequest | None = None,
-                 ) -> Mission:
+                 models: PerceptionModels | None = None) -> Mission:
     """The mission on a started reader, on the reader's clock (the wall clock)."""
     return Mission(vehicle, reader, WallClock(reader.clock), config, options, mount=mount,
-                   observers=observers, stop=stop)
+                   observers=observers, stop=stop, models=models)
 
 
 def check_camera(reader: LatestFrameReader) -> None:

@@ -212,10 +212,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         device=args.device, dtype=args.dtype, redetection=args.redetection,
         record=not args.no_record, image_every=args.image_every, progress=not args.quiet,
         watchdog_s=args.watchdog, stop=stop)
-    # Every input is checked before anything flies or is written: the overrides now, the
-    # queries (and, in the runner, the vehicle) next, then --out.
+    # Every input is checked before anything flies or is written: the overrides and
+    # --out here, the queries, models and vehicle by the runner (run_scenario, run_live).
     updated = apply_options(scenario, options)
-    _check_queries(updated, live)
     out = args.out or _default_out(scenario.scenario.name + ("-live" if live else ""))
     check_out_dir(out, args.force)
     with stop_on_signals(stop):
@@ -225,19 +224,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"fan: stopped by {stop.reason}; results in {out}/", file=sys.stderr)
         return stop.exit_code
     return 0 if completed else EXIT_FAILURE
-
-
-def _check_queries(scenario: Scenario, live: bool) -> None:
-    from fan_core.preflight import check_queries
-    from fan_sim.hardware import check_live_inputs
-
-    if live:
-        check_live_inputs(scenario)
-        return
-    cam = scenario.camera
-    check_queries(scenario.perception.queries, (cam.width, cam.height),
-                  scenario.source.parent if scenario.source is not None else None,
-                  object_queries=True)
 
 
 def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,

@@ -25,8 +25,9 @@ from fan_core.follower import FollowerStep
 from fan_core.io.video import LatestFrameReader
 from fan_core.live import check_camera, live_mission, live_options
 from fan_core.mission import Mission, MissionObserver, MissionReport
+from fan_core.perception.factory import build_models
 from fan_core.perception.pipeline import TargetPipeline
-from fan_core.preflight import check_queries
+from fan_core.preflight import check_models, check_queries
 from fan_core.stop import StopRequest
 from fan_core.types import CameraIntrinsics, Frame
 from fan_core.vehicle.base import Vehicle
@@ -85,6 +86,9 @@ def run_live(scenario: Scenario, out: Path, options: LiveRunOptions) -> dict[str
     from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
 
     check_live_inputs(scenario)
+    config = scenario.follower_config()
+    models = build_models(config)  # a bad checkpoint fails before anything is written
+    check_models(config.perception.queries, models)
     cam, sc = scenario.camera, scenario.scenario
     intrinsics = CameraIntrinsics.from_fovy(cam.fovy_deg, cam.width, cam.height)
     mount = CameraMount.downward()  # docs/hardware.md: straight down, image top forward
@@ -102,9 +106,8 @@ def run_live(scenario: Scenario, out: Path, options: LiveRunOptions) -> dict[str
         with LatestFrameReader(options.camera, intrinsics) as reader, \
                 MavlinkVehicle(MavlinkSettings(connection=options.connect)) as vehicle:
             observers = [LiveRecording(recorder, vehicle, mount)] if recorder else []
-            mission = live_mission(vehicle, reader, scenario.follower_config(),
-                                   mission_options, mount=mount, observers=observers,
-                                   stop=options.stop)
+            mission = live_mission(vehicle, reader, config, mission_options, mount=mount,
+                                   observers=observers, stop=options.stop, models=models)
             check_camera(reader)
             mission.run()
     except BaseException as exc:

@@ -54,6 +54,7 @@ class Recorder:
         self._camera: list[tuple[float, FloatArray, FloatArray]] = []
         self._scalars: dict[str, tuple[list[float], list[float]]] = {}
         self._log_static()
+        self._closed = False
         self._queue: queue.Queue[tuple | None] = queue.Queue(maxsize=32)
         self._writer = threading.Thread(target=self._write_images, name="rerun-images",
                                         daemon=True)
@@ -169,10 +170,18 @@ class Recorder:
                              columns=rr.Scalars.columns(scalars=v))
 
     def close(self) -> None:
-        """Write the queued images, the buffered series and trajectories; flush the file."""
-        self._queue.put(None)
-        self._writer.join()
-        if self._times:
-            self._flush_columns()
-        self._rec.flush()
-        self._rec.disconnect()
+        """Write the queued images, the buffered series and trajectories; flush the file
+        and finish it (rerun writes the footer that `rerun rrd verify` checks). The run
+        ends through here on every path, a stop by a signal included; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._writer.is_alive():
+                self._queue.put(None)
+                self._writer.join()
+            if self._times:
+                self._flush_columns()
+        finally:
+            self._rec.flush()
+            self._rec.disconnect()

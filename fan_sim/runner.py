@@ -35,8 +35,8 @@ from fan_core.config import (
     ServoKind,
 )
 from fan_core.mission import Mission, MissionError, MissionOptions
-from fan_core.perception.factory import build_models
-from fan_core.preflight import check_queries
+from fan_core.perception.factory import PerceptionModels, build_models
+from fan_core.preflight import check_models, check_queries
 from fan_core.stop import Interrupted, StopRequest
 from fan_core.vehicle.base import Vehicle
 from fan_sim.frame_source import SimClock, SimFrameSource
@@ -160,21 +160,22 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
                  ) -> RunResult:
     """Fly `scenario` in closed loop; write summary.json and recording.rrd.
 
-    Bad inputs (an override, a query's file or pixel, a missing vehicle) raise before
-    anything is written. From then on the summary is written whatever happens (an error,
-    a stop, Ctrl-C), with `completed` false when the run did not finish; an exception
-    then propagates.
+    Bad inputs (an override, a query's file or pixel, a missing vehicle, a bad
+    checkpoint) raise before anything is written. From then on the summary is written
+    whatever happens (an error, a stop, Ctrl-C), with `completed` false when the run did
+    not finish; an exception then propagates.
     """
     options = options or RunOptions()
     scenario = apply_options(scenario, options)
-    cam = scenario.camera
-    check_queries(scenario.perception.queries, (cam.width, cam.height), _base_dir(scenario),
-                  object_queries=True)
+    cam, queries = scenario.camera, scenario.perception.queries
+    check_queries(queries, (cam.width, cam.height), _base_dir(scenario), object_queries=True)
     factory = vehicle_session_factory("px4") if options.vehicle == "px4" else None
+    models = build_models(scenario.follower_config())  # a bad checkpoint fails here
+    check_models(queries, models)
     out_dir.mkdir(parents=True, exist_ok=True)
     run = _SimRun(scenario, options, out_dir)
     try:
-        run.fly(factory)
+        run.fly(factory, models)
     except Interrupted as exc:  # a signal before the mission polled for stops
         run.stopped = signal.Signals(exc.signum).name
         raise
@@ -209,7 +210,7 @@ class _SimRun:
         self.started = time.perf_counter()
         self.ended: float | None = None
 
-    def fly(self, factory: Callable[..., Any] | None) -> None:
+    def fly(self, factory: Callable[..., Any] | None, models: PerceptionModels) -> None:
         sc, options = self.scenario, self.options
         config = sc.follower_config()
         with ExitStack() as stack:
@@ -223,7 +224,6 @@ class _SimRun:
                 stack.callback(recorder.close)
                 sim_observers.append(RecordingObserver(recorder, sc.target_name))
             self.started = time.perf_counter()  # wall time counts from a built world
-            models = build_models(config)  # before take-off (and PX4): fails on the ground
             vehicle = stack.enter_context(_vehicle_for(world, self.out_dir, options, factory))
             source = SimFrameSource(world)
             self.operator = SimulatedOperator(source, sc.target_name)

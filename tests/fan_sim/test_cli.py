@@ -163,16 +163,22 @@ def _scenario_with(tmp_path: Path, query: str) -> Path:
      r"pixel \[400.0, 85.0\] lies outside the 320x240 camera image"),
 ])
 def test_bad_query_inputs_are_refused_before_take_off(
-        capsys: pytest.CaptureFixture[str], flights: list, tmp_path: Path,
-        monkeypatch: pytest.MonkeyPatch, vehicle: list[str], query: str, match: str) -> None:
+        capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        vehicle: list[str], query: str, match: str) -> None:
+    from fan_core.vehicle import mavlink
     from fan_sim import hardware
 
-    monkeypatch.setattr(hardware, "run_live", lambda *a: pytest.fail("flew a bad input"))
+    def never(*args: Any, **kwargs: Any) -> Any:
+        pytest.fail("built a world, opened a camera or connected with a bad input")
+
+    monkeypatch.setattr(runner, "World", never)
+    monkeypatch.setattr(hardware, "LatestFrameReader", never)
+    monkeypatch.setattr(mavlink, "MavlinkVehicle", never)
     (tmp_path / "corrupt.png").write_bytes(b"\x89PNG but not really")
     out = tmp_path / "out"
     code, err = _run(capsys, str(_scenario_with(tmp_path, query)), "--out", str(out),
                      *vehicle)
-    assert code == 2 and not flights
+    assert code == 2
     assert re.search(match, err), err
     assert not out.exists()  # nothing written: a rerun into --out is not blocked
 
@@ -189,6 +195,17 @@ def test_a_good_example_image_beside_the_scenario_is_accepted(
     code, err = _run(capsys, str(path), "--out", str(tmp_path / "out"), "--quiet")
     assert code == 0, err
     assert len(flights) == 1
+
+
+@pytest.mark.parametrize("vehicle", [[], ["--vehicle", "mavlink", "--connect",
+                                          "udpin:127.0.0.1:14999", "--camera", "0"]])
+def test_a_bad_checkpoint_writes_nothing(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                         vehicle: list[str]) -> None:
+    out = tmp_path / "out"
+    code, err = _run(capsys, "live_click", "--descriptor", "dino", "--checkpoint",
+                     str(tmp_path / "missing"), "--out", str(out), *vehicle)
+    assert code == 2 and "missing" in err
+    assert not out.exists()  # fix the checkpoint and rerun into the same --out
 
 
 def test_px4_without_sitl_is_a_clear_error(capsys: pytest.CaptureFixture[str],

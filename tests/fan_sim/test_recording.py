@@ -43,3 +43,13 @@ def test_recording_has_trajectories_frames_masks_and_series(tmp_path: Path) -> N
                  "/world/camera/image/ground_truth", "/world/camera/image/box",
                  "/series/tracking_error_m", "/log/state"):
         assert name in entities, (name, sorted(entities))
+
+
+def test_closing_twice_changes_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "run.rrd"
+    rec = Recorder(path, "test")
+    rec.log_step(Frame(np.zeros((48, 64, 3), np.uint8), 0.0, K), np.zeros(3), {}, "follow", {})
+    rec.close()
+    size = path.stat().st_size
+    rec.close()  # the runner's clean-up may reach it twice (an error, then a stop)
+    assert size > 0 and path.stat().st_size == size
