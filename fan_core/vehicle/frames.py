@@ -15,6 +15,11 @@ from fan_core.types import FloatArray, matrix_to_quat, quat_to_matrix
 # Both are symmetric permutations/reflections, so each is its own inverse.
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLU_FROM_FRD = np.diag([1.0, -1.0, -1.0])
+# Vectors are converted by swapping and negating components, never by a matrix product:
+# 0 * nan is nan, so a product would spread one non-finite component to every axis.
+_SWAP_XY = [1, 0, 2]
+_FLIP_Z = np.array([1.0, 1.0, -1.0])
+_FLIP_YZ = np.array([1.0, -1.0, -1.0])
 
 
 def wrap_pi(angle: float) -> float:
@@ -23,19 +28,19 @@ def wrap_pi(angle: float) -> float:
 
 
 def enu_to_ned(v: FloatArray) -> FloatArray:
-    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+    return np.asarray(v, dtype=float)[..., _SWAP_XY] * _FLIP_Z
 
 
 def ned_to_enu(v: FloatArray) -> FloatArray:
-    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+    return np.asarray(v, dtype=float)[..., _SWAP_XY] * _FLIP_Z
 
 
 def flu_to_frd(v: FloatArray) -> FloatArray:
-    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+    return np.asarray(v, dtype=float) * _FLIP_YZ
 
 
 def frd_to_flu(v: FloatArray) -> FloatArray:
-    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+    return np.asarray(v, dtype=float) * _FLIP_YZ
 
 
 def yaw_enu_to_ned(yaw: float) -> float:

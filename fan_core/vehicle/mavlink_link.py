@@ -1,11 +1,15 @@
 """Byte transports for the MAVLink adapter: UDP (SITL, telemetry over IP) and serial.
 
 Connection strings (the same spelling as pymavlink/MAVProxy):
-  udpin:HOST:PORT     listen on HOST:PORT, answer whoever talks to us (PX4 SITL's
-                      offboard link sends to 14540; bind 127.0.0.1 unless the
-                      vehicle is on another machine)
-  udpout:HOST:PORT    send to HOST:PORT from an ephemeral local port
+  udpin:HOST:PORT     listen on HOST:PORT (PX4 SITL's offboard link sends to 14540; bind
+                      127.0.0.1 unless the vehicle is on another machine); the adapter
+                      answers the sender of the first valid autopilot HEARTBEAT, its peer
+  udpout:HOST:PORT    send to HOST:PORT from an ephemeral local port; only HOST:PORT is
+                      listened to
   serial:DEVICE:BAUD  a serial device (USB, telemetry radio), e.g. serial:/dev/ttyACM0:57600
+
+UDP is read as datagrams with their source, so that the adapter can drop whatever does
+not come from its peer before parsing it (see docs/hardware.md, "Trust model").
 
 pymavlink's own connection classes keep module-level state (dialect, link ids,
 MAVLINK20 in os.environ); these small transports keep the adapter self-contained.
@@ -13,6 +17,7 @@ MAVLINK20 in os.environ); these small transports keep the adapter self-contained
 
 from __future__ import annotations
 
+import errno
 import os
 import select
 import socket
@@ -22,14 +27,31 @@ import tty
 from dataclasses import dataclass
 from typing import Protocol
 
+from fan_core.vehicle.base import VehicleError
+
 CONNECTION_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD"
 _MAX_DATAGRAM = 65535
+# One read returns at most this many datagrams, so that a flood never starves the
+# setpoint stream: the I/O thread gets back to its schedule between reads.
+MAX_DATAGRAMS_PER_READ = 256
 _SERIAL_WRITE_TIMEOUT_S = 0.2  # a stalled port must not block the setpoint thread
 
 
+Address = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class Datagram:
+    """Bytes as they arrived: one UDP datagram and its sender, or a chunk of a byte
+    stream (serial, `source` None) that may end inside a message."""
+
+    data: bytes
+    source: Address | None = None
+
+
 class Link(Protocol):
-    def read(self, timeout_s: float) -> bytes:
-        """Bytes received within `timeout_s` (empty when none arrived)."""
+    def read(self, timeout_s: float) -> list[Datagram]:
+        """What arrived within `timeout_s` (empty when nothing did)."""
 
     def write(self, data: bytes) -> None: ...
 
@@ -79,42 +101,64 @@ def open_link(spec: ConnectionSpec) -> Link:
 
 
 class UdpLink:
-    """UDP in either direction; `udpin` replies to the address that last sent to it."""
+    """UDP in either direction, with one peer: the only sender listened to and answered.
+
+    udpout: the peer is the destination, fixed. udpin: no peer until the adapter chooses
+    one (`choose_peer`, on the first valid autopilot HEARTBEAT); until then nothing is sent.
+    There is no SO_REUSEADDR: a second program on the same udpin port is an error, never a
+    silent split of the traffic.
+    """
 
     def __init__(self, spec: ConnectionSpec) -> None:
+        where = f"{spec.kind}:{spec.host}:{spec.port}"
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._peer: tuple[str, int] | None = None
+        self._peer: Address | None = None
+        self._peer_fixed = spec.kind == "udpout"
         try:
             if spec.kind == "udpin":
-                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 self._sock.bind((spec.host, spec.port))
             else:
                 self._peer = (socket.gethostbyname(spec.host), spec.port)
         except OSError as exc:
             self._sock.close()
-            raise OSError(f"cannot open UDP {spec.kind}:{spec.host}:{spec.port}: {exc} "
-                          f"(is another program bound to the port?)") from exc
+            raise VehicleError(_open_error(where, exc)) from exc
         self._sock.setblocking(False)
 
     @property
-    def local_address(self) -> tuple[str, int]:
+    def local_address(self) -> Address:
         host, port = self._sock.getsockname()[:2]
         return str(host), int(port)
 
-    def read(self, timeout_s: float) -> bytes:
+    @property
+    def peer(self) -> Address | None:
+        return self._peer
+
+    @property
+    def peer_fixed(self) -> bool:
+        """True when the connection string names the peer (udpout)."""
+        return self._peer_fixed
+
+    def choose_peer(self, address: Address) -> None:
+        if not self._peer_fixed:
+            self._peer = address
+
+    def forget_peer(self) -> None:
+        """udpin: listen for a new peer (after link loss); udpout keeps its peer."""
+        if not self._peer_fixed:
+            self._peer = None
+
+    def read(self, timeout_s: float) -> list[Datagram]:
         ready, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
         if not ready:
-            return b""
-        chunks = []
-        while True:
+            return []
+        datagrams: list[Datagram] = []
+        while len(datagrams) < MAX_DATAGRAMS_PER_READ:
             try:
                 data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, ConnectionRefusedError):
                 break
-            chunks.append(data)
-            if self._peer is None or self._peer != addr:
-                self._peer = addr
-        return b"".join(chunks)
+            datagrams.append(Datagram(data, (str(addr[0]), int(addr[1]))))
+        return datagrams
 
     def write(self, data: bytes) -> None:
         if self._peer is None:
@@ -128,6 +172,15 @@ class UdpLink:
         self._sock.close()
 
 
+def _open_error(where: str, exc: OSError) -> str:
+    if exc.errno == errno.EADDRINUSE:
+        return (f"cannot listen on UDP {where}: address in use (another adapter, QGroundControl "
+                f"or mavlink-router is bound to it); stop it or use another port")
+    if isinstance(exc, socket.gaierror):
+        return f"cannot resolve the host of {where}: {exc.strerror}; check the address"
+    return f"cannot open UDP {where}: {exc.strerror or exc}"
+
+
 class SerialLink:
     """A raw 8N1 serial port through termios (POSIX), no extra dependency."""
 
@@ -135,7 +188,7 @@ class SerialLink:
         try:
             self._fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as exc:
-            raise OSError(f"cannot open serial device {device!r}: {exc} (check the path, "
+            raise VehicleError(f"cannot open serial device {device!r}: {exc} (check the path, "
                           f"and that your user may use it, e.g. group dialout)") from exc
         speed = getattr(termios, f"B{baud}")
         tty.setraw(self._fd)
@@ -144,14 +197,14 @@ class SerialLink:
         attrs[4] = attrs[5] = speed
         termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
 
-    def read(self, timeout_s: float) -> bytes:
+    def read(self, timeout_s: float) -> list[Datagram]:
         ready, _, _ = select.select([self._fd], [], [], max(timeout_s, 0.0))
         if not ready:
-            return b""
+            return []
         try:
-            return os.read(self._fd, 4096)
+            return [Datagram(os.read(self._fd, 4096))]
         except BlockingIOError:
-            return b""
+            return []
 
     def write(self, data: bytes) -> None:
         view = memoryview(data)

@@ -11,13 +11,11 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fan_core.types import FlightMode, VelocityCommand
-from fan_core.vehicle.mavlink import (
-    PX4_CUSTOM_MODE_OFFBOARD,
+from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle, load_signing_key
+from fan_core.vehicle.px4 import (
+    CUSTOM_MODE_OFFBOARD,
     TYPE_MASK_VELOCITY_YAW,
     TYPE_MASK_VELOCITY_YAW_RATE,
-    MavlinkSettings,
-    MavlinkVehicle,
-    load_signing_key,
 )
 
 KEY_HEX = "7f" * 16 + "3a" * 16
@@ -66,7 +64,7 @@ def test_takeoff_streams_first_then_offboard_then_arms(fly) -> None:
     take_off(vehicle, 2.0)
     state = vehicle.state()
     assert state.position[2] == pytest.approx(2.0, abs=0.25)
-    assert peer.state.custom_mode == PX4_CUSTOM_MODE_OFFBOARD == 393216
+    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD == 393216
     first_setpoint = peer.setpoints()[0].t
     set_mode = peer.commands(mavlink2.MAV_CMD_DO_SET_MODE)
     arm = peer.commands(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
@@ -134,7 +132,7 @@ def test_stream_rate_is_paced_by_the_vehicle_clock(fly) -> None:
     peer.paused = False
     assert wait_for(lambda: peer.sim_time() > paused_at + 1.0)
     assert vehicle.state().mode is FlightMode.HOLD
-    assert peer.state.custom_mode == PX4_CUSTOM_MODE_OFFBOARD
+    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
 
 
 def test_wall_clock_extrapolation_is_capped_while_vehicle_time_stands(fly) -> None:
@@ -193,14 +191,14 @@ def test_link_loss_is_failsafe_and_stops_commanding(fly) -> None:
     detected = peer.sim_time()
     assert wait_for(lambda: peer.sim_time() > detected + 1.5)
     assert len(peer.setpoints(since=detected + 0.1)) == 0
-    assert peer.state.custom_mode != PX4_CUSTOM_MODE_OFFBOARD  # the fake's offboard loss: Hold
+    assert peer.state.custom_mode != CUSTOM_MODE_OFFBOARD  # the fake's offboard loss: Hold
 
     peer.heartbeats = True
     assert wait_for(lambda: not vehicle.link_lost, 5.0)
     assert vehicle.state().mode is FlightMode.FAILSAFE  # latched until asked
     vehicle.hold()
     assert wait_for(lambda: vehicle.state().mode is FlightMode.HOLD), vehicle.error
-    assert peer.state.custom_mode == PX4_CUSTOM_MODE_OFFBOARD
+    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
 
 
 def test_pilot_takeover_is_failsafe(fly) -> None:
