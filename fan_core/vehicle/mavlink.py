@@ -71,6 +71,8 @@ class LinkStats:
     bad: int = 0  # BAD_DATA: bad CRC, bad signature, junk
     foreign: int = 0  # valid messages from another system/component
     handler_errors: int = 0  # exceptions while handling a message (a bug: logged)
+    good_signatures: int = 0  # with signing: messages whose signature verified
+    bad_signatures: int = 0  # with signing: forged, wrong key or replayed
 
 
 class MavlinkVehicle(Vehicle):
@@ -116,7 +118,9 @@ class MavlinkVehicle(Vehicle):
     @property
     def stats(self) -> LinkStats:
         with self._lock:
-            return LinkStats(**vars(self._stats))
+            signing = self._codec.signing
+            return LinkStats(**{**vars(self._stats), "good_signatures": signing.goodsig_count,
+                                "bad_signatures": signing.badsig_count})
 
     @property
     def io_alive(self) -> bool:
@@ -205,7 +209,7 @@ class MavlinkVehicle(Vehicle):
         if self._stop.is_set():
             return
         with self._lock:
-            self._send(self._machine.close_messages(self._telemetry))
+            self._send(self._machine.close_messages(self._clock(), self._telemetry))
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._link.close()

@@ -22,6 +22,9 @@ _WHY = {
     "heartbeat_timeout_s": "PX4 sends a HEARTBEAT every second",
 }
 
+_TYPE_NAMES = {"float_type": "a number", "int_type": "an integer", "string_type": "a string",
+               "bool_type": "true or false", "tuple_type": "a tuple"}
+
 
 class MavlinkSettingsError(ValueError):
     """An invalid MavlinkSettings value; the message names the field."""
@@ -118,8 +121,8 @@ def _describe_one(error: ErrorDetails) -> str:
         what = f"must be {op} {ctx[key]}"
     elif kind == "finite_number":
         what = "must be a finite number"
-    elif kind in ("float_type", "int_type", "string_type", "bool_type", "tuple_type"):
-        what = f"must be a {kind.removesuffix('_type')}, not {type(error['input']).__name__}"
+    elif kind in _TYPE_NAMES:
+        what = f"must be {_TYPE_NAMES[kind]}, not {type(error['input']).__name__}"
     elif kind == "extra_forbidden":
         return f"{field}: unknown setting (see MavlinkSettings for the accepted names)"
     elif kind == "value_error":

@@ -184,10 +184,12 @@ class OffboardMachine:
         """Stop commanding (FAILSAFE, latched) with `reason`."""
         self._fail(reason, tel.vehicle_now(now))
 
-    def close_messages(self, tel: Telemetry) -> list[mavlink2.MAVLink_message]:
+    def close_messages(self, now: float, tel: Telemetry) -> list[mavlink2.MAVLink_message]:
         """Best effort when the adapter closes while flying: leave the vehicle landing
         rather than waiting for the offboard-loss failsafe to pick an action."""
         if tel.armed and not self.flight.link_lost and self.flight.phase is not Phase.LANDING:
+            self._set_phase(Phase.LANDING, tel.vehicle_now(now))
+            self.flight.last_request = tel.vehicle_now(now)
             return [self._command(mavlink2.MAV_CMD_NAV_LAND, *([float("nan")] * 7))]
         return []
 

@@ -75,10 +75,12 @@ def geofence_velocity(velocity: FloatArray, offset_from_home: FloatArray,
 
 def shape_velocity(velocity: FloatArray, position: FloatArray, home: FloatArray | None,
                    limits: SpeedLimits, fence: Geofence) -> FloatArray:
-    """Horizontal speed limit, then the geofence (when the take-off point is known), then
-    the vertical limits: what the adapter sends, whatever it was asked."""
-    v = limit_horizontal(velocity, limits.max_xy)
+    """The geofence (when the take-off point is known), then the speed limits: what the
+    adapter sends, whatever it was asked. The fence's push back is limited too, so a
+    vehicle far outside returns at `max_xy`, not faster."""
+    v = np.array(velocity, dtype=float)
     if home is not None:
         v = geofence_velocity(v, np.asarray(position, dtype=float) - home, fence)
+    v = limit_horizontal(v, limits.max_xy)
     v[2] = float(np.clip(v[2], -limits.max_down, limits.max_up))
     return v

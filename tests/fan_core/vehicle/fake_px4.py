@@ -15,12 +15,15 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from fan_core.types import FlightMode
 from fan_core.vehicle import px4
+from fan_core.vehicle.base import Vehicle
 
 OFFBOARD = px4.CUSTOM_MODE_OFFBOARD
 POSCTL = px4.CUSTOM_MODE_POSCTL
@@ -179,3 +182,28 @@ class FakePx4:
             base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0
             self.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
                                     base, s.custom_mode, mavlink2.MAV_STATE_ACTIVE)
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float = 15.0) -> bool:
+    """Poll `predicate` (wall clock) until it holds or `timeout_s` passed."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def lockstep_clock(holder: dict[str, FakePx4]) -> Callable[[], float]:
+    """The adapter's clock under lockstep: the fake PX4's simulated time (0 before it runs)."""
+    def clock() -> float:
+        peer = holder.get("peer")
+        return peer.sim_time() if peer is not None else 0.0
+    return clock
+
+
+def take_off(vehicle: Vehicle, altitude: float = 2.0, timeout_s: float = 15.0) -> None:
+    """Ask for a take-off and wait (wall clock) until the vehicle holds."""
+    vehicle.takeoff(altitude)
+    error = getattr(vehicle, "error", None)
+    assert wait_for(lambda: vehicle.state().mode is FlightMode.HOLD, timeout_s), error

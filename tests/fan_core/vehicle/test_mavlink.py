@@ -1,10 +1,12 @@
-"""MavlinkVehicle against a scripted PX4 (conftest.FakePx4) over loopback UDP."""
+"""MavlinkVehicle against a scripted PX4 (fake_px4.FakePx4) over loopback UDP: the wire
+protocol, frames, signing and links. The flight logic's timing is tested without sockets
+in test_offboard.py; the behaviour every adapter shares in tests/test_vehicle_contract.py."""
 
 from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -17,46 +19,9 @@ from fan_core.vehicle.px4 import (
     TYPE_MASK_VELOCITY_YAW,
     TYPE_MASK_VELOCITY_YAW_RATE,
 )
+from tests.fan_core.vehicle.fake_px4 import take_off, wait_for
 
 KEY_HEX = "7f" * 16 + "3a" * 16
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 15.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
-@pytest.fixture
-def fly(make_fake_px4):  # noqa: ANN001 - pytest fixture factory
-    vehicles: list[MavlinkVehicle] = []
-
-    def connect(lockstep: bool = True, peer_key: bytes | None = None, speed: float = 4.0,
-                **settings: object):
-        holder: dict[str, object] = {}
-
-        def peer_clock() -> float:
-            peer = holder.get("peer")
-            return peer.sim_time() if peer is not None else 0.0  # type: ignore[attr-defined]
-
-        vehicle = MavlinkVehicle(MavlinkSettings(connection="udpin:127.0.0.1:0", **settings),
-                                 clock=peer_clock if lockstep else time.monotonic)
-        vehicles.append(vehicle)
-        peer = make_fake_px4(vehicle.local_address[1], key=peer_key, speed=speed)
-        holder["peer"] = peer
-        return vehicle, peer
-
-    yield connect
-    for vehicle in vehicles:
-        vehicle.close()
-
-
-def take_off(vehicle: MavlinkVehicle, altitude: float = 2.0) -> None:
-    vehicle.takeoff(altitude)
-    assert wait_for(lambda: vehicle.state().mode is FlightMode.HOLD), vehicle.error
 
 
 def test_takeoff_streams_first_then_offboard_then_arms(fly) -> None:
@@ -111,58 +76,6 @@ def test_telemetry_is_enu_flu_in_the_vehicle_clock(fly) -> None:
     assert abs(state.timestamp - peer.sim_time()) < 0.1
 
 
-def test_stream_rate_is_paced_by_the_vehicle_clock(fly) -> None:
-    vehicle, peer = fly(speed=3.0)
-    take_off(vehicle)
-    t0 = peer.sim_time()
-    assert wait_for(lambda: peer.sim_time() > t0 + 4.0)
-    times = np.array([r.t for r in peer.setpoints(since=t0)])
-    window = times[(times > t0) & (times <= t0 + 4.0)]
-    rate = len(window) / 4.0
-    assert 40.0 <= rate <= 60.0, rate  # 50 Hz of the autopilot's time at 3x real time
-    assert np.max(np.diff(window)) < 0.15  # PX4 needs > 2 Hz; a busy CI core adds jitter
-
-    # The autopilot's clock stands still (the simulator waits on a slow detector):
-    # nothing is due, and no wall-clock timeout trips.
-    peer.paused = True
-    time.sleep(0.05)
-    paused_at, count = peer.sim_time(), len(peer.setpoints())
-    time.sleep(1.5)
-    assert len(peer.setpoints()) - count <= 1
-    peer.paused = False
-    assert wait_for(lambda: peer.sim_time() > paused_at + 1.0)
-    assert vehicle.state().mode is FlightMode.HOLD
-    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
-
-
-def test_wall_clock_extrapolation_is_capped_while_vehicle_time_stands(fly) -> None:
-    vehicle, peer = fly(lockstep=False)
-    take_off(vehicle, 1.0)
-    peer.paused = True
-    time.sleep(0.05)
-    count = len(peer.setpoints())
-    time.sleep(1.0)
-    # At most extrapolate_s (0.1 s) of setpoints at 50 Hz while PX4's time is frozen.
-    assert len(peer.setpoints()) - count <= 6
-    peer.paused = False
-
-
-def test_stale_velocity_command_becomes_hover(fly) -> None:
-    vehicle, peer = fly()
-    take_off(vehicle)
-    sent = peer.sim_time()
-    vehicle.send_velocity(VelocityCommand(0.0, np.array([1.0, 0.0, 0.0]), yaw=0.0))
-    assert vehicle.state().mode is FlightMode.VELOCITY
-    assert wait_for(lambda: vehicle.state().mode is FlightMode.HOLD, 5.0)
-    # command_timeout_s (0.5 s) of the vehicle's clock, which trails the fake's by its
-    # telemetry latency (a few 10 ms steps at most).
-    assert peer.sim_time() - sent >= 0.45
-    t = peer.sim_time()
-    assert wait_for(lambda: len(peer.setpoints(since=t + 0.1)) > 0)
-    sp = peer.setpoints(since=t + 0.1)[0].msg
-    assert np.hypot(sp.vx, sp.vy) < 0.3  # holding position, not flying on
-
-
 def test_speed_limit_and_geofence(fly) -> None:
     vehicle, peer = fly(geofence_radius=1.0, max_speed_xy=3.0)
     take_off(vehicle)
@@ -199,30 +112,6 @@ def test_link_loss_is_failsafe_and_stops_commanding(fly) -> None:
     vehicle.hold()
     assert wait_for(lambda: vehicle.state().mode is FlightMode.HOLD), vehicle.error
     assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
-
-
-def test_pilot_takeover_is_failsafe(fly) -> None:
-    vehicle, peer = fly()
-    take_off(vehicle)
-    with peer._lock:
-        peer.state.custom_mode = 3 << 16  # POSCTL from the RC switch
-    assert wait_for(lambda: vehicle.state().mode is FlightMode.FAILSAFE, 5.0)
-    assert "left OFFBOARD" in (vehicle.error or "")
-    t = peer.sim_time()
-    assert wait_for(lambda: peer.sim_time() > t + 1.0)
-    assert len(peer.setpoints(since=t + 0.1)) == 0
-    vehicle.send_velocity(VelocityCommand(0.0, np.array([1.0, 0.0, 0.0])))
-    assert vehicle.state().mode is FlightMode.FAILSAFE
-
-
-def test_land_then_landed(fly) -> None:
-    vehicle, peer = fly()
-    take_off(vehicle, 1.5)
-    vehicle.land()
-    assert wait_for(lambda: vehicle.state().mode is FlightMode.LANDING, 5.0)
-    assert wait_for(lambda: vehicle.state().mode is FlightMode.LANDED, 15.0)
-    assert peer.commands(mavlink2.MAV_CMD_NAV_LAND)
-    assert not peer.state.armed and vehicle.state().position[2] == pytest.approx(0.0, abs=0.05)
 
 
 def test_no_takeoff_without_a_valid_local_position(fly) -> None:
@@ -265,13 +154,6 @@ def test_signing_key_sources_and_errors(tmp_path, monkeypatch) -> None:
     monkeypatch.delenv("FAN_TEST_KEY")
     with pytest.raises(ValueError, match="is not set"):
         load_signing_key(MavlinkSettings(signing_key_env="FAN_TEST_KEY"))
-
-
-def test_settings_are_validated() -> None:
-    with pytest.raises(ValueError, match=">= 20"):
-        MavlinkSettings(setpoint_rate_hz=5.0)
-    with pytest.raises(ValueError, match="accepted forms"):
-        MavlinkSettings(connection="tcp:localhost:5760")
 
 
 @pytest.fixture

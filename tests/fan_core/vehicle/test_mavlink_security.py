@@ -1,0 +1,326 @@
+"""The adapter under attack (issue 9, items 1-4): each defect found by probing it, reproduced
+with scripted pymavlink peers on 127.0.0.1, bounded in time.
+
+- Other senders cannot take the link: the peer is the first valid autopilot HEARTBEAT (or
+  the udpout address); everything else is dropped without changing any state.
+- A flood of junk keeps the setpoint stream to the peer at its rate and PX4 in OFFBOARD.
+- A forged signature with a future timestamp does not kill a signed link.
+- Non-finite commands are refused, naming the field; the last valid setpoint stays.
+- A second adapter on a bound udpin port fails with "address in use".
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from fan_core.types import FlightMode, VelocityCommand
+from fan_core.vehicle.base import VehicleError
+from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
+from fan_core.vehicle.mavlink_codec import MavlinkCodec, signing_timestamp
+from fan_core.vehicle.px4 import CUSTOM_MODE_OFFBOARD, CUSTOM_MODE_POSCTL
+from tests.fan_core.vehicle.fake_px4 import FakePx4, lockstep_clock, take_off, wait_for
+
+KEY = bytes.fromhex("7f" * 16 + "3a" * 16)
+WRONG_KEY = bytes.fromhex("11" * 32)
+
+
+class Intruder:
+    """Another program on the same machine: its own UDP port, speaking as system 1."""
+
+    def __init__(self, target: tuple[str, int], key: bytes | None = None) -> None:
+        self.target = target
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.sent = 0
+        self.mav = mavlink2.MAVLink(self, srcSystem=1, srcComponent=1)
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = signing_timestamp(time.time())
+
+    def write(self, data: bytes) -> None:
+        self.sock.sendto(data, self.target)
+        self.sent += 1
+
+    def heard(self) -> int:
+        """Datagrams the adapter sent to this port."""
+        count = 0
+        while True:
+            try:
+                self.sock.recv(65535)
+            except (BlockingIOError, ConnectionRefusedError):
+                return count
+            count += 1
+
+    def impersonate_px4(self, custom_mode: int = CUSTOM_MODE_POSCTL, armed: bool = False,
+                        z_ned: float = -50.0, t_ms: int = 10**6) -> None:
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        self.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base,
+                                custom_mode, mavlink2.MAV_STATE_ACTIVE)
+        self.mav.local_position_ned_send(t_ms, 10.0, 10.0, z_ned, 3.0, 3.0, 0.0)
+        self.mav.command_ack_send(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_ACCEPTED)
+
+    def flood(self, payload: Callable[[int], bytes], rate_hz: float,
+              seconds: float) -> threading.Thread:
+        """Send payload(i) at about `rate_hz` for `seconds` (wall clock), from a thread."""
+        def run() -> None:
+            end = time.monotonic() + seconds
+            i, period = 0, 1.0 / rate_hz
+            next_at = time.monotonic()
+            while time.monotonic() < end:
+                self.write(payload(i))
+                i += 1
+                next_at += period
+                delay = next_at - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        return thread
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def intruders() -> Iterator[Callable[..., Intruder]]:
+    made: list[Intruder] = []
+
+    def make(target: tuple[str, int], key: bytes | None = None) -> Intruder:
+        made.append(Intruder(target, key))
+        return made[-1]
+
+    yield make
+    for intruder in made:
+        intruder.close()
+
+
+def intruder_message(intruder: Intruder, kind: str) -> bytes:
+    """One datagram of the PX4 impostor (packed by the intruder's own MAVLink)."""
+    mav = intruder.mav
+    if kind == "heartbeat":
+        msg = mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CUSTOM_MODE_POSCTL,
+            mavlink2.MAV_STATE_ACTIVE, 3)
+    elif kind == "position":
+        msg = mavlink2.MAVLink_local_position_ned_message(10**6, 10.0, 10.0, -50.0, 3.0, 3.0, 0)
+    else:
+        msg = mavlink2.MAVLink_command_ack_message(mavlink2.MAV_CMD_DO_SET_MODE,
+                                                  mavlink2.MAV_RESULT_ACCEPTED)
+    return bytes(msg.pack(mav))
+
+
+def adapter_address(vehicle: MavlinkVehicle) -> tuple[str, int]:
+    address = vehicle.local_address
+    assert address is not None
+    return address
+
+
+def setpoint_rate(peer: FakePx4, t0: float, t1: float) -> float:
+    """Setpoints per second of the fake's clock that reached it within [t0, t1]."""
+    times = [r.t for r in peer.setpoints(since=t0) if r.t <= t1]
+    return len(times) / (t1 - t0)
+
+
+def test_other_senders_cannot_take_the_link(fly, intruders) -> None:  # noqa: ANN001
+    vehicle, peer = fly()
+    take_off(vehicle)
+    assert vehicle.peer_address == peer.address
+    intruder = intruders(adapter_address(vehicle))
+    rng = np.random.default_rng(1)
+    # Junk, and a PX4 impostor: a HEARTBEAT saying POSCTL, a position 50 m up, an ack.
+    impostor = [intruder_message(intruder, kind) for kind in ("heartbeat", "position", "ack")]
+
+    def payload(i: int) -> bytes:
+        return impostor[i % 4 - 1] if i % 4 else rng.bytes(int(rng.integers(1, 300)))
+
+    t0 = peer.sim_time()
+    intruder.flood(payload, rate_hz=425.0, seconds=2.0).join()  # the issue's probe: ~850
+    t1 = peer.sim_time()
+    assert intruder.sent > 750
+    assert wait_for(lambda: vehicle.stats.from_others >= intruder.sent, 2.0)
+    assert intruder.heard() == 0  # not one reply went to the intruder
+    assert vehicle.peer_address == peer.address
+    state = vehicle.state()
+    assert state.mode is FlightMode.HOLD, vehicle.error
+    assert state.position[2] == pytest.approx(-peer.state.position_ned[2], abs=0.1)
+    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
+    assert setpoint_rate(peer, t0, t1) == pytest.approx(50.0, rel=0.1)
+
+
+def test_a_flood_of_junk_keeps_the_setpoint_stream_and_offboard(fly, intruders) -> None:  # noqa: ANN001
+    vehicle, peer = fly()
+    take_off(vehicle)
+    intruder = intruders(adapter_address(vehicle))
+    t0 = peer.sim_time()
+    started = time.monotonic()
+    intruder.flood(lambda i: bytes([i & 0xFF]), rate_hz=1000.0, seconds=3.0).join()
+    wall = time.monotonic() - started
+    t1 = peer.sim_time()
+    assert intruder.sent / wall > 700  # the issue's flood: ~840 one-byte datagrams a second
+    assert setpoint_rate(peer, t0, t1) == pytest.approx(50.0, rel=0.1)
+    gaps = np.diff([r.t for r in peer.setpoints(since=t0) if r.t <= t1])
+    assert gaps.max() < 0.5  # PX4 would leave OFFBOARD after 1 s without one
+    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
+    assert vehicle.state().mode is FlightMode.HOLD
+    assert intruder.heard() == 0
+
+
+def test_junk_and_impostors_before_the_heartbeat_do_not_choose_the_peer(
+        make_fake_px4, intruders) -> None:  # noqa: ANN001
+    holder: dict[str, FakePx4] = {}
+    vehicle = MavlinkVehicle(MavlinkSettings(connection="udpin:127.0.0.1:0"),
+                             clock=lockstep_clock(holder))
+    try:
+        intruder = intruders(adapter_address(vehicle))
+        other_system = mavlink2.MAVLink(intruder, srcSystem=2, srcComponent=1)
+        gcs = mavlink2.MAVLink(intruder, srcSystem=1, srcComponent=190)
+        for _ in range(20):
+            intruder.write(b"\xfd\x09\x00")  # the start of a message, never finished
+            other_system.heartbeat_send(2, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4)
+            gcs.heartbeat_send(6, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+            intruder.mav.heartbeat_send(6, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        assert wait_for(lambda: vehicle.stats.unclaimed >= 80, 2.0)
+        assert vehicle.peer_address is None and not vehicle.connected
+        assert intruder.heard() == 0
+        peer = holder["peer"] = make_fake_px4(adapter_address(vehicle)[1])
+        assert wait_for(lambda: vehicle.connected, 5.0)
+        assert vehicle.peer_address == peer.address
+    finally:
+        vehicle.close()
+
+
+def test_a_signed_link_ignores_unsigned_and_wrong_key_impostors(
+        make_fake_px4, intruders, monkeypatch) -> None:  # noqa: ANN001
+    monkeypatch.setenv("FAN_TEST_KEY", KEY.hex())
+    holder: dict[str, FakePx4] = {}
+    vehicle = MavlinkVehicle(MavlinkSettings(connection="udpin:127.0.0.1:0",
+                                             signing_key_env="FAN_TEST_KEY"),
+                             clock=lockstep_clock(holder))
+    try:
+        unsigned = intruders(adapter_address(vehicle))
+        wrong_key = intruders(adapter_address(vehicle), key=WRONG_KEY)
+        for _ in range(10):
+            unsigned.impersonate_px4()
+            wrong_key.impersonate_px4()
+        assert wait_for(lambda: vehicle.stats.unclaimed >= 20, 2.0)
+        assert vehicle.peer_address is None
+        peer = holder["peer"] = make_fake_px4(adapter_address(vehicle)[1], key=KEY)
+        assert wait_for(lambda: vehicle.connected, 5.0)
+        assert vehicle.peer_address == peer.address
+        assert unsigned.heard() == 0 and wrong_key.heard() == 0
+    finally:
+        vehicle.close()
+
+
+def forged_heartbeat(key: bytes, timestamp: int, link_id: int = 0) -> bytes:
+    """A HEARTBEAT of system 1 / component 1, signed with `key` at `timestamp`."""
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = link_id
+    mav.signing.timestamp = timestamp
+    msg = mavlink2.MAVLink_heartbeat_message(2, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4, 3)
+    return bytes(msg.pack(mav))
+
+
+def test_codec_checks_the_signature_before_it_records_the_timestamp() -> None:
+    codec = MavlinkCodec(None, 255, 190)
+    codec.enable_signing(KEY, 0)
+    now = signing_timestamp(time.time())
+    assert [m.get_type() for m in codec.parse_datagram(forged_heartbeat(KEY, now))] == \
+        ["HEARTBEAT"]
+    # Wrong key, a timestamp ten days ahead: rejected, and it must leave no trace.
+    future = now + 10 * 86400 * 100_000
+    assert [m.get_type() for m in codec.parse_datagram(forged_heartbeat(WRONG_KEY, future))] \
+        == ["BAD_DATA"]
+    # The next genuine message is accepted (pymavlink 2.4.50 alone rejects it as old).
+    assert [m.get_type() for m in codec.parse_datagram(forged_heartbeat(KEY, now + 10))] == \
+        ["HEARTBEAT"]
+    # Replay protection still works: an older genuine message is refused.
+    assert [m.get_type() for m in codec.parse_datagram(forged_heartbeat(KEY, now + 5))] == \
+        ["BAD_DATA"]
+    assert codec.signing.goodsig_count == 2 and codec.signing.badsig_count == 2
+
+
+def test_a_forged_future_timestamp_does_not_kill_a_signed_link(fly, monkeypatch) -> None:  # noqa: ANN001
+    monkeypatch.setenv("FAN_TEST_KEY", KEY.hex())
+    vehicle, peer = fly(peer_key=KEY, signing_key_env="FAN_TEST_KEY")
+    assert wait_for(lambda: vehicle.connected, 5.0)
+    future = signing_timestamp(time.time()) + 10 * 86400 * 100_000
+    # From the peer's own address, so that it reaches the parser: the issue's attack.
+    peer.inject(forged_heartbeat(WRONG_KEY, future))
+    t0, good0 = peer.sim_time(), vehicle.stats.good_signatures
+    assert wait_for(lambda: peer.sim_time() > t0 + 5.0, 10.0)
+    stats = vehicle.stats
+    assert stats.bad_signatures == 1
+    # ~150 signed messages a second of the fake's clock keep arriving.
+    assert stats.good_signatures - good0 > 100 * (peer.sim_time() - t0)
+    assert vehicle.connected and not vehicle.link_lost
+    assert vehicle.state().mode is FlightMode.DISARMED
+
+
+def test_non_finite_commands_are_refused_and_the_vehicle_keeps_its_setpoint(fly) -> None:  # noqa: ANN001
+    vehicle, peer = fly()
+    take_off(vehicle)
+    vehicle.send_velocity(VelocityCommand(0.0, np.array([0.0, 0.5, 0.0]), yaw=0.0))
+    bad = [("velocity[0]", np.array([math.nan, 0.5, 0.0]), 0.0, 0.0),
+           ("velocity[2]", np.array([0.0, 0.5, math.inf]), 0.0, 0.0),
+           ("yaw", np.array([0.0, 0.5, 0.0]), math.nan, 0.0),
+           ("yaw_rate", np.array([0.0, 0.5, 0.0]), None, math.inf)]
+    for name, velocity, yaw, yaw_rate in bad:
+        with pytest.raises(VehicleError, match=name.replace("[", r"\[")):
+            vehicle.send_velocity(VelocityCommand(0.0, velocity, yaw=yaw, yaw_rate=yaw_rate))
+    t0 = peer.sim_time()
+    assert wait_for(lambda: peer.sim_time() > t0 + 0.3)
+    sent = [r.msg for r in peer.setpoints(since=t0 + 0.05)]
+    assert sent and all(math.isfinite(v) for sp in sent
+                        for v in (sp.vx, sp.vy, sp.vz, sp.yaw, sp.yaw_rate))
+    assert all(sp.vx == pytest.approx(0.5) and sp.vy == 0.0 for sp in sent)  # north, NED x
+    assert vehicle.state().mode is FlightMode.VELOCITY
+
+
+def test_a_second_adapter_on_a_bound_port_fails_with_address_in_use(fly) -> None:  # noqa: ANN001
+    vehicle, peer = fly()
+    assert wait_for(lambda: vehicle.connected, 5.0)
+    port = adapter_address(vehicle)[1]
+    with pytest.raises(VehicleError, match="address in use"):
+        MavlinkVehicle(MavlinkSettings(connection=f"udpin:127.0.0.1:{port}"))
+    # A program that asks for SO_REUSEADDR cannot share the port either.
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    with pytest.raises(OSError):
+        other.bind(("127.0.0.1", port))
+    other.close()
+    t = peer.sim_time()
+    assert wait_for(lambda: peer.sim_time() > t + 4.0)
+    assert vehicle.connected and not vehicle.link_lost  # the first adapter kept its traffic
+
+
+def test_udpout_listens_to_its_destination_only(make_fake_px4, intruders) -> None:  # noqa: ANN001
+    holder: dict[str, FakePx4] = {}
+    peer = holder["peer"] = make_fake_px4(None)  # answers whoever speaks first
+    vehicle = MavlinkVehicle(MavlinkSettings(connection=f"udpout:127.0.0.1:{peer.address[1]}"),
+                             clock=lockstep_clock(holder))
+    try:
+        assert wait_for(lambda: vehicle.connected, 5.0)  # bound once it spoke first
+        intruder = intruders(adapter_address(vehicle))
+        for _ in range(20):
+            intruder.impersonate_px4()
+        assert wait_for(lambda: vehicle.stats.from_others >= 60, 2.0)
+        assert vehicle.peer_address == peer.address and intruder.heard() == 0
+        take_off(vehicle, 1.0)
+    finally:
+        vehicle.close()
