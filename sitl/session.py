@@ -93,8 +93,7 @@ class Px4Session:
         bridge = self.bridge = Px4Bridge(self.world, self._bridge_settings)
         start = self.world.vehicle_pose().position
         v = self.world.scenario.vehicle
-        settings = replace(
-            self._vehicle_settings,
+        settings = self._vehicle_settings.replace(
             # Fly like the in-process vehicle of the same scenario.
             climb_speed=v.takeoff_speed_mps, max_speed_xy=v.max_speed_mps,
             command_timeout_s=v.command_timeout_s,

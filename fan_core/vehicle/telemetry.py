@@ -28,8 +28,14 @@ def is_autopilot_heartbeat(msg: mavlink2.MAVLink_message, system: int, component
             and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
 
 
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+def all_finite(msg: mavlink2.MAVLink_message) -> bool:
+    """Every float of `msg` (arrays included) is finite."""
+    for name in msg.get_fieldnames():
+        value = getattr(msg, name)
+        values = value if isinstance(value, (list, tuple)) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            return False
+    return True
 
 
 @dataclass
@@ -87,20 +93,17 @@ class Telemetry:
     def update(self, msg: mavlink2.MAVLink_message, now: float) -> None:
         """Fold in one message from the autopilot (the caller checked who sent it)."""
         kind = msg.get_type()
+        if not all_finite(msg):
+            self.dropped += 1  # a NaN or inf anywhere: the whole message is suspect
+            return
         if kind == "HEARTBEAT":
             self._heartbeat(msg, now)
         elif kind == "LOCAL_POSITION_NED":
-            if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
-                self.dropped += 1
-                return
             self._advance_vehicle_time(msg.time_boot_ms, now)
             self.position_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
             self.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
             self.position_time = self.vehicle_time
         elif kind == "ATTITUDE":
-            if not _finite(msg.roll, msg.pitch, msg.yaw):
-                self.dropped += 1
-                return
             self._advance_vehicle_time(msg.time_boot_ms, now)
             self.quaternion_ned_frd = euler_to_quat(msg.roll, msg.pitch, msg.yaw)
             self.yaw_ned = float(msg.yaw)
@@ -114,9 +117,6 @@ class Telemetry:
             self.prearm_ok = (bool(msg.onboard_control_sensors_health & prearm)
                               if reported else None)
         elif kind == "HOME_POSITION":
-            if not _finite(msg.x, msg.y, msg.z):
-                self.dropped += 1
-                return
             self.home_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
         elif kind == "STATUSTEXT" and msg.severity <= mavlink2.MAV_SEVERITY_WARNING:
             text = msg.text

@@ -9,6 +9,7 @@ from fan_core.types import matrix_to_quat, quat_to_matrix, quat_to_yaw
 from fan_core.vehicle.frames import (
     enu_to_ned,
     euler_to_quat,
+    flu_to_frd,
     frd_to_flu,
     ned_to_enu,
     quat_enu_flu_to_ned_frd,
@@ -51,3 +52,15 @@ def test_attitude_round_trip_and_axes() -> None:
     r = quat_to_matrix(quat_ned_frd_to_enu_flu(q_ned))
     assert r[:, 0] == pytest.approx([0.0, np.cos(np.deg2rad(10)), np.sin(np.deg2rad(10))])
     assert quat_to_yaw(quat_ned_frd_to_enu_flu(q_ned)) == pytest.approx(np.pi / 2)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_a_non_finite_component_stays_in_its_axis(bad: float, axis: int) -> None:
+    v = np.array([0.5, -1.5, 2.5])
+    v[axis] = bad
+    for convert, swaps in ((enu_to_ned, True), (ned_to_enu, True), (flu_to_frd, False),
+                           (frd_to_flu, False)):
+        out = convert(v)
+        where = [1, 0, 2][axis] if swaps else axis
+        assert [not np.isfinite(x) for x in out] == [i == where for i in range(3)]

@@ -106,8 +106,11 @@ def test_link_loss_is_failsafe_and_stops_commanding(fly) -> None:
     assert len(peer.setpoints(since=detected + 0.1)) == 0
     assert peer.state.custom_mode != CUSTOM_MODE_OFFBOARD  # the fake's offboard loss: Hold
 
+    # The peer is forgotten on link loss and chosen again by its next HEARTBEAT.
+    assert vehicle.peer_address is None
     peer.heartbeats = True
     assert wait_for(lambda: not vehicle.link_lost, 5.0)
+    assert vehicle.peer_address == peer.address
     assert vehicle.state().mode is FlightMode.FAILSAFE  # latched until asked
     vehicle.hold()
     assert wait_for(lambda: vehicle.state().mode is FlightMode.HOLD), vehicle.error

@@ -12,8 +12,10 @@ with scripted pymavlink peers on 127.0.0.1, bounded in time.
 from __future__ import annotations
 
 import math
+import pickle
 import socket
-import threading
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 
@@ -70,27 +72,45 @@ class Intruder:
         self.mav.local_position_ned_send(t_ms, 10.0, 10.0, z_ned, 3.0, 3.0, 0.0)
         self.mav.command_ack_send(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_ACCEPTED)
 
-    def flood(self, payload: Callable[[int], bytes], rate_hz: float,
-              seconds: float) -> threading.Thread:
-        """Send payload(i) at about `rate_hz` for `seconds` (wall clock), from a thread."""
-        def run() -> None:
-            end = time.monotonic() + seconds
-            i, period = 0, 1.0 / rate_hz
-            next_at = time.monotonic()
-            while time.monotonic() < end:
-                self.write(payload(i))
-                i += 1
-                next_at += period
-                delay = next_at - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-
-        thread = threading.Thread(target=run, daemon=True)
-        thread.start()
-        return thread
-
     def close(self) -> None:
         self.sock.close()
+
+
+FLOOD_SCRIPT = """
+import pickle, select, socket, sys, time
+host, port, rate, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+payloads = pickle.load(sys.stdin.buffer)
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+sock.bind(("127.0.0.1", 0))
+sock.setblocking(False)
+sent = heard = 0
+start = time.monotonic()
+while time.monotonic() - start < seconds:
+    sock.sendto(payloads[sent % len(payloads)], (host, port))
+    sent += 1
+    while True:
+        try:
+            sock.recv(65535)
+            heard += 1
+        except (BlockingIOError, ConnectionRefusedError):
+            break
+    delay = start + sent / rate - time.monotonic()
+    if delay > 0:
+        select.select([], [], [], delay)
+print(sent, heard, time.monotonic() - start)
+"""
+
+
+def flood_from_another_program(target: tuple[str, int], payloads: list[bytes],
+                               rate_hz: float, seconds: float) -> tuple[int, int, float]:
+    """Another process (no shared GIL) sends `payloads` in turn at `rate_hz`: returns
+    (datagrams sent, datagrams the adapter sent back to it, seconds)."""
+    result = subprocess.run(
+        [sys.executable, "-c", FLOOD_SCRIPT, target[0], str(target[1]), str(rate_hz),
+         str(seconds)], input=pickle.dumps(payloads), capture_output=True,
+        timeout=seconds + 30, check=True)
+    sent, heard, wall = result.stdout.split()
+    return int(sent), int(heard), float(wall)
 
 
 @pytest.fixture
@@ -137,21 +157,20 @@ def setpoint_rate(peer: FakePx4, t0: float, t1: float) -> float:
 def test_other_senders_cannot_take_the_link(fly, intruders) -> None:  # noqa: ANN001
     vehicle, peer = fly()
     take_off(vehicle)
+    peer.speed = 1.0  # from here PX4's own pace: 50 setpoints a second of wall clock
     assert vehicle.peer_address == peer.address
     intruder = intruders(adapter_address(vehicle))
     rng = np.random.default_rng(1)
     # Junk, and a PX4 impostor: a HEARTBEAT saying POSCTL, a position 50 m up, an ack.
     impostor = [intruder_message(intruder, kind) for kind in ("heartbeat", "position", "ack")]
-
-    def payload(i: int) -> bytes:
-        return impostor[i % 4 - 1] if i % 4 else rng.bytes(int(rng.integers(1, 300)))
-
+    payloads = [rng.bytes(int(rng.integers(1, 300))) if i % 4 == 0 else impostor[i % 4 - 1]
+                for i in range(400)]
     t0 = peer.sim_time()
-    intruder.flood(payload, rate_hz=425.0, seconds=2.0).join()  # the issue's probe: ~850
+    sent, heard, _ = flood_from_another_program(adapter_address(vehicle), payloads, 425.0, 2.0)
     t1 = peer.sim_time()
-    assert intruder.sent > 750
-    assert wait_for(lambda: vehicle.stats.from_others >= intruder.sent, 2.0)
-    assert intruder.heard() == 0  # not one reply went to the intruder
+    assert sent > 750  # the issue's probe: ~850 datagrams in 2 s
+    assert heard == 0  # not one reply went to the intruder
+    assert wait_for(lambda: vehicle.stats.from_others >= sent, 2.0)
     assert vehicle.peer_address == peer.address
     state = vehicle.state()
     assert state.mode is FlightMode.HOLD, vehicle.error
@@ -160,22 +179,22 @@ def test_other_senders_cannot_take_the_link(fly, intruders) -> None:  # noqa: AN
     assert setpoint_rate(peer, t0, t1) == pytest.approx(50.0, rel=0.1)
 
 
-def test_a_flood_of_junk_keeps_the_setpoint_stream_and_offboard(fly, intruders) -> None:  # noqa: ANN001
+def test_a_flood_of_junk_keeps_the_setpoint_stream_and_offboard(fly) -> None:  # noqa: ANN001
     vehicle, peer = fly()
     take_off(vehicle)
-    intruder = intruders(adapter_address(vehicle))
+    peer.speed = 1.0  # from here PX4's own pace: 50 setpoints a second of wall clock
     t0 = peer.sim_time()
-    started = time.monotonic()
-    intruder.flood(lambda i: bytes([i & 0xFF]), rate_hz=1000.0, seconds=3.0).join()
-    wall = time.monotonic() - started
+    one_byte = [bytes([i]) for i in range(256)]
+    sent, heard, wall = flood_from_another_program(adapter_address(vehicle), one_byte,
+                                                   1000.0, 3.0)
     t1 = peer.sim_time()
-    assert intruder.sent / wall > 700  # the issue's flood: ~840 one-byte datagrams a second
+    assert sent / wall > 700  # the issue's flood: ~840 one-byte datagrams a second
     assert setpoint_rate(peer, t0, t1) == pytest.approx(50.0, rel=0.1)
     gaps = np.diff([r.t for r in peer.setpoints(since=t0) if r.t <= t1])
     assert gaps.max() < 0.5  # PX4 would leave OFFBOARD after 1 s without one
     assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
     assert vehicle.state().mode is FlightMode.HOLD
-    assert intruder.heard() == 0
+    assert heard == 0
 
 
 def test_junk_and_impostors_before_the_heartbeat_do_not_choose_the_peer(
