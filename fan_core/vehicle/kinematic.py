@@ -13,7 +13,12 @@ import time
 import numpy as np
 
 from fan_core.types import FlightMode, VehicleState, VelocityCommand
-from fan_core.vehicle.base import Vehicle, VehicleError
+from fan_core.vehicle.base import Vehicle, VehicleError, check_command
+
+ON_GROUND = (FlightMode.DISARMED, FlightMode.LANDED)
+# Velocity commands are flown from these modes only (TAKEOFF and LANDING end by
+# themselves, FAILSAFE by an explicit request).
+COMMANDABLE = (FlightMode.HOLD, FlightMode.VELOCITY)
 
 
 class KinematicVehicle(Vehicle):
@@ -41,25 +46,33 @@ class KinematicVehicle(Vehicle):
                                 np.array([1.0, 0.0, 0.0, 0.0]), self.mode)
 
     def takeoff(self, altitude_m: float) -> None:
+        if not altitude_m > 0.0 or not np.isfinite(altitude_m):
+            raise VehicleError(f"takeoff altitude {altitude_m} m: must be a finite number > 0")
         with self._lock:
-            self.mode, self._altitude = FlightMode.TAKEOFF, altitude_m
+            self.mode, self._altitude = FlightMode.TAKEOFF, float(altitude_m)
 
     def send_velocity(self, command: VelocityCommand) -> None:
+        check_command(command)
         with self._lock:
-            if self.mode in (FlightMode.DISARMED, FlightMode.LANDED):
+            if self.mode in ON_GROUND:
                 raise VehicleError("send_velocity refused: the vehicle is on the ground; "
                                    "call takeoff(altitude_m) first")
+            if self.mode not in COMMANDABLE:
+                return
             self.mode, self._setpoint = FlightMode.VELOCITY, np.array(command.velocity, float)
             self._command_time = self.time
             self.commands.append(command)
 
     def hold(self) -> None:
         with self._lock:
+            if self.mode in ON_GROUND:
+                raise VehicleError("hold refused: the vehicle is on the ground; call "
+                                   "takeoff(altitude_m) first")
             self.mode, self._setpoint = FlightMode.HOLD, np.zeros(3)
 
     def land(self) -> None:
         with self._lock:
-            if self.mode not in (FlightMode.DISARMED, FlightMode.LANDED):
+            if self.mode not in ON_GROUND:
                 self.mode = FlightMode.LANDING
 
     def step(self, dt: float) -> None:
@@ -81,8 +94,10 @@ class KinematicVehicle(Vehicle):
         if self.mode is FlightMode.LANDING:
             return np.array([0.0, 0.0, -self.land_speed_mps])
         if self.mode is FlightMode.VELOCITY:
-            stale = self.time - self._command_time > self.command_timeout_s
-            return np.zeros(3) if stale else self._setpoint
+            if self.time - self._command_time > self.command_timeout_s:
+                self.mode = FlightMode.HOLD  # a stale command becomes a hover
+                return np.zeros(3)
+            return self._setpoint
         return np.zeros(3)
 
     def start_realtime(self, rate_hz: float = 200.0) -> KinematicVehicle:

@@ -8,7 +8,8 @@ controller. Like the PX4 adapter, the vehicle's clock is simulated time.
 Modes: DISARMED -> takeoff() -> TAKEOFF -> (altitude reached) HOLD -> send_velocity()
 -> VELOCITY; hold() -> HOLD; land() -> LANDING -> (touchdown) LANDED (disarmed).
 A VELOCITY command older than `command_timeout_s` is replaced by a hover at the spot
-where it expired (the mode stays VELOCITY; the next command resumes).
+where it expired (mode HOLD; the next command resumes VELOCITY). It keeps the `Vehicle`
+contract of fan_core/vehicle/base.py; it has no link, so it never goes FAILSAFE.
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ import mujoco
 import numpy as np
 
 from fan_core.types import FlightMode, VehicleState, VelocityCommand
-from fan_core.vehicle.base import Vehicle, VehicleError
+from fan_core.vehicle.base import Vehicle, VehicleError, check_command
 from fan_sim.vehicle.controller import CascadedController, ControllerGains
 from fan_sim.vehicle.params import VEHICLE_BODY, QuadParams
 
 AIRBORNE = (FlightMode.TAKEOFF, FlightMode.HOLD, FlightMode.VELOCITY, FlightMode.LANDING)
+COMMANDABLE = (FlightMode.HOLD, FlightMode.VELOCITY)  # TAKEOFF and LANDING end by themselves
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,6 @@ class SimVehicle(Vehicle):
         self._yaw_cmd: float | None = None
         self._yaw_rate_cmd = 0.0
         self._cmd_time = -math.inf
-        self._expired = False
         self._takeoff_z = pz
         self._landed_since: float | None = None
         self._data.ctrl[:] = 0.0
@@ -110,8 +111,8 @@ class SimVehicle(Vehicle):
         return self._mode
 
     def takeoff(self, altitude_m: float) -> None:
-        if not altitude_m > 0.0:
-            raise VehicleError(f"takeoff altitude must be > 0 m, got {altitude_m}")
+        if not altitude_m > 0.0 or not math.isfinite(altitude_m):
+            raise VehicleError(f"takeoff altitude must be a finite number > 0 m, got {altitude_m}")
         px, py, _ = self._data.qpos[self._qa:self._qa + 3].tolist()
         if self._mode in (FlightMode.DISARMED, FlightMode.LANDED):
             self.controller.reset()
@@ -122,12 +123,14 @@ class SimVehicle(Vehicle):
         self._mode = FlightMode.TAKEOFF
 
     def send_velocity(self, command: VelocityCommand) -> None:
+        check_command(command)
         if self._mode not in AIRBORNE:
-            raise VehicleError(f"velocity command refused in mode {self._mode.value}: "
-                               f"take off first (takeoff(altitude_m)) and wait for HOLD")
+            raise VehicleError(f"velocity command refused in mode {self._mode.value}: the "
+                               f"vehicle is on the ground; take off first (takeoff(altitude_m)) "
+                               f"and wait for HOLD")
+        if self._mode not in COMMANDABLE:
+            return  # taking off or landing: that ends first
         v = np.asarray(command.velocity, dtype=float).reshape(3)
-        if not np.all(np.isfinite(v)):
-            raise VehicleError(f"velocity command must be finite, got {v.tolist()}")
         speed = float(np.linalg.norm(v))
         vmax = self.limits.max_speed_mps
         if speed > vmax:
@@ -136,7 +139,6 @@ class SimVehicle(Vehicle):
         self._yaw_cmd = None if command.yaw is None else float(command.yaw)
         self._yaw_rate_cmd = float(command.yaw_rate)
         self._cmd_time = float(self._data.time)
-        self._expired = False
         self._mode = FlightMode.VELOCITY
 
     def hold(self) -> None:
@@ -167,24 +169,22 @@ class SimVehicle(Vehicle):
         t = d.time
         lim = self.limits
         yaw_ff = 0.0
+        if mode is FlightMode.VELOCITY and t - self._cmd_time > lim.command_timeout_s:
+            # The stream stopped: hover where it did (HOLD, as every adapter reports it).
+            self._hold = (px, py, pz)
+            self._yaw_sp = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            self._mode = mode = FlightMode.HOLD
         if mode is FlightMode.VELOCITY:
-            if t - self._cmd_time > lim.command_timeout_s:
-                if not self._expired:  # hover where the stream stopped
-                    self._expired = True
-                    self._hold = (px, py, pz)
-                    self._yaw_sp = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-                sp = self._hold_velocity(px, py, pz, lim.hold_speed_mps, lim.hold_speed_mps)
+            sp = self._vel_sp
+            if self._yaw_cmd is not None:
+                self._yaw_sp = self._yaw_cmd
             else:
-                sp = self._vel_sp
-                if self._yaw_cmd is not None:
-                    self._yaw_sp = self._yaw_cmd
-                else:
-                    yaw_ff = self._yaw_rate_cmd
-                    yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-                    # Integrate the heading setpoint, kept near the real heading so a
-                    # saturated yaw never winds up.
-                    err = (self._yaw_sp + yaw_ff * dt - yaw + math.pi) % (2 * math.pi) - math.pi
-                    self._yaw_sp = yaw + _clamp(err, 0.5)
+                yaw_ff = self._yaw_rate_cmd
+                yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+                # Integrate the heading setpoint, kept near the real heading so a
+                # saturated yaw never winds up.
+                err = (self._yaw_sp + yaw_ff * dt - yaw + math.pi) % (2 * math.pi) - math.pi
+                self._yaw_sp = yaw + _clamp(err, 0.5)
         elif mode is FlightMode.HOLD:
             sp = self._hold_velocity(px, py, pz, lim.hold_speed_mps, lim.hold_speed_mps)
         elif mode is FlightMode.TAKEOFF:

@@ -116,7 +116,7 @@ def test_command_timeout_hovers(brick_scenario: Scenario) -> None:
     # The stream stops: after the 0.5 s timeout the vehicle brakes and hovers.
     world.step_until(world.time + 4.0)
     s = world.vehicle.state()
-    assert s.mode is FlightMode.VELOCITY
+    assert s.mode is FlightMode.HOLD  # the contract: a stale command becomes a hover (HOLD)
     assert np.linalg.norm(s.velocity) < 0.05
     p = s.position.copy()
     world.step_until(world.time + 2.0)
