@@ -10,6 +10,7 @@ Each physics step of the world (`step()`) then runs in lockstep with PX4:
     wait for HIL_ACTUATOR_CONTROLS        once PX4 has sent its first one; bounded
     controls[0..3] -> world motors 1..4   PX4's motor numbering = the MJCF actuators
 
+The simulator is anything that satisfies `sitl.port.SimulatorPort` (fan_sim's World does).
 PX4's time is the world's simulated time plus `time_offset` (PX4 needs a clock that
 never goes back, while the world may be reset to t = 0 after PX4 has warmed up).
 Everything here is single-threaded: the caller's loop decides when time advances.
@@ -28,7 +29,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fan_core.vehicle.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
-from fan_sim.world import World
+from sitl.port import SimulatorPort
 from sitl.sensors import GeoReference, NoiseModel, SensorModel
 
 log = logging.getLogger(__name__)
@@ -78,13 +79,14 @@ class _Socket:
 
 
 class Px4Bridge:
-    """Serves one PX4 SITL instance from a `World` built with `external_motors=True`."""
+    """Serves one PX4 SITL instance from a simulator port with external motors (fan_sim:
+    `World(scenario, external_motors=True)`)."""
 
-    def __init__(self, world: World, settings: BridgeSettings | None = None) -> None:
-        if not world.external_motors:
+    def __init__(self, port: SimulatorPort, settings: BridgeSettings | None = None) -> None:
+        if not port.external_motors:
             raise BridgeError("the PX4 bridge drives the motors itself: build the world "
                               "with World(scenario, external_motors=True)")
-        self.world = world
+        self.port = port
         self.settings = settings or BridgeSettings()
         s = self.settings
         self.sensors = SensorModel(s.geo, s.noise, s.seed)
@@ -109,7 +111,7 @@ class Px4Bridge:
         self._conn: socket.socket | None = None
         self._out: _Socket | None = None
         self._mav: mavlink2.MAVLink | None = None
-        dt = world.physics_dt
+        dt = port.physics_dt
         self._imu_every = self._decimation(s.imu_rate_hz, dt, "imu_rate_hz")
         self._gps_every = self._decimation(s.gps_rate_hz, dt, "gps_rate_hz")
         self._state_every = self._decimation(s.state_rate_hz, dt, "state_rate_hz")
@@ -128,15 +130,15 @@ class Px4Bridge:
     @property
     def px4_time(self) -> float:
         """PX4's clock (s): simulated time, continuous across `rebase()`."""
-        return self.world.time + self.time_offset
+        return self.port.time + self.time_offset
 
     def px4_clock(self) -> float:
         """`px4_time` as a callable (the MAVLink adapter's clock under lockstep)."""
         return self.px4_time
 
     def rebase(self) -> None:
-        """Call right after `world.reset()`: PX4's clock goes on from where it was."""
-        self.time_offset = self._last_sensor_usec / 1e6 - self.world.time
+        """Call right after `port.reset()`: PX4's clock goes on from where it was."""
+        self.time_offset = self._last_sensor_usec / 1e6 - self.port.time
 
     # ------------------------------------------------------------------ connection
 
@@ -170,8 +172,8 @@ class Px4Bridge:
         """One physics step in lockstep with PX4 (single-threaded; the runner calls this)."""
         if self._mav is None:
             raise BridgeError("step() before PX4 connected: call accept() first")
-        self.world.set_motor_commands(self.controls)
-        self.world.step()
+        self.port.set_motor_commands(self.controls)
+        self.port.step()
         self.steps += 1
         if self.steps % self._imu_every:
             return
@@ -184,8 +186,8 @@ class Px4Bridge:
 
     def _send_sensors(self, usec: int) -> None:
         assert self._mav is not None
-        world, dt = self.world, self.world.physics_dt * self._imu_every
-        imu = world.imu()
+        dt = self.port.physics_dt * self._imu_every
+        imu = self.port.imu()
         reading = self.sensors.imu(imu.accel, imu.gyro, imu.quaternion, imu.position, dt)
         a, g, m = reading.accel_frd, reading.gyro_frd, reading.mag_frd
         self._mav.hil_sensor_send(

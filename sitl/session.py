@@ -1,11 +1,14 @@
 """PX4 SITL in the loop for one run: the bridge, the PX4 process and the MAVLink vehicle.
 
-    world = World(scenario, external_motors=True)
+    world = World(scenario, external_motors=True)   # any sitl.port.SimulatorPort
     with Px4Session(world, out_dir / "px4", px4_build_dir) as session:
         session.vehicle.takeoff(4.0)          # a fan_core Vehicle, like world.vehicle
         while ...:
             session.step()                    # one physics step, in lockstep with PX4
             ...                               # render, perceive, command as usual
+
+fan_sim finds this class through the `fan.vehicles` entry point `px4` (pyproject.toml),
+so that it need not import sitl; sitl reaches the simulator only through the port.
 
 Entering the session starts PX4 (airframe 10016 none_iris, working directory
 `out_dir`), lets it connect, and steps the world with the vehicle on the ground until
@@ -24,9 +27,9 @@ from pathlib import Path
 from types import TracebackType
 
 from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
-from fan_sim.world import World
 from sitl.bridge import BridgeError, BridgeSettings, Px4Bridge
 from sitl.launcher import Px4Process
+from sitl.port import SimulatorPort
 
 log = logging.getLogger(__name__)
 
@@ -44,24 +47,31 @@ class SessionError(RuntimeError):
 
 
 class Px4Session:
-    def __init__(self, world: World, out_dir: Path, px4_build_dir: Path | str | None = None,
+    """`Px4Session(port, run_dir, build_dir)`: a context manager with `.vehicle` (a fan_core
+    Vehicle) and `.step()` (one physics step of `port`, in lockstep with PX4).
+
+    `run_dir` receives PX4's working directory and log; `build_dir` is the PX4 SITL build
+    folder (None: $PX4_BUILD_DIR).
+    """
+
+    def __init__(self, port: SimulatorPort, run_dir: Path, build_dir: Path | str | None = None,
                  instance: int = 0, params: Mapping[str, float | int] | None = None,
                  vehicle_settings: MavlinkSettings | None = None,
                  bridge_settings: BridgeSettings | None = None,
                  connect_timeout_s: float = 60.0, warmup_timeout_s: float = 120.0) -> None:
-        if not world.external_motors:
+        if not port.external_motors:
             raise SessionError("Px4Session needs World(scenario, external_motors=True): PX4 "
                                "drives the motors, not the in-process controller")
-        self.world = world
-        self.out_dir = Path(out_dir)
+        self.port = port
+        self.run_dir = Path(run_dir)
         self.instance = instance
         self.connect_timeout_s = connect_timeout_s
         self.warmup_timeout_s = warmup_timeout_s
-        seed = world.scenario.scenario.seed
+        seed = port.scenario.scenario.seed
         self._bridge_settings = replace(bridge_settings or BridgeSettings(seed=seed),
                                         instance=instance)
         self._vehicle_settings = vehicle_settings or MavlinkSettings()
-        self.process = Px4Process(px4_build_dir, self.out_dir, instance, params)
+        self.process = Px4Process(build_dir, self.run_dir, instance, params)
         self.bridge: Px4Bridge | None = None
         self._vehicle: MavlinkVehicle | None = None
         self.adapter_stalls = 0
@@ -87,12 +97,12 @@ class Px4Session:
             # PX4's telemetry stalled (link loss, PX4 busy): run on rather than crawl,
             # and try again after a simulated second.
             self.adapter_stalls += 1
-            self._sync_paused_until = bridge.steps + round(1.0 / self.world.physics_dt)
+            self._sync_paused_until = bridge.steps + round(1.0 / self.port.physics_dt)
 
     def start(self) -> None:
-        bridge = self.bridge = Px4Bridge(self.world, self._bridge_settings)
-        start = self.world.vehicle_pose().position
-        v = self.world.scenario.vehicle
+        bridge = self.bridge = Px4Bridge(self.port, self._bridge_settings)
+        start = self.port.vehicle_pose().position
+        v = self.port.scenario.vehicle
         settings = self._vehicle_settings.replace(
             # Fly like the in-process vehicle of the same scenario.
             climb_speed=v.takeoff_speed_mps, max_speed_xy=v.max_speed_mps,
@@ -108,7 +118,7 @@ class Px4Session:
         except BridgeError as exc:
             raise self._failure(str(exc)) from exc
         self._warm_up()
-        self.world.reset()
+        self.port.reset()
         bridge.rebase()
         log.info("PX4 SITL ready after %.1f s of simulated warm-up", bridge.time_offset)
 

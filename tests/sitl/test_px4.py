@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from fan_core.types import FlightMode, VelocityCommand
+from fan_core.vehicle import px4
 from fan_sim.world import World
 from sitl.session import Px4Session
 
@@ -26,8 +27,8 @@ pytestmark = [
 
 def run_until(session: Px4Session, done, timeout_s: float) -> bool:  # noqa: ANN001
     """Step in lockstep until `done()` or `timeout_s` of simulated time."""
-    end = session.world.time + timeout_s
-    while session.world.time < end:
+    end = session.port.time + timeout_s
+    while session.port.time < end:
         for _ in range(10):
             session.step()
         if done():
@@ -68,10 +69,10 @@ def test_px4_takes_off_hovers_flies_a_velocity_and_lands(scenario, tmp_path: Pat
 
         # The adapter stops commanding, as on link loss: after COM_OF_LOSS_T PX4 holds
         # (COM_OBL_RC_ACT = 5, AUTO.LOITER); hold() takes it back into OFFBOARD.
-        with vehicle._lock:
-            vehicle._fail("test: stop commanding as on link loss")
+        vehicle.fail("test: stop commanding as on link loss")
         lost_at = world.time
-        assert run_until(session, lambda: vehicle._px4_auto_sub_mode() == 3, 5.0)
+        assert run_until(session, lambda: vehicle.autopilot_mode == px4.CUSTOM_MODE_AUTO_LOITER,
+                         5.0)
         assert world.time - lost_at >= 1.0  # COM_OF_LOSS_T of simulated time
         assert vehicle.state().mode is FlightMode.FAILSAFE
         run_until(session, lambda: False, 2.0)
@@ -79,7 +80,7 @@ def test_px4_takes_off_hovers_flies_a_velocity_and_lands(scenario, tmp_path: Pat
         vehicle.hold()
         assert run_until(session, lambda: vehicle.state().mode is FlightMode.HOLD, 10.0), \
             vehicle.error
-        assert vehicle._px4_main_mode() == 6
+        assert px4.main_mode(vehicle.autopilot_mode) == px4.MAIN_MODE_OFFBOARD
 
         vehicle.land()
         assert run_until(session, lambda: vehicle.state().mode is FlightMode.LANDED, 30.0), \
