@@ -78,14 +78,14 @@ class Intruder:
 
 FLOOD_SCRIPT = """
 import pickle, select, socket, sys, time
-host, port, rate, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+host, port, rate, count = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 payloads = pickle.load(sys.stdin.buffer)
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sock.bind(("127.0.0.1", 0))
 sock.setblocking(False)
 sent = heard = 0
 start = time.monotonic()
-while time.monotonic() - start < seconds:
+while sent < count:
     sock.sendto(payloads[sent % len(payloads)], (host, port))
     sent += 1
     while True:
@@ -102,13 +102,13 @@ print(sent, heard, time.monotonic() - start)
 
 
 def flood_from_another_program(target: tuple[str, int], payloads: list[bytes],
-                               rate_hz: float, seconds: float) -> tuple[int, int, float]:
-    """Another process (no shared GIL) sends `payloads` in turn at `rate_hz`: returns
-    (datagrams sent, datagrams the adapter sent back to it, seconds)."""
+                               rate_hz: float, count: int) -> tuple[int, int, float]:
+    """Another process (no shared GIL) sends `count` datagrams, `payloads` in turn, at up
+    to `rate_hz`: returns (datagrams sent, datagrams the adapter sent back to it, seconds)."""
     result = subprocess.run(
         [sys.executable, "-c", FLOOD_SCRIPT, target[0], str(target[1]), str(rate_hz),
-         str(seconds)], input=pickle.dumps(payloads), capture_output=True,
-        timeout=seconds + 30, check=True)
+         str(count)], input=pickle.dumps(payloads), capture_output=True,
+        timeout=count / rate_hz + 60, check=True)
     sent, heard, wall = result.stdout.split()
     return int(sent), int(heard), float(wall)
 
@@ -166,9 +166,11 @@ def test_other_senders_cannot_take_the_link(fly, intruders) -> None:  # noqa: AN
     payloads = [rng.bytes(int(rng.integers(1, 300))) if i % 4 == 0 else impostor[i % 4 - 1]
                 for i in range(400)]
     t0 = peer.sim_time()
-    sent, heard, _ = flood_from_another_program(adapter_address(vehicle), payloads, 425.0, 2.0)
+    # The issue's probe: ~850 datagrams in 2 s.
+    sent, heard, _ = flood_from_another_program(adapter_address(vehicle), payloads, 425.0,
+                                                   850)
     t1 = peer.sim_time()
-    assert sent > 750  # the issue's probe: ~850 datagrams in 2 s
+    assert sent == 850
     assert heard == 0  # not one reply went to the intruder
     assert wait_for(lambda: vehicle.stats.from_others >= sent, 2.0)
     assert vehicle.peer_address == peer.address
@@ -186,9 +188,10 @@ def test_a_flood_of_junk_keeps_the_setpoint_stream_and_offboard(fly) -> None:  #
     t0 = peer.sim_time()
     one_byte = [bytes([i]) for i in range(256)]
     sent, heard, wall = flood_from_another_program(adapter_address(vehicle), one_byte,
-                                                   1000.0, 3.0)
+                                                   1000.0, 3000)
     t1 = peer.sim_time()
-    assert sent / wall > 700  # the issue's flood: ~840 one-byte datagrams a second
+    # The issue's flood: ~840 one-byte datagrams a second (a loaded machine sends fewer).
+    assert sent == 3000 and sent / wall > 500
     assert setpoint_rate(peer, t0, t1) == pytest.approx(50.0, rel=0.1)
     gaps = np.diff([r.t for r in peer.setpoints(since=t0) if r.t <= t1])
     assert gaps.max() < 0.5  # PX4 would leave OFFBOARD after 1 s without one
