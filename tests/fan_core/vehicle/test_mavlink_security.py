@@ -167,8 +167,7 @@ def test_other_senders_cannot_take_the_link(fly, intruders) -> None:  # noqa: AN
                 for i in range(400)]
     t0 = peer.sim_time()
     # The probe: ~850 datagrams in 2 s.
-    sent, heard, _ = flood_from_another_program(adapter_address(vehicle), payloads, 425.0,
-                                                   850)
+    sent, heard, _ = flood_from_another_program(adapter_address(vehicle), payloads, 425.0, 850)
     t1 = peer.sim_time()
     assert sent == 850
     assert heard == 0  # not one reply went to the intruder
