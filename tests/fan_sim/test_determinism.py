@@ -28,8 +28,9 @@ def fly_scripted(world: World, seconds: float = 8.0) -> np.ndarray:
 
 def test_same_scenario_same_trajectory() -> None:
     sc = load_scenario("rc_car")
-    a = fly_scripted(World(sc, segmentation=False))
-    b = fly_scripted(World(sc, segmentation=False))
+    # 10 s: velocity commands fly once the take-off (6 s here) has ended in HOLD.
+    a = fly_scripted(World(sc, segmentation=False), 10.0)
+    b = fly_scripted(World(sc, segmentation=False), 10.0)
     assert a.shape == b.shape and len(a) > 200
     assert np.array_equal(a, b)
     assert np.ptp(a[:, 1]) > 1.0  # the vehicle did fly around
