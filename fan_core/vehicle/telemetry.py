@@ -1,7 +1,7 @@
 """What the autopilot last told the MAVLink adapter, in its own frames (NED/FRD) and clock.
 
 `Telemetry.update` folds one message in; it never raises on what a message holds and
-drops a message with a non-finite number whole, so that nothing downstream (setpoints,
+drops a message whole when a number it reads is not finite, so that nothing downstream (setpoints,
 the state the follower sees) can become NaN. Pure: no I/O, the caller passes `now`.
 """
 
@@ -28,9 +28,19 @@ def is_autopilot_heartbeat(msg: mavlink2.MAVLink_message, system: int, component
             and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
 
 
-def all_finite(msg: mavlink2.MAVLink_message) -> bool:
-    """Every float of `msg` (arrays included) is finite."""
-    for name in msg.get_fieldnames():
+# The float fields the adapter reads, per message type. Only these must be finite: PX4
+# sends NaN on purpose in fields it does not compute (ESTIMATOR_STATUS's tas_ratio and
+# hagl_ratio without an airspeed sensor or range finder, for example).
+USED_FLOATS: dict[str, tuple[str, ...]] = {
+    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+    "ATTITUDE": ("roll", "pitch", "yaw"),
+    "HOME_POSITION": ("x", "y", "z"),
+}
+
+
+def all_finite(msg: mavlink2.MAVLink_message, fields: tuple[str, ...] | None = None) -> bool:
+    """Every float of `fields` of `msg` (default: all of them, arrays included) is finite."""
+    for name in msg.get_fieldnames() if fields is None else fields:
         value = getattr(msg, name)
         values = value if isinstance(value, (list, tuple)) else (value,)
         if any(isinstance(v, float) and not math.isfinite(v) for v in values):
@@ -93,8 +103,8 @@ class Telemetry:
     def update(self, msg: mavlink2.MAVLink_message, now: float) -> None:
         """Fold in one message from the autopilot (the caller checked who sent it)."""
         kind = msg.get_type()
-        if not all_finite(msg):
-            self.dropped += 1  # a NaN or inf anywhere: the whole message is suspect
+        if not all_finite(msg, USED_FLOATS.get(kind, ())):
+            self.dropped += 1  # a NaN or inf in what we read: the whole message is suspect
             return
         if kind == "HEARTBEAT":
             self._heartbeat(msg, now)
