@@ -20,7 +20,8 @@ from fan_core.follower import FollowerStep
 from fan_core.mission import MissionObserver, MissionPhase
 from fan_core.types import BoolArray, Frame, Pose
 from fan_sim.frame_source import SimFrameSource
-from fan_sim.recording import Recorder
+from fan_sim.metrics import score_frame
+from fan_sim.recording import Recorder, TimelineEvents
 from fan_sim.world import SimFrame, World
 
 
@@ -53,6 +54,7 @@ class RecordingObserver:
     def __init__(self, recorder: Recorder, target_name: str) -> None:
         self.recorder = recorder
         self.target_name = target_name
+        self.timeline = TimelineEvents()
         self._intrinsics_logged = False
 
     def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> None:
@@ -77,9 +79,16 @@ class RecordingObserver:
             if target is not None and predicted is not None else np.nan,
             "target_occluded": float(truth.occluded),
         }
-        self.recorder.log_step(sim.frame, position, {name: truth.pose.position},
+        t, score = sim.frame.timestamp, score_frame(predicted, truth_mask)
+        lanes, events = self.timeline.update(t, step.state.value, truth.occluded,
+                                             bool(truth_mask.any()), score.reported,
+                                             score.true_positive)
+        for kind, text in events:
+            self.recorder.log_event(t, kind, text)
+        self.recorder.log_step(sim.frame, vehicle_pose, {tr.name: tr.pose for tr in sim.truth},
                                step.state.value, scalars, target=target,
-                               ground_truth_mask=truth_mask)
+                               ground_truth_mask=truth_mask, camera_pose=sim.frame.camera_pose,
+                               lanes=lanes)
 
 
 def _iou(predicted: BoolArray | None, truth: BoolArray) -> float:

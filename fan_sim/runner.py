@@ -43,7 +43,7 @@ from fan_sim.frame_source import SimClock, SimFrameSource
 from fan_sim.metrics import MetricsRecorder
 from fan_sim.observers import ProgressBar, RecordingObserver, SimObserver, SimObservers
 from fan_sim.operator import SimulatedOperator, resolve_object_queries
-from fan_sim.recording import Recorder
+from fan_sim.recording import Recorder, scene_objects
 from fan_sim.scenario import Scenario, ScenarioError
 from fan_sim.scene import camera_mount
 from fan_sim.world import World
@@ -219,9 +219,10 @@ class _SimRun:
             world.reset()
             sim_observers: list[SimObserver] = [self.metrics]
             if options.record:
-                recorder = Recorder(self.out_dir / "recording.rrd", run_name=sc.scenario.name,
+                recorder = Recorder(self.out_dir / "recording.rrd", run_name=_run_name(sc, options),
                                     image_every=options.image_every)
                 stack.callback(recorder.close)
+                recorder.log_scene(scene_objects(world))
                 sim_observers.append(RecordingObserver(recorder, sc.target_name))
             self.started = time.perf_counter()  # wall time counts from a built world
             vehicle = stack.enter_context(_vehicle_for(world, self.out_dir, options, factory))
@@ -284,6 +285,12 @@ class _SimRun:
         if report is not None and report.frames:
             head.update(self.metrics.summary())
         return head
+
+
+def _run_name(scenario: Scenario, options: RunOptions) -> str:
+    """The recording's name in the viewer: tells two runs of a scenario apart."""
+    return (f"{scenario.scenario.name} ({scenario.servo.kind}, seed {scenario.scenario.seed}, "
+            f"{options.vehicle})")
 
 
 @contextmanager

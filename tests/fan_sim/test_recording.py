@@ -1,24 +1,75 @@
-"""The rerun recording holds what the README promises, and reads back without error."""
+"""The rerun recording holds what docs/recording.md promises, opens with its layout, and
+reads back without error."""
 
 from __future__ import annotations
 
-import re
 import subprocess
 import sys
+import uuid
+from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pytest
+import rerun.chunk as rrc
 
 from fan_core.types import CameraIntrinsics, Detections, Frame, Pose
-from fan_sim.recording import Recorder
+from fan_sim.recording import (
+    GROUND_TRUTH_CLASS,
+    PREDICTED_CLASS,
+    Recorder,
+    TimelineEvents,
+    series_entity,
+)
+from fan_sim.runner import RunOptions, run_scenario
+from fan_sim.scenario import load_scenario
 
 K = CameraIntrinsics.from_fovy(60.0, 64, 48)
+DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # camera looking straight down
 
 
 def _rerun(*args: str) -> str:
     out = subprocess.run([sys.executable, "-m", "rerun", "rrd", *args], check=True,
                          capture_output=True, text=True, timeout=60)
     return out.stdout + out.stderr
+
+
+def _columns(path: Path, blueprint: bool = False) -> dict[str, dict[str, list[Any]]]:
+    """entity path -> column name -> values (all rows of all its chunks, in file order)."""
+    reader = rrc.RrdReader(str(path))
+    stores = reader.blueprints() if blueprint else reader.recordings()
+    assert len(stores) == 1, stores
+    assert stores[0].application_id == "fan"
+    out: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
+    for chunk in reader.stream(store=stores[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            out[chunk.entity_path][name] += batch.column(name).to_pylist()
+    return out
+
+
+def _rgba(packed: int) -> tuple[int, int, int, int]:
+    return (packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255, packed & 255
+
+
+def _view_areas(bp: dict[str, dict[str, list[Any]]]) -> dict[str, float]:
+    """Share of the viewport each view gets, from the blueprint's container tree."""
+    def area(node: str, share: float, out: dict[str, float]) -> None:
+        cols = bp[f"/{node}"]
+        if node.startswith("view/"):
+            out[cols["ViewBlueprint:display_name"][0][0]] = share
+            return
+        children = cols["ContainerBlueprint:contents"][0]
+        weights = (cols.get("ContainerBlueprint:row_shares")
+                   or cols.get("ContainerBlueprint:col_shares") or [[1.0] * len(children)])[0]
+        for child, w in zip(children, weights, strict=True):
+            area(child, share * w / sum(weights), out)
+
+    out: dict[str, float] = {}
+    root = uuid.UUID(bytes=bytes(bp["/viewport"]["ViewportBlueprint:root_container"][0][0]))
+    area(f"container/{root}", 1.0, out)
+    return out
 
 
 def test_recording_has_trajectories_frames_masks_and_series(tmp_path: Path) -> None:
@@ -30,19 +81,159 @@ def test_recording_has_trajectories_frames_masks_and_series(tmp_path: Path) -> N
     target = Detections.from_masks(mask, np.array([0.9]), np.array([0]), ("car",))
     image = np.zeros((48, 64, 3), np.uint8)
     for k in range(10):
-        frame = Frame(image, k / 30, K, Pose(np.array([0.0, 0.0, 4.0]),
-                                             np.array([0.0, 1.0, 0.0, 0.0])), k)
+        frame = Frame(image, k / 30, K, Pose(np.array([0.0, 0.0, 4.0]), DOWN), k)
         rec.log_step(frame, np.array([0.1 * k, 0.0, 4.0]), {"car": np.array([0.1 * k, 0, 0])},
                      "follow" if k < 5 else "lost", {"tracking_error_m": 0.5},
                      target if k < 5 else None, mask[0])
     rec.close()
     assert "verified without error" in _rerun("verify", str(path))
-    entities = set(re.findall(r"/(?:world|series|log)[\w/]*", _rerun("print", str(path))))
+    cols = _columns(path)
+    entities = set(cols)
     for name in ("/world/follower", "/world/target/car", "/world/trajectories/follower",
                  "/world/camera", "/world/camera/image", "/world/camera/image/predicted",
                  "/world/camera/image/ground_truth", "/world/camera/image/box",
-                 "/series/tracking_error_m", "/log/state"):
+                 "/series/errors/tracking_error_m", "/log/state", "/state/follower"):
         assert name in entities, (name, sorted(entities))
+    # The follower's state strip: one change per transition, not one row per frame.
+    assert cols["/state/follower"]["StateChange:state"] == [["follow"], ["lost"]]
+    # Five frames with a target, every second frame imaged: 3 masks, then cleared.
+    assert len(cols["/world/camera/image/box"]["Boxes2D:labels"]) == 3
+    assert cols["/world/camera/image/box"]["Boxes2D:labels"][0] == ["car 0.90"]
+
+
+@pytest.mark.parametrize("argument,expected_z", [(True, 7.0), (False, 4.0)])
+def test_camera_pose_argument_comes_before_the_frames(tmp_path: Path, argument: bool,
+                                                      expected_z: float) -> None:
+    """The runner gives the camera pose explicitly (frames may carry none); the frame's
+    own pose is the fallback."""
+    path = tmp_path / "run.rrd"
+    rec = Recorder(path, "test")
+    for k in range(3):
+        frame = Frame(np.zeros((48, 64, 3), np.uint8), k / 30, K,
+                      Pose(np.array([0.0, 0.0, 4.0]), DOWN), k)
+        explicit = Pose(np.array([1.0, 2.0, 7.0]), DOWN) if argument else None
+        rec.log_step(frame, np.zeros(3), {}, "follow", {}, camera_pose=explicit)
+    rec.close()
+    translations = _columns(path)["/world/camera"]["Transform3D:translation"]
+    assert len(translations) == 3
+    assert all(abs(t[0][2] - expected_z) < 1e-6 for t in translations), translations
+
+
+def test_timeline_events_mark_losses_false_locks_and_occlusions() -> None:
+    events = TimelineEvents()
+    frames = [  # t, follower state, occluded, visible, reported, on target
+        (0.0, "follow", False, True, True, True),
+        (1.0, "follow", False, True, True, False),  # false lock begins
+        (1.5, "follow", True, False, True, False),  # occluded too
+        (2.0, "lost", True, False, False, False),   # lost; false lock ends after 1 s
+        (3.5, "lost", False, True, False, False),   # occlusion ends after 2 s
+        (4.0, "follow", False, True, True, True),   # found again after 2 s
+    ]
+    seen = []
+    for t, *facts in frames:
+        lanes, new = events.update(t, *facts)  # type: ignore[arg-type]
+        seen += [(t, kind, text) for kind, text in new]
+    assert lanes == {"follower": "follow", "tracking": "on target", "target": "visible"}
+    assert seen == [
+        (1.0, "false_lock", "false lock: the mask lies off the target"),
+        (1.5, "occlusion", "target occluded"),
+        (2.0, "lost", "target lost"),
+        (2.0, "false_lock", "false lock ended after 1.00 s"),
+        (3.5, "occlusion", "occlusion ended after 2.00 s"),
+        (4.0, "lost", "target found again after 2.00 s"),
+    ]
+
+
+@pytest.mark.parametrize("key,entity", [
+    ("tracking_error_m", "series/errors/tracking_error_m"),
+    ("command/vx", "series/command/vx"),
+    ("mask_iou", "series/detection/mask_iou"),
+    ("lost_time_s", "series/other/lost_time_s"),
+    ("robustness/false_lock", "series/robustness/false_lock"),
+])
+def test_series_are_grouped_for_the_plots(key: str, entity: str) -> None:
+    assert series_entity(key) == entity
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real closed loop, briefly: take-off, a second and a half of following."""
+    out = tmp_path_factory.mktemp("distractors")
+    run_scenario(load_scenario("distractors"), out,
+                 RunOptions(duration_s=1.5, progress=False, land=False, image_every=3))
+    return out / "recording.rrd"
+
+
+def test_short_run_recording_verifies(short_run: Path) -> None:
+    assert "verified without error" in _rerun("verify", str(short_run))
+
+
+def test_short_run_opens_with_the_layout(short_run: Path) -> None:
+    bp = _columns(short_run, blueprint=True)
+    views = {cols["ViewBlueprint:display_name"][0][0]: (
+        cols["ViewBlueprint:class_identifier"][0][0], cols["ViewBlueprint:space_origin"][0][0])
+        for path, cols in bp.items() if "ViewBlueprint:class_identifier" in cols}
+    kinds = sorted(kind for kind, _ in views.values())
+    assert kinds == ["2D", "3D", "StateTimeline", "TextLog", "TimeSeries", "TimeSeries",
+                     "TimeSeries"], views
+    assert views["camera: predicted (magenta), ground truth (cyan)"][1] == "world/camera/image"
+    plots = {name: origin for name, (kind, origin) in views.items() if kind == "TimeSeries"}
+    assert plots == {"errors (m)": "series/errors", "velocity command (m/s)": "series/command",
+                     "detection quality": "series/detection"}
+    # Plots and the strip show the whole run: unbounded visible time ranges.
+    ranges = [cols["VisibleTimeRanges:ranges"][0] for path, cols in bp.items()
+              if "VisibleTimeRanges:ranges" in cols]
+    assert len(ranges) == 4
+    assert all(r == [{"timeline": "sim_time", "range": {"start": None, "end": None}}]
+               for r in ranges), ranges
+    areas = _view_areas(bp)
+    assert abs(sum(areas.values()) - 1.0) < 1e-6
+    name_3d = next(n for n, (kind, _) in views.items() if kind == "3D")
+    assert areas[name_3d] == max(areas.values()) and areas[name_3d] > 0.3
+    assert areas["camera: predicted (magenta), ground truth (cyan)"] > 0.2
+    strip = next(n for n, (kind, _) in views.items() if kind == "StateTimeline")
+    assert areas[strip] < 0.15
+
+
+def test_short_run_masks_tint_only_mask_pixels(short_run: Path) -> None:
+    cols = _columns(short_run)
+    context = cols["/world/camera/image"]["AnnotationContext:context"][0][0]
+    colors = {c["class_id"]: _rgba(c["class_description"]["info"]["color"]) for c in context}
+    assert colors[0][3] == 0  # background: fully transparent
+    predicted, truth = colors[PREDICTED_CLASS], colors[GROUND_TRUTH_CLASS]
+    for rgba in (predicted, truth):
+        assert 60 <= rgba[3] <= 200  # partly transparent
+    paints = [(217, 20, 20), (26, 51, 217), (242, 242, 242), (250, 217, 25), (51, 153, 77)]
+    for a in (predicted, truth):  # far from each other and from the targets' paint
+        for b in [truth if a is predicted else predicted, *paints]:
+            assert np.linalg.norm(np.subtract(a[:3], b[:3])) > 150, (a, b)
+    for entity, cls in (("predicted", PREDICTED_CLASS), ("ground_truth", GROUND_TRUTH_CLASS)):
+        images = cols[f"/world/camera/image/{entity}"]
+        buffers = [b for b in images["SegmentationImage:buffer"] if b is not None]
+        assert len(buffers) >= 10
+        values = np.unique(np.concatenate([np.array(b[0], np.uint8) for b in buffers]))
+        assert values.tolist() == [0, cls]
+        nonzero = np.mean([np.count_nonzero(b[0]) / len(b[0]) for b in buffers])
+        assert 0.001 < nonzero < 0.2  # the car, not the frame
+    outlines = cols["/world/camera/image/ground_truth/outline"]["LineStrips2D:strips"]
+    assert len(outlines) >= 10 and all(len(o) >= 1 for o in outlines if o is not None)
+
+
+def test_short_run_draws_the_scene_and_its_events(short_run: Path) -> None:
+    cols = _columns(short_run)
+    scenario = load_scenario("distractors")
+    for d in scenario.distractors:
+        shapes = [e for e in cols if e.startswith(f"/world/distractors/{d.name}/shape/")]
+        assert shapes, (d.name, sorted(cols))
+    tunnel = cols["/world/tunnels/tunnel/shape/boxes"]
+    assert len(tunnel["Boxes3D:half_sizes"][0]) == 3  # two walls and a roof
+    assert "Transform3D:translation" in cols["/world/target/car"]
+    assert cols["/world/target/car/shape/boxes"]["Boxes3D:half_sizes"]
+    assert cols["/world/follower/shape/cylinders"]["Cylinders3D:lengths"][0]  # rotors
+    lanes = {lane: cols[f"/state/{lane}"]["StateChange:state"]
+             for lane in ("follower", "tracking", "target")}
+    assert lanes["target"][0] == ["visible"]
+    assert lanes["tracking"][-1] == ["on target"]
 
 
 def test_closing_twice_changes_nothing(tmp_path: Path) -> None:
