@@ -195,11 +195,24 @@ async def capture(ws_url: str, url: str, interval_s: float, timeout_s: float
         return shots
 
 
-def shrink(png: bytes, out: Path, colors: int = 192) -> None:
-    """Palette PNG: a few hundred KB for a 1600x1000 screenshot of the viewer."""
-    image = Image.open(io.BytesIO(png)).convert("RGB")
-    image.quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
-                   ).save(out, optimize=True)
+async def capture_two_runs(ws_url: str, url: str, interval_s: float, timeout_s: float
+                           ) -> bytes:
+    """Two recordings in one viewer, with the left panel open: its list of recordings."""
+    async with websockets.connect(ws_url, max_size=64 * 2**20) as ws:
+        page = Page(ws)
+        await page.call("Emulation.setDeviceMetricsOverride", width=WINDOW[0],
+                        height=WINDOW[1], deviceScaleFactor=1, mobile=False)
+        await page.call("Page.navigate", url=url)
+        deadline = time.monotonic() + timeout_s
+        await settle(page, interval_s, deadline)
+        await click(page, WINDOW[0] - 80, 17)  # the toggle of the left panel, top right
+        return await settle(page, interval_s, deadline)
+
+
+def shrink(png: bytes, out: Path) -> None:
+    """Re-encode smaller (a palette would posterise the camera image or merge the
+    plots' line colours): about 250 KB for a 1600x1000 screenshot of the viewer."""
+    Image.open(io.BytesIO(png)).convert("RGB").save(out, optimize=True)
     print(f"{out}: {out.stat().st_size / 1024:.0f} KiB")
 
 
@@ -210,6 +223,7 @@ def main() -> int:
     # 23 s of following: the car passes the tunnel and is found again before the end,
     # where the viewer's time cursor rests.
     parser.add_argument("--duration", type=float, default=23.0)
+    parser.add_argument("--two-runs-duration", type=float, default=4.0)
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "img")
     parser.add_argument("--keep", type=Path, help="keep the runs and raw captures here")
     parser.add_argument("--recording", type=Path, help="use this .rrd instead of a new run")
@@ -217,13 +231,17 @@ def main() -> int:
                         help="seconds between the checks that the viewer has settled")
     parser.add_argument("--timeout", type=float, default=300.0)
     args = parser.parse_args()
-    sys.path.insert(0, str(REPO))
     work = args.keep or Path(tempfile.mkdtemp(prefix="fan-shots-"))
     work.mkdir(parents=True, exist_ok=True)
     args.out.mkdir(parents=True, exist_ok=True)
     rec = args.recording or run_fan(work / "run", args.scenario, args.duration, "p")
     with chromium(args.browser) as ws_url, web_viewer([rec]) as url:
         shots = asyncio.run(capture(ws_url, url, args.interval, args.timeout))
+    # P and PID on the default scenario, opened together (docs: two runs side by side).
+    runs = [run_fan(work / kind, "rc_car", args.two_runs_duration, kind) for kind in ("p", "pid")]
+    with chromium(args.browser) as ws_url, web_viewer(runs) as url:
+        shots["two-runs"] = asyncio.run(capture_two_runs(ws_url, url, args.interval,
+                                                         args.timeout))
     for name, png in shots.items():
         (work / f"recording-{name}.png").write_bytes(png)
         shrink(png, args.out / f"recording-{name}.png")
