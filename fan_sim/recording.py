@@ -58,7 +58,7 @@ MASK_COLORS: dict[int, tuple[int, int, int, int]] = {
     GROUND_TRUTH_CLASS: (0, 255, 255, 110),  # cyan
 }
 OUTLINE_COLOR = (0, 255, 255)  # the ground truth's outline, over both tints
-# The label on the box is drawn on the box colour: dark, so that its light text reads.
+# The viewer writes the box's label in the box colour on a light plate: dark reads best.
 BOX_COLOR = (110, 0, 130)
 FOLLOWER_COLOR = (255, 200, 0)
 TARGET_COLOR = (220, 40, 40)
@@ -97,6 +97,7 @@ EVENT_LEVELS = {"lost": rr.TextLogLevel.WARN, "false_lock": rr.TextLogLevel.WARN
 
 # ---------------------------------------------------------------------------- the scene
 ShapeKind = Literal["box", "cylinder", "capsule", "ellipsoid"]
+Role = Literal["target", "tunnel", "distractor", "vehicle"]
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ class SceneObject:
     with log_step); tunnels and distractors stay at `pose`."""
 
     name: str
-    role: Literal["target", "tunnel", "distractor", "vehicle"]
+    role: Role
     pose: Pose
     shapes: tuple[Shape, ...]
 
@@ -140,7 +141,7 @@ def scene_objects(world: World) -> list[SceneObject]:
     sc, model = world.scenario, world.model
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    bodies: list[tuple[str, Any, str]] = [
+    bodies: list[tuple[str, Role, str]] = [
         (t.name, "target", target_body_name(t.name, t.kind)) for t in sc.targets]
     bodies += [(t.name, "tunnel", t.name) for t in sc.tunnels]
     bodies += [(d.name, "distractor", d.name if d.shape in ("box", "cylinder", "sphere")
@@ -150,7 +151,7 @@ def scene_objects(world: World) -> list[SceneObject]:
             for name, role, body in bodies]
 
 
-def _object_of(model: mujoco.MjModel, data: mujoco.MjData, name: str, role: Any,
+def _object_of(model: mujoco.MjModel, data: mujoco.MjData, name: str, role: Role,
                body: int) -> SceneObject:
     rot_b, pos_b = data.xmat[body].reshape(3, 3), data.xpos[body]
     shapes = []
@@ -256,16 +257,7 @@ def blueprint(groups: Sequence[str] = tuple(PLOTS), eye: rrb.EyeControls3D | Non
     strip = rrb.Horizontal(
         rrb.StateTimelineView(origin="state", name="follower / tracking / target",
                               time_ranges=whole_run),
-        rrb.TextLogView(origin="/", contents=["events/**", "log/**"], name="events",
-                        columns=rrb.TextLogColumns(
-                            timeline_columns=[rrb.encodings.TimelineColumn(TIMELINE),
-                                              rrb.encodings.TimelineColumn("log_time",
-                                                                           visible=False)],
-                            text_log_columns=[rrb.encodings.TextLogColumn("LogLevel"),
-                                              rrb.encodings.TextLogColumn("Body"),
-                                              rrb.encodings.TextLogColumn("EntityPath",
-                                                                          visible=False)])),
-        column_shares=[3, 2])
+        _event_log(), column_shares=[3, 2])
     rows: list[rrb.Container | rrb.View] = [rrb.Horizontal(world, camera, column_shares=[3, 2])]
     shares = [6.0]
     if plots:
@@ -279,6 +271,19 @@ def blueprint(groups: Sequence[str] = tuple(PLOTS), eye: rrb.EyeControls3D | Non
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed", timeline=TIMELINE),
     )
+
+
+def _event_log() -> rrb.TextLogView:
+    """Events and state changes: sim time, level and text (the entity path says little
+    that the text does not)."""
+    enc = rrb.encodings
+    return rrb.TextLogView(origin="/", contents=["events/**", "log/**"], name="events",
+                           columns=rrb.TextLogColumns(
+                               timeline_columns=[enc.TimelineColumn(TIMELINE),
+                                                 enc.TimelineColumn("log_time", visible=False)],
+                               text_log_columns=[enc.TextLogColumn("LogLevel"),
+                                                 enc.TextLogColumn("Body"),
+                                                 enc.TextLogColumn("EntityPath", visible=False)]))
 
 
 def series_entity(key: str) -> str:
@@ -307,7 +312,7 @@ class Recorder:
     """
 
     def __init__(self, path: Path, run_name: str, image_every: int = 1,
-                 jpeg_quality: int = 75, properties: Mapping[str, Any] | None = None) -> None:
+                 jpeg_quality: int = 75) -> None:
         if image_every < 1:
             raise ValueError(f"Recorder: image_every must be >= 1, got {image_every}")
         self.path = path
@@ -316,9 +321,6 @@ class Recorder:
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
         self._rec.save(str(path))
         self._rec.send_recording_name(run_name)
-        if properties:
-            values: dict[str, Any] = {k: str(v) for k, v in properties.items()}
-            self._rec.send_property("run", rr.AnyValues(**values))
         self._last_state: str | None = None
         self._times: list[float] = []
         self._poses: dict[str, list[tuple[float, FloatArray, FloatArray | None]]] = {}

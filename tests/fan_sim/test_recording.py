@@ -53,6 +53,12 @@ def _rgba(packed: int) -> tuple[int, int, int, int]:
     return (packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255, packed & 255
 
 
+def _rotate_z(wxyz: np.ndarray) -> np.ndarray:
+    """The unit z axis turned by a quaternion (w, x, y, z)."""
+    w, x, y, z = wxyz
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
 def _view_areas(bp: dict[str, dict[str, list[Any]]]) -> dict[str, float]:
     """Share of the viewport each view gets, from the blueprint's container tree."""
     def area(node: str, share: float, out: dict[str, float]) -> None:
@@ -225,6 +231,21 @@ def test_short_run_draws_the_scene_and_its_events(short_run: Path) -> None:
     for d in scenario.distractors:
         shapes = [e for e in cols if e.startswith(f"/world/distractors/{d.name}/shape/")]
         assert shapes, (d.name, sorted(cols))
+    # Geometry in metres, as the scenario gives it: the red box, 0.3 x 0.3 x 0.2 at
+    # (3.8, 0.9) on the ground; the parked drone's arms, capsules from (-0.11, -0.11, 0)
+    # to (0.11, 0.11, 0) and from (-0.11, 0.11, 0) to (0.11, -0.11, 0) in its frame.
+    box = cols["/world/distractors/red_box"]["Transform3D:translation"][0][0]
+    assert np.allclose(box, [3.8, 0.9, 0.1], atol=1e-6)
+    assert np.allclose(cols["/world/distractors/red_box/shape/boxes"]["Boxes3D:half_sizes"][0],
+                       [[0.15, 0.15, 0.1]], atol=1e-6)
+    arms = cols["/world/distractors/parked_drone/shape/capsules"]
+    for start, length, (x, y, z, w) in zip(arms["Capsules3D:translations"][0],
+                                           arms["Capsules3D:lengths"][0],
+                                           arms["Capsules3D:quaternions"][0], strict=True):
+        axis = _rotate_z(np.array([w, x, y, z])) * length
+        ends = sorted([tuple(np.round(start, 3)), tuple(np.round(np.add(start, axis), 3))])
+        assert np.allclose(np.abs(ends), 0.11 * np.array([[1, 1, 0], [1, 1, 0]]), atol=1e-3)
+        assert np.allclose(np.sum(ends, axis=0), 0.0, atol=1e-3)  # centred on the drone
     tunnel = cols["/world/tunnels/tunnel/shape/boxes"]
     assert len(tunnel["Boxes3D:half_sizes"][0]) == 3  # two walls and a roof
     assert "Transform3D:translation" in cols["/world/target/car"]
