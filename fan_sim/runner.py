@@ -2,8 +2,8 @@
 the simulator's frame source and clock, observed by metrics and the recording.
 
 One run: check the inputs, take off, encode the scenario's queries on a reference frame
-at altitude, follow for the scenario's duration, land, and write summary.json and
-recording.rrd. The loop is single-threaded and paced by simulated time only, so it runs
+at altitude, follow for the scenario's duration, land, and write summary.json,
+trace.parquet (per-frame rows for `fan plot`) and recording.rrd. The loop is single-threaded and paced by simulated time only, so it runs
 as fast as the machine allows and gives the same result for the same scenario and seed.
 
 Vehicles: "sim" is the world's in-process quadrotor; "px4" is PX4 SITL in lockstep, found
@@ -46,6 +46,7 @@ from fan_sim.operator import SimulatedOperator, resolve_object_queries
 from fan_sim.recording import Recorder, scene_objects
 from fan_sim.scenario import Scenario, ScenarioError
 from fan_sim.scene import camera_mount
+from fan_sim.trace import TRACE_FILE, TraceRecorder
 from fan_sim.world import World
 
 TAKEOFF_TIMEOUT_S = 30.0
@@ -186,6 +187,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
         # Whatever happened, keep what was measured.
         summary = run.summary()
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        run.trace.write(out_dir / TRACE_FILE)
     return RunResult(summary, out_dir, run.completed)
 
 
@@ -201,6 +203,7 @@ class _SimRun:
         self.options = options
         self.out_dir = out_dir
         self.metrics = MetricsRecorder(target_name=scenario.target_name)
+        self.trace = TraceRecorder.for_scenario(scenario)
         self.world: World | None = None
         self.mission: Mission | None = None
         self.operator: SimulatedOperator | None = None
@@ -217,7 +220,7 @@ class _SimRun:
             world = self.world = stack.enter_context(
                 World(sc, external_motors=options.vehicle == "px4"))
             world.reset()
-            sim_observers: list[SimObserver] = [self.metrics]
+            sim_observers: list[SimObserver] = [self.metrics, self.trace]
             if options.record:
                 recorder = Recorder(self.out_dir / "recording.rrd", run_name=_run_name(sc, options),
                                     image_every=options.image_every)
