@@ -3,6 +3,7 @@
     fan run [SCENARIO] [--out DIR] [--controller p|pid] [--duration S] ...
     fan scenarios
     fan check SCENARIO
+    fan sweep SPEC | fan tune SPEC | fan plot DIR   (fan_sim/sweep/cli.py)
 
 Errors in what the user gave (a scenario, a flag, a query's file, an output folder)
 print one message and exit with status 2, before anything flies; a failure while
@@ -53,6 +54,8 @@ from fan_sim.scenario import (
     available_scenarios,
     load_scenario,
 )
+from fan_sim.sweep import cli as sweep_cli
+from fan_sim.sweep.spec import SweepError
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -150,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the scenarios that ship with fan")
     check = sub.add_parser("check", help="validate a scenario file and print it")
     check.add_argument("scenario", help="scenario name or path")
+    sweep_cli.add_commands(sub)
     return parser
 
 
@@ -167,8 +171,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenario = load_scenario(args.scenario)
             print(json.dumps(scenario.model_dump(mode="json"), indent=2))
             return 0
+        if args.command in sweep_cli.COMMANDS:
+            return sweep_cli.handle(args)
     except (ScenarioError, UsageError, PreflightError, OutDirError, BackendError,
-            VehicleUnavailable) as exc:
+            VehicleUnavailable, SweepError) as exc:
         _debug_traceback()
         print(f"fan: {exc}", file=sys.stderr)
         return EXIT_USAGE

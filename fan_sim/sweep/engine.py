@@ -109,6 +109,7 @@ def _write_manifest(spec: SweepSpec, points: list[Point], out: Path) -> None:
         "description": spec.sweep.description,
         "spec": str(spec.source) if spec.source else None,
         "axes": spec.axis_paths,
+        "plots": spec.plots.model_dump(),
         "points": [{"index": p.index, "point_id": p.point_id, "base": p.base,
                     "params": p.params} for p in points],
     }

@@ -34,6 +34,8 @@ STATUS = ("seed", "controller", "status", "error", "run_dir", "elapsed_s", "node
 # Columns that vary from run to run of the same spec (the wall clock, the machine).
 NONDETERMINISTIC = ("elapsed_s", "node", "run_dir", "wall_time_s", "real_time_factor")
 
+COUNTED = "follower_states"  # frames per follower state: absent means none
+
 Scalar = bool | int | float | str | None
 
 
@@ -114,6 +116,13 @@ class ResultsTable:
             metrics = flatten_summary(rec.get("summary") or {})
             row.update({k: v for k, v in metrics.items() if k not in row and k != "scenario"})
             rows.append(row)
+        # A state the follower never entered is 0 frames in it, not unknown.
+        states = {k for row in rows for k in row if k.startswith(f"{COUNTED}.")}
+        for row, rec in zip(rows, (self.records[str(r["point_id"])] for r in rows),
+                            strict=True):
+            if rec.get("summary"):
+                for k in states:
+                    row.setdefault(k, 0)
         return rows
 
     def counts(self) -> tuple[int, int]:
