@@ -3,8 +3,8 @@
 - `plots/vs_<axis>.png`: for each axis, each metric against it, one line per controller
   (the mean over the other axes and the seeds; the band spans their min to max).
 - `plots/heatmap_<metric>__<axis1>__<axis2>.png`: for each pair of numeric axes, the
-  metric's mean in each cell, one panel per controller ("never": no run of the cell
-  reacquired the target; blank: no successful run).
+  metric's mean in each cell, one panel per controller ("never": a run of the cell never
+  reacquired the target after an occlusion; blank: no successful run).
 - `index.md`: the sweep's counts, the plots and the table.
 """
 
@@ -39,13 +39,14 @@ def plot_sweep(sweep_dir: Path, runs: bool | None = None) -> list[Path]:
     import pandas as pd
 
     from fan_sim.sweep.engine import load_manifest
-    from fan_sim.sweep.table import PARQUET
+    from fan_sim.sweep.table import PARQUET, ResultsTable
 
     manifest = load_manifest(sweep_dir)
-    table_path = sweep_dir / PARQUET
-    if not table_path.is_file():
-        raise PlotError(f"{sweep_dir}: no {PARQUET} yet (no point has finished)")
-    table = pd.read_parquet(table_path)
+    results = ResultsTable.from_manifest(sweep_dir, manifest)
+    if not results.records:
+        raise PlotError(f"{sweep_dir}: no point has finished yet (results.jsonl is empty)")
+    results.write()  # from the journal: the table as this fan's version flattens it
+    table = pd.read_parquet(sweep_dir / PARQUET)
     axes = [a for a in manifest.get("axes", []) if isinstance(a, str) and a in table.columns]
     options = _plot_options(manifest)
     metrics = [m for m in (options.get("metrics") or DEFAULT_METRICS)
@@ -196,8 +197,10 @@ def _cells(group: Any, a: str, b: str, xs: list[Any], ys: list[Any], metric: str
             v = values[sel].dropna()
             if len(v):
                 grid[iy, ix] = float(v.mean())
-            elif metric.startswith("reacquired") and lost is not None and (lost[sel] > 0).any():
+            # The longest re-acquisition is unbounded if any run never reacquired.
+            if metric.startswith("reacquired") and lost is not None and (lost[sel] > 0).any():
                 never[iy, ix] = True
+                grid[iy, ix] = np.nan
     return grid, never
 
 

@@ -3,25 +3,28 @@
 `results.jsonl` is the journal: one JSON line per finished point, appended and flushed
 as it finishes, so an interrupted sweep keeps every point it finished (a torn last line
 is ignored) and `--resume` knows which points are done. `results.parquet` and
-`results.csv` are written from it (atomically, after each point and at the end) with
-the columns, in this order:
+`results.csv` are written from it (atomically, after each point and at the end; `fan
+plot` writes them again from it) with the columns, in this order:
 
     index, point_id, base, <one column per axis>, seed, controller, status, error,
     run_dir, elapsed_s, node, <every scalar summary metric>
 
 Nested summary values are flattened: a table of scalars one level (`follower_states.
-follow`), and the occlusion list into `occlusions_n` (occlusions that ended),
-`occlusions_not_reacquired` and `reacquired_after_max_s` / `_mean_s` (over the ended
-occlusions that were reacquired).
+follow`; a state the follower never entered counts 0), and the occlusion list into
+`occlusions_n` (occlusions that ended), `occlusions_not_reacquired`,
+`reacquired_after_max_s` (the longest time from an occlusion's end to the target's
+re-detection; empty when one was never reacquired) and `reacquired_after_mean_s` (over the
+reacquired ones).
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from fan_sim.sweep.spec import SEED_PATH, Point
 from fan_sim.sweep.worker import PointResult
@@ -31,6 +34,7 @@ PARQUET = "results.parquet"
 CSV = "results.csv"
 FIXED = ("index", "point_id", "base")
 STATUS = ("seed", "controller", "status", "error", "run_dir", "elapsed_s", "node")
+TEXT = ("point_id", "base", "controller", "status", "error", "run_dir", "node")
 # Columns that vary from run to run of the same spec (the wall clock, the machine).
 NONDETERMINISTIC = ("elapsed_s", "node", "run_dir", "wall_time_s", "real_time_factor")
 
@@ -47,10 +51,12 @@ def occlusion_columns(occlusions: list[dict[str, Any]]) -> dict[str, Scalar]:
     ended = [o for o in occlusions if isinstance(o, dict) and o.get("end_s") is not None]
     times = [float(o["reacquired_after_s"]) for o in ended
              if o.get("reacquired_after_s") is not None]
+    never = len(ended) - len(times)
     return {
         "occlusions_n": len(ended),
-        "occlusions_not_reacquired": len(ended) - len(times),
-        "reacquired_after_max_s": max(times) if times else None,
+        "occlusions_not_reacquired": never,
+        # The worst case: unknown (infinite) when an occlusion was never reacquired.
+        "reacquired_after_max_s": max(times) if times and not never else None,
         "reacquired_after_mean_s": sum(times) / len(times) if times else None,
     }
 
@@ -73,10 +79,39 @@ def cell(value: Any) -> Scalar:
     return value if _is_scalar(value) else json.dumps(value)
 
 
+class PointLike(Protocol):
+    @property
+    def index(self) -> int: ...
+    @property
+    def point_id(self) -> str: ...
+    @property
+    def base(self) -> str: ...
+    @property
+    def params(self) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class PointRef:
+    """A point as the sweep's manifest lists it (no scenario: enough for the table)."""
+
+    index: int
+    point_id: str
+    base: str
+    params: dict[str, Any]
+
+
 class ResultsTable:
     """The journal of a sweep's folder and the tables written from it (see module doc)."""
 
-    def __init__(self, out_dir: Path, points: list[Point], axis_paths: list[str]) -> None:
+    @classmethod
+    def from_manifest(cls, out_dir: Path, manifest: dict[str, Any]) -> ResultsTable:
+        """The table of a sweep folder as its manifest (sweep.json) describes the points."""
+        points = [PointRef(int(p["index"]), str(p["point_id"]), str(p["base"]),
+                           dict(p.get("params", {}))) for p in manifest.get("points", [])]
+        return cls(out_dir, points, list(manifest.get("axes", [])))
+
+    def __init__(self, out_dir: Path, points: Sequence[PointLike],
+                 axis_paths: list[str]) -> None:
         self.out_dir = out_dir
         self.points = points
         self.axis_paths = [p for p in axis_paths if p != SEED_PATH]
@@ -148,10 +183,16 @@ def to_frame(rows: Iterable[dict[str, Scalar]]) -> Any:
     for row in rows:
         columns.update(dict.fromkeys(row))
     frame = pd.DataFrame.from_records(rows, columns=list(columns))
-    for name in frame.columns:  # a column of True/False/None: nullable booleans
+    # Stable column types whatever the mix of rows (a metric no row has yet is numeric).
+    for name in frame.columns:
         values = frame[name].dropna()
         if len(values) and all(isinstance(v, bool) for v in values):
             frame[name] = frame[name].astype("boolean")
+        elif name not in TEXT and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      for v in values):
+            frame[name] = pd.to_numeric(frame[name], errors="coerce").astype(
+                "int64" if len(values) == len(frame) and all(
+                    isinstance(v, int) for v in values) else "float64")
     return frame
 
 

@@ -1,0 +1,46 @@
+"""The per-frame trace a run writes (trace.parquet): one row per frame of the summary,
+agreeing with the summary's metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fan_sim.runner import RunOptions, run_scenario
+from fan_sim.scenario import load_scenario
+from fan_sim.trace import FLOAT_COLUMNS, TRACE_FILE, read_trace
+
+
+@pytest.fixture(scope="module")
+def car_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("trace")
+    run_scenario(load_scenario("rc_car"), out,
+                 RunOptions(duration_s=1.5, record=False, progress=False, land=False))
+    return out
+
+
+def test_trace_rows_match_the_summary(car_run: Path) -> None:
+    import json
+
+    summary = json.loads((car_run / "summary.json").read_text())
+    cols, meta = read_trace(car_run / TRACE_FILE)
+    assert set(FLOAT_COLUMNS) | {"state"} == set(cols)
+    assert len(cols["t"]) == summary["frames"] == 45  # 1.5 s at 30 Hz
+    # Frames come at 30 Hz on the 4 ms physics grid.
+    assert np.all(np.abs(np.diff(cols["t"]) - 1 / 30) <= 0.004 + 1e-9)
+    assert cols["tracking_error_m"].mean() == pytest.approx(summary["tracking_error_mean_m"],
+                                                            abs=1e-9)
+    states, counts = np.unique(cols["state"], return_counts=True)
+    assert dict(zip(states, counts.tolist(), strict=True)) == summary["follower_states"]
+    # The car waits at its start (1.5, 1.8) until 8 s; the drone holds 4 m above ground.
+    np.testing.assert_allclose(cols["target_x"], 1.5, atol=1e-6)
+    assert np.all(np.abs(cols["vehicle_z"] - 4.0) < 0.3)
+    follow = cols["state"] == "follow"
+    assert np.isfinite(cols["command_vx"][follow]).all()
+    confidence = cols["confidence"][follow]  # NaN: a frame the tracker missed
+    assert np.isfinite(confidence).mean() > 0.9 and np.nanmin(confidence) > 0.3
+    assert meta["target"] == "car" and meta["controller"] == "p"
+    assert meta["tunnels"] == [{"name": "tunnel", "x": 1.5, "y": -1.8, "yaw_deg": 0.0,
+                                "length_m": 1.5, "width_m": pytest.approx(0.72)}]
