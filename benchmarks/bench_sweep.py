@@ -128,8 +128,8 @@ def main() -> None:
             speedup = base.get(kind, wall) / wall
             print(f"  {name:44s} {60 * n / wall:10.2f} {per_point:8.2f} {speedup:10.2f}x")
         one = next(wall for name, w, wall in rows if w == 1) / n
-        print(f"  overhead per point, 1-worker local pool against a bare run of the same "
-              f"scenario:")
+        print("  overhead per point, 1-worker local pool against a bare run of the same "
+              "scenario:")
         print(f"    vs fan run in a fresh process:   {100 * (one - fan_run) / fan_run:+6.1f} %")
         print(f"    vs run_scenario, warm process:   {100 * (one - inproc) / inproc:+6.1f} %"
               f"   (target <= 10 %)")

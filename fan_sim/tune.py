@@ -38,6 +38,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from tqdm import tqdm
 
+from fan_core.follower import FollowerState
 from fan_sim.scenario import Scenario
 from fan_sim.sweep.executor import Executor
 from fan_sim.sweep.fields import FieldPathError, set_field
@@ -53,6 +54,7 @@ from fan_sim.sweep.spec import (
     point_id,
     read_toml,
 )
+from fan_sim.sweep.table import COUNTED
 from fan_sim.sweep.worker import PointResult, PointTask
 
 MANIFEST = "tune.json"
@@ -213,7 +215,7 @@ def _unknown_field(variant: VariantSpec, bases: list[tuple[str, Scenario]]) -> s
 def _low(axis: AxisSpec) -> Any:
     if axis.values is not None:
         return axis.values[0]
-    lo = axis.range[0]  # type: ignore[index]
+    lo = axis.bounds[0]
     return int(lo) if axis.integer else lo
 
 
@@ -226,11 +228,18 @@ class Objective:
     weights: dict[str, float]
     explicit: bool
     notes: list[str] = field(default_factory=list)
+    settled: bool = False
 
     def settle(self, summary: dict[str, Any], where: str) -> None:
-        """Check the weights against a real summary: a missing explicit key is an error; a
-        missing default one is dropped (with a note)."""
-        present = {k for k, v in summary.items() if isinstance(v, (int, float))}
+        """Check the weights against a real summary (once): a missing explicit key is an
+        error; a missing default one is dropped (with a note)."""
+        if self.settled:
+            return
+        from fan_sim.sweep.table import flatten_summary
+
+        present = {k for k, v in flatten_summary(summary).items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        present |= {f"{COUNTED}.{s.value}" for s in FollowerState}
         missing = [k for k in self.weights if k not in present]
         if missing and self.explicit:
             raise SweepError(f"{where}: objective metric(s) {missing} are not in the run "
@@ -242,15 +251,19 @@ class Objective:
         if not self.weights:
             raise SweepError(f"{where}: none of the objective's metrics is in the summaries; "
                              f"set [objective] weights from: {', '.join(sorted(present))}")
+        self.settled = True
 
     def value(self, summaries: list[dict[str, Any]]) -> float:
         return sum(w * _mean(summaries, k) for k, w in self.weights.items())
 
 
 def _mean(summaries: list[dict[str, Any]], key: str) -> float:
+    """The metric's mean over the summaries (a table column's name: flattened keys too; a
+    follower state never entered counts 0 frames)."""
     from fan_sim.sweep.table import flatten_summary
 
-    values = [flatten_summary(s).get(key) for s in summaries]
+    default = 0 if key.startswith(f"{COUNTED}.") else None
+    values = [flatten_summary(s).get(key, default) for s in summaries]
     numbers = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(
         v, bool) and math.isfinite(float(v))]
     return sum(numbers) / len(numbers) if numbers else math.nan
@@ -363,6 +376,8 @@ def _check_objective_attr(study: Any, objective: Objective, where: str) -> None:
                          f"--out for a new objective")
     if stored is not None and not objective.explicit:
         objective.weights = dict(stored)  # keep the defaults the study began with
+    if stored is not None:
+        objective.settled = True
 
 
 def _fail_stale(study: Any) -> None:
@@ -376,7 +391,7 @@ def _fail_stale(study: Any) -> None:
 def _suggest(trial: Any, path: str, axis: AxisSpec) -> Any:
     if axis.values is not None:
         return trial.suggest_categorical(path, axis.values)
-    lo, hi = axis.range  # type: ignore[misc]
+    lo, hi = axis.bounds
     if axis.integer:
         return trial.suggest_int(path, int(lo), int(hi), log=axis.log)
     return trial.suggest_float(path, lo, hi, log=axis.log)
@@ -403,14 +418,15 @@ def _run_batch(spec: TuneSpec, the_plan: Plan, variant: VariantSpec, study: Any,
         raise
     for trial, run in zip(trials, runs, strict=True):
         if "objective" not in study.user_attrs and run.summaries:
-            try:
-                objective.settle(run.summaries[0], spec.where)
-            except SweepError:
-                for t in trials:
-                    study.tell(t, state=optuna.trial.TrialState.FAIL)
-                raise
-            for note in objective.notes:
-                bar.write(f"fan tune: {note}")
+            if not objective.settled:
+                try:
+                    objective.settle(run.summaries[0], spec.where)
+                except SweepError:
+                    for t in trials:
+                        study.tell(t, state=optuna.trial.TrialState.FAIL)
+                    raise
+                for note in objective.notes:
+                    bar.write(f"fan tune: {note}")
             study.set_user_attr("objective", objective.weights)
         for key in sorted({*objective.weights, *REPORT_METRICS}):
             value = _mean(run.summaries, key)

@@ -99,7 +99,8 @@ def _study(tune_dir: Path, studies: dict[str, Any]) -> Path:
                    for k, name in enumerate(studies)]
         fig.legend(handles=handles, loc="outside lower center", ncols=len(studies),
                    fontsize=8, title="variant (bottom row)", title_fontsize=8)
-    fig.suptitle(f"tuning study {tune_dir.name}: the search (top) and the objective against "
+    name = next(iter(studies.values())).study_name.split(":")[0] if studies else tune_dir.name
+    fig.suptitle(f"tuning study {name}: the search (top) and the objective against "
                  f"each gain (bottom)", fontsize=10)
     return save(fig, tune_dir / STUDY_PLOT)
 
@@ -107,7 +108,8 @@ def _study(tune_dir: Path, studies: dict[str, Any]) -> Path:
 def plot_heldout(tune_dir: Path, table: Any, weights: dict[str, float]) -> Path:
     if table is None or len(table) == 0:
         raise PlotError(f"{tune_dir}: no held-out results to plot")
-    metrics = [m for m in ["heldout_objective", *weights] if m in table.columns]
+    wanted = ["heldout_objective", *weights, "following_error_mean_m", "tracking_error_p95_m"]
+    metrics = [m for m in dict.fromkeys(wanted) if m in table.columns]
     fig = new_figure(max(3.0 * len(metrics), 6.0), 3.6)
     variants = [str(v) for v in table["variant"]]
     for i, metric in enumerate(metrics):
@@ -124,5 +126,5 @@ def plot_heldout(tune_dir: Path, table: Any, weights: dict[str, float]) -> Path:
                      fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle("tuned variants on the held-out seeds (mean over the points; lower is "
-                 "better)", fontsize=10)
+                 "better; objective = the weighted sum tuned for)", fontsize=10)
     return save(fig, tune_dir / HELDOUT_PLOT)

@@ -47,7 +47,9 @@ def plot_sweep(sweep_dir: Path, runs: bool | None = None) -> list[Path]:
         raise PlotError(f"{sweep_dir}: no point has finished yet (results.jsonl is empty)")
     results.write()  # from the journal: the table as this fan's version flattens it
     table = pd.read_parquet(sweep_dir / PARQUET)
-    axes = [a for a in manifest.get("axes", []) if isinstance(a, str) and a in table.columns]
+    listed = manifest.get("axes", [])
+    axes = [a for a in (listed if isinstance(listed, list) else [])
+            if isinstance(a, str) and a in table.columns]
     options = _plot_options(manifest)
     metrics = [m for m in (options.get("metrics") or DEFAULT_METRICS)
                if m in table.columns and _numeric(table[m]).notna().any()]
@@ -121,6 +123,7 @@ def _metrics_vs_axis(ok: Any, axis: str, metrics: list[str], plots: Path,
             stats = stats.reindex(values)
             color = color_for(name, j)
             if numeric:
+                ax.margins(x=0.15)
                 ax.plot(xs, stats["mean"], marker="o", color=color, label=name, lw=1.6)
                 ax.fill_between(xs, stats["min"], stats["max"], color=color, alpha=0.15,
                                 lw=0)
@@ -134,7 +137,11 @@ def _metrics_vs_axis(ok: Any, axis: str, metrics: list[str], plots: Path,
                                 fmt="o", color=c, capsize=4, ms=6)
                 ax.plot([], [], "o", color=color, label=name)
                 ax.set_xlim(-0.6, len(values) - 0.4)
-        ax.set_title(label(metric), fontsize=9)
+        title = label(metric)
+        if metric.startswith("reacquired") and "occlusions_not_reacquired" in ok.columns:
+            title += "\n(of the runs that reacquired; text: runs that never did)"
+            _mark_never(ax, ok, axis, key, values, xs, groups)
+        ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
         if not numeric:
             ax.set_xticks(xs, [str(v) for v in values])
@@ -147,6 +154,21 @@ def _metrics_vs_axis(ok: Any, axis: str, metrics: list[str], plots: Path,
     fig.suptitle(f"sweep {manifest.get('name', '')}: metrics against {axis} ({how}; "
                  f"{len(ok)} successful runs)", fontsize=10)
     return save(fig, plots / f"vs_{slug(axis)}.png")
+
+
+def _mark_never(ax: Any, ok: Any, axis: str, key: Any, values: list[Any], xs: np.ndarray,
+                groups: list[tuple[str, Any]]) -> None:
+    """Write, at each axis value, how many runs of each line never reacquired the target."""
+    from matplotlib.transforms import blended_transform_factory
+
+    where = blended_transform_factory(ax.transData, ax.transAxes)
+    for j, (name, group) in enumerate(groups):
+        never = (_numeric(group["occlusions_not_reacquired"]) > 0).groupby(
+            key(group[axis])).sum().reindex(values)
+        for x, n in zip(xs, never, strict=True):
+            if n and np.isfinite(n):
+                ax.text(x, 0.93 - 0.08 * j, f"{int(n)} never", transform=where,
+                        ha="center", va="top", fontsize=7, color=color_for(name, j))
 
 
 def _heatmap(ok: Any, a: str, b: str, metric: str, plots: Path,
@@ -241,7 +263,8 @@ def _write_index(sweep_dir: Path, manifest: dict[str, Any], table: Any, axes: li
         run = _run_link(sweep_dir, row, run_plots)
         status = row["status"] if row["status"] == "ok" else \
             f"{row['status']}: {str(row['error'])[:120]}".replace("|", "/")
-        cells = [str(row["index"]), *(_fmt(row.get(a)) for a in shown), status, *(_fmt(row.get(m)) for m in metrics[:4]), run]
+        cells = [str(row["index"]), *(_fmt(row.get(a)) for a in shown), status,
+                 *(_fmt(row.get(m)) for m in metrics[:4]), run]
         lines.append("| " + " | ".join(cells) + " |")
     if n > MAX_INDEX_ROWS:
         lines += ["", f"({n - MAX_INDEX_ROWS} more rows in results.csv)"]

@@ -13,8 +13,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from fan_sim.sweep.spec import SweepError
+from fan_sim.sweep.spec import SweepError, SweepSpec
+
+if TYPE_CHECKING:
+    from fan_sim.sweep.executor import Executor
 
 COMMANDS = ("sweep", "tune", "plot")
 SWEEP_EXTRA = 'pip install -e ".[sweep]"'
@@ -89,7 +93,7 @@ def _require(modules: tuple[str, ...], extra: str) -> None:
         raise SweepError(f"this command needs {', '.join(missing)}: pip install -e \".[{extra}]\"")
 
 
-def make_executor(args: argparse.Namespace, timeout_s: float) -> object:
+def make_executor(args: argparse.Namespace, timeout_s: float) -> Executor:
     from fan_sim.sweep.executor import ExecutorError, LocalExecutor, RayExecutor
 
     if args.workers is not None and args.workers < 1:
@@ -120,22 +124,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     out = args.out or Path("runs") / "sweeps" / spec.sweep.name
     executor = make_executor(args, spec.sweep.timeout_s)
-    after = None
-    if not args.no_plots:
-        from fan_sim.plot.sweep import plot_sweep
-
-        def after(spec_: object, out_: Path) -> None:
-            plot_sweep(out_, runs=spec.plots.runs)
     try:
-        outcome = run_sweep(spec, out, executor, resume=args.resume,  # type: ignore[arg-type]
+        outcome = run_sweep(spec, out, executor, resume=args.resume,
                             retry_failed=args.retry_failed, progress=not args.quiet,
-                            after=after)
+                            after=None if args.no_plots else _plot_after)
     except KeyboardInterrupt:
         print(f"fan: interrupted; the finished points are in {out}/results.jsonl: "
               f"`fan sweep {args.spec} --resume{_out_flag(args)}` runs the rest")
         raise
     finally:
-        executor.close()  # type: ignore[attr-defined]
+        executor.close()
     print(f"{outcome.total} points: {outcome.ran} run now, {outcome.skipped} done before, "
           f"{outcome.failed} failed")
     print(f"results in {out}/ (results.parquet, results.csv"
@@ -143,14 +141,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if outcome.failed == 0 else 1
 
 
+def _plot_after(spec: SweepSpec, out: Path) -> None:
+    from fan_sim.plot.sweep import plot_sweep
+
+    plot_sweep(out, runs=spec.plots.runs)
+
+
 def _out_flag(args: argparse.Namespace) -> str:
     return f" --out {args.out}" if args.out else ""
 
 
-def _override(spec: object, args: argparse.Namespace) -> object:
-    from fan_sim.sweep.spec import SweepSpec
-
-    assert isinstance(spec, SweepSpec)
+def _override(spec: SweepSpec, args: argparse.Namespace) -> SweepSpec:
     update: dict[str, object] = {}
     if args.timeout is not None:
         if args.timeout <= 0:
@@ -180,14 +181,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / "tune" / spec.tune.name
     executor = make_executor(args, spec.tune.timeout_s)
     try:
-        report = run_tune(spec, out, executor, resume=args.resume,  # type: ignore[arg-type]
-                          progress=not args.quiet)
+        report = run_tune(spec, out, executor, resume=args.resume, progress=not args.quiet)
     except KeyboardInterrupt:
         print(f"fan: interrupted; the studies are stored in {out}/study.db: "
               f"`fan tune {args.spec} --resume{_out_flag(args)}` continues them")
         raise
     finally:
-        executor.close()  # type: ignore[attr-defined]
+        executor.close()
     print(report.read_text(encoding="utf-8"))
     return 0
 

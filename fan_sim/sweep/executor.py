@@ -78,10 +78,12 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None, timeout_s: float = 900.0) -> None:
         self.workers = max(1, workers or default_workers())
         self.timeout_s = timeout_s
-        methods = mp.get_all_start_methods()
-        self._ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
-        if self._ctx.get_start_method() == "forkserver":
-            self._ctx.set_forkserver_preload(["fan_sim.sweep.worker"])
+        if "forkserver" in mp.get_all_start_methods():
+            forkserver = mp.get_context("forkserver")
+            forkserver.set_forkserver_preload(["fan_sim.sweep.worker"])
+            self._ctx: Any = forkserver
+        else:
+            self._ctx = mp.get_context("spawn")
 
     def threads_per_point(self) -> int:
         return max(1, default_workers() // self.workers)

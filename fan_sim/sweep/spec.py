@@ -75,20 +75,26 @@ class AxisSpec(_Strict):
             raise ValueError("num, log and integer go with range = [min, max], not values")
         return self
 
+    @property
+    def bounds(self) -> tuple[float, float]:
+        if self.range is None:
+            raise ValueError("this axis lists values; it has no range")
+        return self.range
+
     def grid(self, where: str) -> list[Any]:
         if self.values is not None:
             return list(self.values)
         if self.num is None:
             raise SweepError(f"{where}: a grid needs the number of values of a range: "
                              f"add num = N (or use sampling = \"random\")")
-        lo, hi = self.range  # type: ignore[misc]
+        lo, hi = self.bounds
         xs = np.geomspace(lo, hi, self.num) if self.log else np.linspace(lo, hi, self.num)
         return [self._cast(float(x)) for x in xs]
 
     def sample(self, rng: np.random.Generator) -> Any:
         if self.values is not None:
             return self.values[int(rng.integers(len(self.values)))]
-        lo, hi = self.range  # type: ignore[misc]
+        lo, hi = self.bounds
         if self.log:
             x = math.exp(rng.uniform(math.log(lo), math.log(hi)))
         else:

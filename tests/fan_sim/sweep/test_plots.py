@@ -73,7 +73,8 @@ def _fake_sweep(folder: Path) -> Path:
 def test_heatmap_over_two_numeric_axes(tmp_path: Path) -> None:
     folder = _fake_sweep(tmp_path / "fake")
     written = {p.name: p for p in plot_sweep(folder)}
-    heat = "heatmap_reacquired_after_max_s__tunnels_tunnel_length_m__targets_car_motion_speed_mps.png"
+    heat = ("heatmap_reacquired_after_max_s__tunnels_tunnel_length_m__"
+            "targets_car_motion_speed_mps.png")
     assert heat in written
     assert {"vs_tunnels_tunnel_length_m.png", "vs_targets_car_motion_speed_mps.png",
             "vs_servo_kind.png"} <= set(written)

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from fan_sim.scenario import load_scenario
 from fan_sim.sweep.fields import FieldPathError, get_field, set_field
 from fan_sim.sweep.spec import SweepError, load_sweep, point_id
-from fan_sim.scenario import load_scenario
 
 HEAD = '[sweep]\nname = "t"\nscenarios = ["rc_car"]\n'
 

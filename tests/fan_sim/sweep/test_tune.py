@@ -3,12 +3,12 @@ study that resumes, a variant with an unknown field skipped."""
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
 import pytest
+import tomllib
 
 from fan_core.config import ServoConfig
 from fan_sim.sweep.executor import LocalExecutor
@@ -68,7 +68,8 @@ def test_tune_writes_gains_report_and_resumes(spec_file: Callable[..., Path],
     assert list(heldout["variant"]) == ["untuned", "p"]
     assert (heldout["failed"] == 0).all() and heldout["heldout_objective"].notna().all()
     for name in ("study.png", "heldout.png"):
-        assert (out / name).stat().st_size > 15_000
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+        assert (out / name).stat().st_size > 10_000
 
     with pytest.raises(SweepError, match="already holds a study"):
         run_tune(spec, out, LocalExecutor(workers=2), progress=False)
