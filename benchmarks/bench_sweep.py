@@ -107,7 +107,8 @@ def main() -> None:
             else:
                 for workers in (1, 2):
                     started = time.perf_counter()
-                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                    ray.init(address="local", num_cpus=workers, include_dashboard=False,
+                             log_to_driver=False,
                              configure_logging=False,
                              runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
                     boot = time.perf_counter() - started

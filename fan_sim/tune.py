@@ -324,7 +324,7 @@ def run_tune(spec: TuneSpec, out: Path, executor: Executor, *, resume: bool = Fa
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = f"sqlite:///{(out / STUDY_DB).resolve()}"
     objective = Objective(dict(spec.objective or DEFAULT_WEIGHTS), spec.objective is not None)
-    threads = getattr(executor, "threads_per_point", lambda: 1)()
+    threads = executor.threads_per_point()
     for name, why in the_plan.skipped.items():
         print(f"fan tune: variant {name} skipped: {why}")
     per_trial = len(the_plan.bases) * len(spec.tune.seeds)
@@ -341,7 +341,7 @@ def run_tune(spec: TuneSpec, out: Path, executor: Executor, *, resume: bool = Fa
                     or max(2, min(10, spec.tune.trials // 3))))
             _check_objective_attr(study, objective, spec.where)
             _fail_stale(study)
-            done = len([t for t in study.trials if t.state.is_finished()])
+            done = _trials_done(study)
             bar.update(per_trial * min(done, spec.tune.trials))
             while done < spec.tune.trials:
                 n = min(spec.tune.batch, spec.tune.trials - done)
@@ -381,11 +381,21 @@ def _check_objective_attr(study: Any, objective: Objective, where: str) -> None:
 
 
 def _fail_stale(study: Any) -> None:
-    """Trials asked but never told (an interrupted run) are failed, then asked anew."""
+    """Trials asked but never told (a run killed outright) are failed; they do not count."""
     import optuna
 
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+
+
+def _trials_done(study: Any) -> int:
+    """Trials that count towards `trials`: completed, or failed by a failed point (a
+    trial cut short by an interruption has no "error" and is asked anew)."""
+    import optuna
+
+    state = optuna.trial.TrialState
+    return len([t for t in study.get_trials(deepcopy=False) if t.state is state.COMPLETE
+                or (t.state is state.FAIL and "error" in t.user_attrs)])
 
 
 def _suggest(trial: Any, path: str, axis: AxisSpec) -> Any:
@@ -412,7 +422,7 @@ def _run_batch(spec: TuneSpec, the_plan: Plan, variant: VariantSpec, study: Any,
             f"{spec.where}: variant {variant.name}", threads)))
     try:
         _run_all(executor, runs, bar)
-    except BaseException:
+    except BaseException:  # Ctrl-C, an executor error: these trials are asked anew later
         for trial in trials:
             study.tell(trial, state=optuna.trial.TrialState.FAIL)
         raise

@@ -67,7 +67,7 @@ def run_sweep(spec: SweepSpec, out: Path, executor: Executor, *, resume: bool = 
     table = ResultsTable(out, points, spec.axis_paths)
     todo = [p for p in points if not table.done(p.point_id, retry_failed)]
     by_id = {p.point_id: p for p in todo}
-    threads = getattr(executor, "threads_per_point", lambda: 1)()
+    threads = executor.threads_per_point()
     tasks = [PointTask.for_scenario(
         p.point_id, p.scenario, out / POINTS_DIR / p.point_id, params=p.params,
         record=spec.sweep.record, image_every=spec.sweep.image_every, land=spec.sweep.land,

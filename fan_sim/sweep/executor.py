@@ -42,7 +42,13 @@ class ExecutorError(RuntimeError):
 class Executor(Protocol):
     workers: int
 
-    def run(self, tasks: Iterable[PointTask]) -> Iterator[PointResult]: ...
+    def threads_per_point(self) -> int:
+        """torch / OpenCV threads a point may use beside the others."""
+        ...
+
+    def run(self, tasks: Iterable[PointTask]) -> Iterator[PointResult]:
+        """Run the tasks, at most `workers` at once; yield each result as it finishes."""
+        ...
 
     def close(self) -> None: ...
 
@@ -188,7 +194,8 @@ class RayExecutor:
                 p for p in (root, os.environ.get("PYTHONPATH")) if p)}}
             kwargs["num_cpus"] = workers or default_workers()
         try:
-            ray.init(address=address, **kwargs)
+            # "local": a new Ray of our own, even where `ray start` left a cluster running.
+            ray.init(address=address or "local", **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise ExecutorError(
                 f"cannot connect to a Ray cluster at {address!r}: {exc}; start one with "

@@ -25,7 +25,7 @@ def test_ray_runs_the_sweep_like_the_local_pool(tiny_spec: SweepSpec,
     (tmp_path / "two.toml").write_text(text)
     spec = load_sweep(tmp_path / "two.toml")  # the tiny sweep's two points that succeed
 
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False,
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False,
              log_to_driver=False)
     try:
         executor = RayExecutor(workers=None, timeout_s=120.0)
