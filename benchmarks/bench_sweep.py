@@ -5,7 +5,8 @@
 Runs the same N-point sweep (the rc_car scenario, following for S simulated seconds, one
 point per seed: the same work N times) with the local process pool at 1 and 2 workers and
 with a local Ray at 1 and 2 CPUs, and prints points per minute. The overhead per point is
-the 1-worker sweep's wall time per point against the same run done bare:
+the 1-worker sweep's wall time per point against the same run done bare (medians of
+rounds that alternate the three, as the load of a shared machine drifts):
 
 - `fan run` in a fresh process (what a user would otherwise script: interpreter, imports,
   run, summary), and
@@ -59,12 +60,11 @@ def bare_in_process(duration: float, tmp: Path, repeats: int) -> float:
     """Median wall seconds of run_scenario in this (warm) process."""
     scenario = load_scenario("rc_car")
     times = []
-    for i in range(repeats + 1):
+    for i in range(max(repeats, 1)):
         started = time.perf_counter()
         run_scenario(scenario, tmp / f"inproc-{i}",
                      RunOptions(duration_s=duration, record=False, progress=False))
-        if i:  # the first run warms caches (imports, shader compilation)
-            times.append(time.perf_counter() - started)
+        times.append(time.perf_counter() - started)
     return statistics.median(times)
 
 
@@ -81,6 +81,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--points", type=int, default=4)
     parser.add_argument("--duration", type=float, default=10.0)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="alternations of the baselines and the 1-worker sweep")
     parser.add_argument("--no-ray", action="store_true")
     args = parser.parse_args()
     n = args.points
@@ -89,16 +91,23 @@ def main() -> None:
           f"{os.cpu_count()} CPUs (a shared machine: figures are noisy)")
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        fan_run = bare_fan_run(args.duration, tmp, repeats=2)
-        inproc = bare_in_process(args.duration, tmp, repeats=2)
+        # A forkserver starts with the first sweep, and the first run in a process warms
+        # its caches: both outside the timings.
+        timed_sweep(spec_for(1, 1.0), LocalExecutor(1), tmp / "warm")
+        bare_in_process(1.0, tmp / "warm-inproc", repeats=0)
+        # The machine's load drifts: the baselines and the 1-worker sweep are measured in
+        # alternation, and the medians compared.
+        fan_runs, inprocs, one_worker = [], [], []
+        for r in range(args.rounds):
+            fan_runs.append(bare_fan_run(args.duration, tmp / f"r{r}", repeats=1))
+            inprocs.append(bare_in_process(args.duration, tmp / f"r{r}", repeats=1))
+            one_worker.append(timed_sweep(spec, LocalExecutor(1), tmp / f"local-1-{r}"))
+        fan_run, inproc = statistics.median(fan_runs), statistics.median(inprocs)
         print(f"  bare fan run (fresh process)      {fan_run:6.2f} s per run")
         print(f"  bare run_scenario (warm process)  {inproc:6.2f} s per run")
-        rows = []
-        # A forkserver starts with the first sweep; start it outside the timings.
-        timed_sweep(spec_for(1, 1.0), LocalExecutor(1), tmp / "warm")
-        for workers in (1, 2):
-            wall = timed_sweep(spec, LocalExecutor(workers), tmp / f"local-{workers}")
-            rows.append((f"local pool, {workers} worker(s)", workers, wall))
+        rows = [("local pool, 1 worker(s)", 1, statistics.median(one_worker))]
+        rows.append(("local pool, 2 worker(s)", 2,
+                     timed_sweep(spec, LocalExecutor(2), tmp / "local-2")))
         if not args.no_ray:
             try:
                 import ray
@@ -128,7 +137,7 @@ def main() -> None:
                 base[kind] = wall
             speedup = base.get(kind, wall) / wall
             print(f"  {name:44s} {60 * n / wall:10.2f} {per_point:8.2f} {speedup:10.2f}x")
-        one = next(wall for name, w, wall in rows if w == 1) / n
+        one = rows[0][2] / n
         print("  overhead per point, 1-worker local pool against a bare run of the same "
               "scenario:")
         print(f"    vs fan run in a fresh process:   {100 * (one - fan_run) / fan_run:+6.1f} %")

@@ -33,7 +33,7 @@ import numpy as np
 import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from fan_sim.scenario import Scenario, ScenarioError, load_scenario
+from fan_sim.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 from fan_sim.sweep.fields import FieldPathError, get_field, set_field
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", max_length=60)]
@@ -234,14 +234,11 @@ def apply_params(base: Scenario, params: dict[str, Any], where: str, ref: str) -
             set_field(data, path, value)
         except FieldPathError as err:
             raise SweepError(f"{where}: axis {path!r} (scenario {ref}): {err}") from None
+    shown = ", ".join(f"{p} = {v!r}" for p, v in params.items())
     try:
-        scenario = Scenario.model_validate(data)
-    except ValidationError as err:
-        problems = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: "
-                             f"{e['msg'].removeprefix('Value error, ')}" for e in err.errors())
-        shown = ", ".join(f"{p} = {v!r}" for p, v in params.items())
-        raise SweepError(f"{where}: the point {shown} makes scenario {ref} invalid: "
-                         f"{problems}") from None
+        scenario = parse_scenario(data, f"{where}: the point {shown} (scenario {ref})")
+    except ScenarioError as err:
+        raise SweepError(str(err)) from None
     return scenario.model_copy(update={"source": base.source})
 
 
