@@ -1,4 +1,4 @@
-"""A tiny sweep shared by the sweep tests: 4 points of 2 s on the brick scenario, two of
+"""A tiny sweep shared by the sweep tests: 4 points of 1 s on the brick scenario, two of
 which fail (the vehicle starts where the brick is out of view, so the simulated user
 cannot click on it)."""
 
@@ -20,13 +20,16 @@ TINY = """
 [sweep]
 name = "tiny"
 scenarios = ["brick"]
-duration_s = 2.0
+duration_s = 1.0
 land = false
 timeout_s = 120.0
 
 [axes]
 servo.kp = [1.0, 2.5]
 "vehicle.start" = [[0.0, -0.5], [30.0, 30.0]]
+
+[plots]
+metrics = ["tracking_error_mean_m", "detection_tp", "reacquired_after_max_s"]
 """
 OUT_OF_VIEW = "[30.0, 30.0]"
 

@@ -45,8 +45,8 @@ def test_table_has_a_row_per_point_with_axes_metrics_and_status(tiny_sweep: Swee
     assert sorted(ok["servo.kp"]) == [1.0, 2.5]
     assert (ok["vehicle.start"] == "[0.0, -0.5]").all()
     assert ok["error"].isna().all()
-    # 2 s of following at 30 Hz; the brick stays in view and is tracked.
-    assert ok["frames"].between(55, 62).all()
+    # 1 s of following at 30 Hz; the brick stays in view and is tracked.
+    assert ok["frames"].between(28, 31).all()
     assert (ok["tracking_error_mean_m"] < 1.0).all()
     assert (ok["detection_tp"] >= 0.8 * ok["frames"]).all()
     assert (ok["seed"] == 7).all() and (ok["controller"] == "p").all()

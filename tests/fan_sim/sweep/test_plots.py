@@ -29,15 +29,14 @@ def _png_size(path: Path) -> tuple[int, int]:
 
 
 def test_sweep_plots_and_index(tiny_sweep: SweepOutcome) -> None:
-    written = plot_path(tiny_sweep.out_dir, runs=True)
+    written = plot_path(tiny_sweep.out_dir)
     names = {p.name for p in written}
-    assert {"vs_servo_kp.png", "index.md", "run.png"} <= names
+    # vehicle.start has one value among the successful points: no plot against it
+    assert {"vs_servo_kp.png", "index.md"} == names
     for p in written:
         if p.suffix == ".png":
             w, h = _png_size(p)
             assert w >= 500 and h >= 300
-    run_plots = [p for p in written if p.name == "run.png"]
-    assert len(run_plots) == 2  # the failed points never followed: nothing to draw
     index = (tiny_sweep.out_dir / "index.md").read_text()
     assert "![vs_servo_kp](plots/vs_servo_kp.png)" in index
     rows = [line for line in index.splitlines() if line.startswith("| ")
@@ -45,6 +44,18 @@ def test_sweep_plots_and_index(tiny_sweep: SweepOutcome) -> None:
     assert len(rows) == 4
     assert sum("failed: RunError" in r for r in rows) == 2
     assert "4 of 4 points run, 2 succeeded, 2 failed" in index
+
+
+def test_run_plot(tiny_sweep: SweepOutcome) -> None:
+    table = pd.read_parquet(tiny_sweep.out_dir / "results.parquet")
+    ok = Path(table[table["status"] == "ok"]["run_dir"].iloc[0])
+    (path,) = plot_path(ok)
+    assert path == ok / "run.png"
+    w, h = _png_size(path)
+    assert w >= 900 and h >= 500
+    failed = Path(table[table["status"] == "failed"]["run_dir"].iloc[0])
+    with pytest.raises(PlotError, match="no frames were traced"):
+        plot_path(failed)  # it failed before following: nothing to draw
 
 
 def _fake_sweep(folder: Path) -> Path:
@@ -84,10 +95,11 @@ def test_heatmap_over_two_numeric_axes(tmp_path: Path) -> None:
 
 def test_heatmap_cells(tmp_path: Path) -> None:
     from fan_sim.plot.sweep import _cells
+    from fan_sim.sweep.engine import load_manifest
+    from fan_sim.sweep.table import ResultsTable, to_frame
 
     folder = _fake_sweep(tmp_path / "fake")
-    plot_sweep(folder)  # writes results.parquet from the journal
-    table = pd.read_parquet(folder / "results.parquet")
+    table = to_frame(ResultsTable.from_manifest(folder, load_manifest(folder)).rows())
     grid, never = _cells(table[table["controller"] == "p"], "tunnels.tunnel.length_m",
                          "targets.car.motion.speed_mps", [1.0, 2.0, 3.0], [0.5, 1.0],
                          "reacquired_after_max_s")

@@ -1,5 +1,5 @@
 """fan tune: a few Optuna trials through the executor, a [servo] snippet that loads, a
-study that resumes, a variant with an unknown field skipped."""
+variant with an unknown field skipped, a study that resumes (slow)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,13 @@ from fan_sim.sweep.spec import SweepError
 optuna = pytest.importorskip("optuna")
 pytest.importorskip("matplotlib")
 
-from fan_sim.tune import load_tune, parse_tune, run_tune  # noqa: E402
+from fan_sim.tune import (  # noqa: E402
+    DEFAULT_WEIGHTS,
+    Objective,
+    load_tune,
+    parse_tune,
+    run_tune,
+)
 
 TUNE = """
 [tune]
@@ -25,7 +31,7 @@ name = "tiny"
 scenarios = ["brick"]
 seeds = [1]
 heldout_seeds = [2]
-duration_s = 2.0
+duration_s = 1.0
 trials = {trials}
 batch = 2
 timeout_s = 120.0
@@ -45,7 +51,7 @@ space = {{ "servo.kp" = {{ range = [0.5, 3.0] }} }}
 """
 
 
-def test_tune_writes_gains_report_and_resumes(spec_file: Callable[..., Path],
+def test_tune_writes_gains_and_a_report(spec_file: Callable[..., Path],
                                               tmp_path: Path) -> None:
     out = tmp_path / "tune"
     spec = load_tune(spec_file(TUNE.format(trials=2), "tune.toml"))
@@ -73,20 +79,40 @@ def test_tune_writes_gains_report_and_resumes(spec_file: Callable[..., Path],
 
     with pytest.raises(SweepError, match="already holds a study"):
         run_tune(spec, out, LocalExecutor(workers=2), progress=False)
-    more = load_tune(spec_file(TUNE.format(trials=3), "tune3.toml"))
-    run_tune(more, out, LocalExecutor(workers=2, timeout_s=120.0), resume=True,
-             progress=False)
+
+
+@pytest.mark.slow
+def test_a_study_resumes(spec_file: Callable[..., Path], tmp_path: Path) -> None:
+    out = tmp_path / "tune"
+    run_tune(load_tune(spec_file(TUNE.format(trials=1), "one.toml")), out,
+             LocalExecutor(workers=2, timeout_s=120.0), progress=False)
+    with pytest.raises(SweepError, match="holds no study"):
+        run_tune(load_tune(spec_file(TUNE.format(trials=2), "two.toml")), tmp_path / "new",
+                 LocalExecutor(workers=2), resume=True, progress=False)
+    run_tune(load_tune(spec_file(TUNE.format(trials=2), "two.toml")), out,
+             LocalExecutor(workers=2, timeout_s=120.0), resume=True, progress=False)
     study = optuna.load_study(study_name="tiny:p", storage=f"sqlite:///{out / 'study.db'}")
-    assert len(study.trials) == 3  # one more trial, the first two kept
-    assert len(pd.read_csv(out / "trials.csv")) == 3
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]  # one more
+    assert len(pd.read_csv(out / "trials.csv")) == 2
 
 
-def test_an_objective_metric_that_no_summary_has_is_an_error(
-        spec_file: Callable[..., Path], tmp_path: Path) -> None:
-    text = TUNE.format(trials=1).replace("tracking_error_mean_m = 1.0", "no_such_metric = 1.0")
-    spec = load_tune(spec_file(text, "bad.toml"))
-    with pytest.raises(SweepError, match=r"\['no_such_metric'\] are not in the run summaries"):
-        run_tune(spec, tmp_path / "t", LocalExecutor(workers=1), progress=False)
+def test_objective_metrics_are_checked_against_a_summary() -> None:
+    summary = {"tracking_error_mean_m": 0.5, "detection_fp": 2, "completed": True,
+               "follower_states": {"follow": 50, "lost": 10},
+               "occlusions": [{"start_s": 1.0, "end_s": 2.0, "reacquired_after_s": 0.3}]}
+    explicit = Objective({"no_such_metric": 1.0, "tracking_error_mean_m": 1.0}, True)
+    with pytest.raises(SweepError, match=r"\['no_such_metric'\] are not in the run summ"):
+        explicit.settle(summary, "tune.toml")
+    defaults = Objective(dict(DEFAULT_WEIGHTS), False)
+    defaults.settle(summary, "tune.toml")
+    assert defaults.weights == {"tracking_error_mean_m": 1.0}  # the others left out
+    assert len(defaults.notes) == 2 and "lost_time_s" in defaults.notes[0]
+    flat = Objective({"tracking_error_mean_m": 1.0, "follower_states.lost": 0.01,
+                      "follower_states.acquire": 1.0, "reacquired_after_max_s": 2.0}, True)
+    flat.settle(summary, "tune.toml")  # table column names work, a state never entered too
+    other = dict(summary, tracking_error_mean_m=0.7, follower_states={"follow": 60})
+    # means over the two points: 0.6 m, 5 lost frames, 0 acquire frames, 0.3 s
+    assert flat.value([summary, other]) == pytest.approx(0.6 + 0.05 + 0.0 + 0.6)
 
 
 @pytest.mark.parametrize("edit,expected", [
