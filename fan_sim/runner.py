@@ -3,8 +3,9 @@ the simulator's frame source and clock, observed by metrics and the recording.
 
 One run: check the inputs, take off, encode the scenario's queries on a reference frame
 at altitude, follow for the scenario's duration, land, and write summary.json,
-trace.parquet (per-frame rows for `fan plot`) and recording.rrd. The loop is single-threaded and paced by simulated time only, so it runs
-as fast as the machine allows and gives the same result for the same scenario and seed.
+trace.parquet (per-frame rows for `fan plot`) and recording.rrd. The loop is
+single-threaded and paced by simulated time only, so it runs as fast as the machine
+allows and gives the same result for the same scenario and seed.
 
 Vehicles: "sim" is the world's in-process quadrotor; "px4" is PX4 SITL in lockstep, found
 through the entry point group `fan.vehicles` (name `px4`, provided by the sitl package),

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from fan_sim.sweep.spec import SweepError, SweepSpec
 
@@ -24,7 +24,7 @@ COMMANDS = ("sweep", "tune", "plot")
 SWEEP_EXTRA = 'pip install -e ".[sweep]"'
 
 
-def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_commands(sub: argparse._SubParsersAction[Any]) -> None:
     sweep = sub.add_parser("sweep", help="run a sweep of scenarios (a grid or random samples "
                                          "over scenario fields) and plot it")
     sweep.add_argument("spec", type=Path, help="sweep file (.toml), e.g. sweeps/occlusion.toml")
