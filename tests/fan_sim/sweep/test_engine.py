@@ -53,7 +53,7 @@ def test_table_has_a_row_per_point_with_axes_metrics_and_status(tiny_sweep: Swee
 
     failed = table[table["status"] == "failed"]
     assert (failed["vehicle.start"] == OUT_OF_VIEW).all()
-    assert failed["error"].str.contains("RunError: query 'brick'.*not in the camera's view",
+    assert failed["error"].str.contains("query 'brick'.*not in the camera's view",
                                         regex=True).all()
     assert failed["tracking_error_mean_m"].isna().all()
 

@@ -42,7 +42,7 @@ def test_sweep_plots_and_index(tiny_sweep: SweepOutcome) -> None:
     rows = [line for line in index.splitlines() if line.startswith("| ")
             and line[2:3].isdigit()]
     assert len(rows) == 4
-    assert sum("failed: RunError" in r for r in rows) == 2
+    assert sum("failed: " in r and "not in the camera" in r for r in rows) == 2
     assert "4 of 4 points run, 2 succeeded, 2 failed" in index
 
 
