@@ -25,6 +25,7 @@ from pydantic import (
 
 from fan_core.config import FollowerConfig, PerceptionConfig, ServoConfig, TrackingConfig
 from fan_sim.paths import scenarios_dir
+from fan_sim.realism.wind import WindSection
 
 DEFAULT_SCENARIO = "rc_car"
 
@@ -78,6 +79,8 @@ class WorldSection(_Strict):
     control_rate_hz: float = Field(250.0, ge=50.0, le=5000.0)
     ground_size_m: float = Field(40.0, gt=2.0, le=500.0, description="side of the square ground")
     shadows: bool = False
+    wind: WindSection = Field(
+        WindSection(), description="`[world.wind]`: steady wind and Dryden gusts")
 
     @model_validator(mode="after")
     def _control_divides_physics(self) -> WorldSection:

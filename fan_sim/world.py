@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fan_core.types import BoolArray, CameraIntrinsics, FloatArray, Frame, Pose
+from fan_sim.realism.wind import Wind, WindLoad
 from fan_sim.render import CameraRenderer, Int32Image
 from fan_sim.scenario import Scenario
 from fan_sim.scene import build_model, local_box_corners, target_body_name
@@ -138,6 +139,9 @@ class World:
         self._renderer: CameraRenderer | None = None
         self._stepper: Callable[[], None] | None = None
         self._vehicle: SimVehicle | None = None
+        wind = scenario.world.wind
+        self._wind_load = WindLoad(m, self._vehicle_id) if wind.active else None
+        self._wind: Wind | None = None
         if not external_motors:
             v = scenario.vehicle
             self._vehicle = SimVehicle(m, self.data, VehicleLimits(
@@ -180,6 +184,9 @@ class World:
         seed = self.scenario.scenario.seed
         self._trajectories: list[Trajectory] = [
             make_trajectory(t, seed, k) for k, t in enumerate(self._targets)]
+        if self._wind_load is not None:
+            self._wind = Wind(self.scenario.world.wind, self.scenario.vehicle.altitude_m,
+                              self._dt, seed)
         mujoco.mj_forward(self.model, self.data)
         if self._vehicle is not None:
             self._vehicle.reset()
@@ -213,8 +220,7 @@ class World:
         """One physics step (the controller runs first when this step is a control tick)."""
         if self._vehicle is not None and self._steps % self._decimation == 0:
             self._vehicle.control_step(self.control_dt)
-        mujoco.mj_step(self.model, self.data)
-        self._steps += 1
+        self._physics(1)
 
     def set_stepper(self, stepper: Callable[[], None] | None) -> None:
         """Let `stepper` drive time: step_until / advance_frame call it once per physics
@@ -235,18 +241,38 @@ class World:
                                      f"by {self._steps - before} steps, not 1; it must call "
                                      f"world.step() exactly once")
             return
-        m, d, dec, veh = self.model, self.data, self._decimation, self._vehicle
+        dec, veh = self._decimation, self._vehicle
         while self._steps < goal:
             if veh is None:
-                mujoco.mj_step(m, d, goal - self._steps)
-                self._steps = goal
+                self._physics(goal - self._steps)
                 break
             phase = self._steps % dec
             if phase == 0:
                 veh.control_step(self.control_dt)
-            n = min(dec - phase, goal - self._steps)
+            self._physics(min(dec - phase, goal - self._steps))
+
+    def _physics(self, n: int) -> None:
+        """`n` physics steps; with wind, its force and torque are set before each."""
+        m, d = self.model, self.data
+        if self._wind is None or self._wind_load is None:
             mujoco.mj_step(m, d, n)
-            self._steps += n
+        else:
+            frc = d.xfrc_applied[self._vehicle_id]
+            for _ in range(n):
+                force, torque = self._wind_load.wrench(d, self._wind.step())
+                frc[:3] = force
+                frc[3:] = torque
+                mujoco.mj_step(m, d)
+        self._steps += n
+
+    def wind_velocity(self) -> FloatArray:
+        """The air's velocity (m/s, world ENU) during the last physics step."""
+        return np.zeros(3) if self._wind is None else self._wind.velocity.copy()
+
+    def wind_wrench(self) -> FloatArray:
+        """The wind's (force, torque) on the vehicle during the last physics step, world
+        frame, (6,): zeros in still air."""
+        return self.data.xfrc_applied[self._vehicle_id].copy()
 
     def place_vehicle(self, position: tuple[float, float, float] | FloatArray,
                       yaw: float = 0.0, quaternion: FloatArray | None = None) -> None:
