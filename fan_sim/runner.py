@@ -46,7 +46,6 @@ from fan_sim.observers import ProgressBar, RecordingObserver, SimObserver, SimOb
 from fan_sim.operator import SimulatedOperator, resolve_object_queries
 from fan_sim.recording import Recorder, scene_objects
 from fan_sim.scenario import Scenario, ScenarioError
-from fan_sim.scene import camera_mount
 from fan_sim.trace import TRACE_FILE, TraceRecorder
 from fan_sim.world import World
 
@@ -236,7 +235,7 @@ class _SimRun:
             stack.callback(progress.close)
             self.mission = Mission(
                 vehicle, source, SimClock(world), config, self._mission_options(world),
-                mount=camera_mount(world.model),
+                mount=world.mount,
                 observers=[SimObservers(world, source, sim_observers), self.operator,
                            progress],
                 resolve_queries=partial(resolve_object_queries, world), models=models,

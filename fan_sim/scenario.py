@@ -24,6 +24,7 @@ from pydantic import (
 )
 
 from fan_core.config import FollowerConfig, PerceptionConfig, ServoConfig, TrackingConfig
+from fan_core.control.mount import Gimbal
 from fan_sim.paths import scenarios_dir
 from fan_sim.realism.wind import WindSection
 
@@ -101,11 +102,28 @@ class WorldSection(_Strict):
         return round(self.physics_rate_hz / self.control_rate_hz)
 
 
+class MountSection(_Strict):
+    """How the camera hangs under the vehicle: `rigid` (today) or a stabilised 2-axis
+    `gimbal` (fan_core.control.mount)."""
+
+    type: Literal["rigid", "gimbal"] = "rigid"
+    roll_limit_deg: float = Field(30.0, ge=0.0, le=90.0, description="gimbal roll travel, +-")
+    pitch_limit_deg: float = Field(30.0, ge=0.0, le=90.0, description="gimbal pitch travel, +-")
+    time_constant_s: float = Field(0.05, ge=0.0, le=2.0, description="gimbal lag; 0 = none")
+
+    def gimbal(self) -> Gimbal | None:
+        if self.type == "rigid":
+            return None
+        return Gimbal(math.radians(self.roll_limit_deg), math.radians(self.pitch_limit_deg),
+                      self.time_constant_s)
+
+
 class CameraSection(_Strict):
     width: int = Field(320, ge=16, le=1920)
     height: int = Field(240, ge=16, le=1440)
     fovy_deg: float = Field(60.0, gt=5.0, lt=150.0, description="vertical field of view")
     rate_hz: float = Field(30.0, gt=0.0, le=250.0)
+    mount: MountSection = Field(MountSection(), description="`[camera.mount]`")
 
 
 class VehicleSection(_Strict):

@@ -21,17 +21,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from fan_core.control.mount import GimbalState
+from fan_core.control.servo import CameraMount
 from fan_core.types import BoolArray, CameraIntrinsics, FloatArray, Frame, Pose
 from fan_sim.realism.wind import Wind, WindLoad
 from fan_sim.render import CameraRenderer, Int32Image
 from fan_sim.scenario import Scenario
-from fan_sim.scene import build_model, local_box_corners, target_body_name
+from fan_sim.scene import build_model, camera_mount, local_box_corners, target_body_name
 from fan_sim.targets.motion import Trajectory, make_trajectory
 from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES, VEHICLE_BODY
 from fan_sim.vehicle.sim_vehicle import SimVehicle, VehicleLimits
@@ -142,6 +144,9 @@ class World:
         wind = scenario.world.wind
         self._wind_load = WindLoad(m, self._vehicle_id) if wind.active else None
         self._wind: Wind | None = None
+        # The camera's mount: read before the gimbal moves the model's camera.
+        self._mount = replace(camera_mount(m), gimbal=scenario.camera.mount.gimbal())
+        self._gimbal = None if self._mount.gimbal is None else GimbalState(self._mount.gimbal)
         if not external_motors:
             v = scenario.vehicle
             self._vehicle = SimVehicle(m, self.data, VehicleLimits(
@@ -188,6 +193,8 @@ class World:
             self._wind = Wind(self.scenario.world.wind, self.scenario.vehicle.altitude_m,
                               self._dt, seed)
         mujoco.mj_forward(self.model, self.data)
+        if self._gimbal is not None:
+            self._gimbal.reset()
         if self._vehicle is not None:
             self._vehicle.reset()
         self._sync()
@@ -254,16 +261,32 @@ class World:
     def _physics(self, n: int) -> None:
         """`n` physics steps; with wind, its force and torque are set before each."""
         m, d = self.model, self.data
-        if self._wind is None or self._wind_load is None:
+        wind, load, gimbal = self._wind, self._wind_load, self._gimbal
+        if wind is None and gimbal is None:
             mujoco.mj_step(m, d, n)
-        else:
-            frc = d.xfrc_applied[self._vehicle_id]
-            for _ in range(n):
-                force, torque = self._wind_load.wrench(d, self._wind.step())
+            self._steps += n
+            return
+        frc = d.xfrc_applied[self._vehicle_id]
+        qa = self._qa
+        for _ in range(n):
+            if wind is not None and load is not None:
+                force, torque = load.wrench(d, wind.step())
                 frc[:3] = force
                 frc[3:] = torque
-                mujoco.mj_step(m, d)
+            mujoco.mj_step(m, d)
+            if gimbal is not None:
+                gimbal.step(d.qpos[qa + 3:qa + 7], self._dt)
         self._steps += n
+
+    @property
+    def mount(self) -> CameraMount:
+        """The camera's mount (rigid, or on the gimbal) as fan_core describes it."""
+        return self._mount
+
+    def gimbal_angles(self) -> tuple[float, float] | None:
+        """The gimbal's joint angles (roll, pitch; rad) now, None on a rigid mount: what
+        a gimbal reports on hardware."""
+        return None if self._gimbal is None else self._gimbal.angles
 
     def wind_velocity(self) -> FloatArray:
         """The air's velocity (m/s, world ENU) during the last physics step."""
@@ -287,6 +310,8 @@ class World:
         self.data.qpos[qa + 3:qa + 7] = q / np.linalg.norm(q)
         self.data.qvel[va:va + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
+        if self._gimbal is not None:
+            self._gimbal.reset(self.data.qpos[qa + 3:qa + 7])
         self._synced_step = -1
         if self._vehicle is not None:
             self._vehicle.reset()
@@ -441,9 +466,21 @@ class World:
             x, y, z, yaw = traj.pose(t)
             d.mocap_pos[mocap] = (x, y, z)
             d.mocap_quat[mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        if self._gimbal is not None:
+            self._aim_camera(self._gimbal.angles)
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_camlight(self.model, d)
         self._synced_step = self._steps
+
+    def _aim_camera(self, angles: tuple[float, float]) -> None:
+        """Turn MuJoCo's camera (in its body) to the gimbal's joint angles: renders, the
+        segmentation and camera_pose() all see it."""
+        qa = self._qa
+        quat = self.data.qpos[qa + 3:qa + 7]
+        rot = self._mount.rotation_in_body(quat, angles) @ _MJ_TO_CV
+        cam_quat = np.empty(4)
+        mujoco.mju_mat2Quat(cam_quat, rot.reshape(-1))
+        self.model.cam_quat[self._cam_id] = cam_quat
 
     def _ensure_renderer(self) -> CameraRenderer:
         if self._renderer is None:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fan_core.config import ServoConfig
+from fan_core.control.mount import Gimbal
 from fan_core.types import CameraIntrinsics, FloatArray, Pose, matrix_to_quat, quat_to_matrix
 
 
@@ -56,25 +57,41 @@ def ground_offset_untilted(
 
 @dataclass(frozen=True)
 class CameraMount:
-    """Rotation of the camera (OpenCV axes) in the body frame (FLU), and its offset."""
+    """Rotation of the camera (OpenCV axes) in the body frame (FLU), and its offset; with
+    a `gimbal`, the camera sits on a stabilised roll / pitch gimbal (fan_core.control.mount)
+    and `rotation` is its mount on the gimbal's output."""
 
     rotation: FloatArray
     offset: FloatArray
+    gimbal: Gimbal | None = None
 
     @classmethod
-    def downward(cls, offset: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> CameraMount:
+    def downward(cls, offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 gimbal: Gimbal | None = None) -> CameraMount:
         """Looking straight down, image top towards the vehicle's nose.
 
         Camera x (image right) = body -y, camera y (image down) = body -x,
         camera z (optical axis) = body -z.
         """
         rot = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-        return cls(rotation=rot, offset=np.asarray(offset, dtype=float))
+        return cls(rotation=rot, offset=np.asarray(offset, dtype=float), gimbal=gimbal)
 
-    def camera_pose(self, position: FloatArray, quaternion: FloatArray) -> Pose:
-        """World pose of the camera for a body at `position` with attitude `quaternion`."""
+    def rotation_in_body(self, quaternion: FloatArray,
+                         angles: tuple[float, float] | None = None) -> FloatArray:
+        """The camera's rotation in the body frame: fixed, or on the gimbal at joint
+        `angles` (rad; default: where the joints settle for this body attitude, the
+        gimbal's own report on hardware)."""
+        if self.gimbal is None:
+            return self.rotation
+        joints = self.gimbal.command(quaternion) if angles is None else angles
+        return self.gimbal.rotation(joints) @ self.rotation
+
+    def camera_pose(self, position: FloatArray, quaternion: FloatArray,
+                    angles: tuple[float, float] | None = None) -> Pose:
+        """World pose of the camera for a body at `position` with attitude `quaternion`
+        (and gimbal joint `angles`, see `rotation_in_body`)."""
         r_wb = quat_to_matrix(quaternion)
-        r_wc = r_wb @ self.rotation
+        r_wc = r_wb @ self.rotation_in_body(quaternion, angles)
         return Pose(position=position + r_wb @ self.offset, quaternion=matrix_to_quat(r_wc))
 
 
