@@ -246,6 +246,68 @@ class TunnelSpec(_Strict):
     color: Rgb = (0.50, 0.50, 0.56)
 
 
+class _OccluderBase(_Strict):
+    name: Name
+    position: Vec2 = Field(description="centre on the ground, x y")
+    yaw_deg: float = Field(0.0, description="heading of its length axis, ENU")
+    color: Rgb | None = Field(None, description="default: its type's colour")
+
+
+class TreeOccluder(_OccluderBase):
+    """A trunk under an ellipsoid canopy."""
+
+    type: Literal["tree"]
+    height_m: float = Field(3.0, gt=0.2, le=30.0, description="top of the canopy")
+    canopy_radius_m: float = Field(1.0, gt=0.05, le=15.0, description="horizontal")
+    canopy_depth_m: float = Field(1.2, gt=0.05, le=20.0, description="vertical extent")
+    trunk_radius_m: float = Field(0.1, gt=0.01, le=2.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> TreeOccluder:
+        if self.canopy_depth_m >= self.height_m:
+            raise ValueError(f"canopy_depth_m ({self.canopy_depth_m}) must be less than "
+                             f"height_m ({self.height_m}): the trunk holds it up")
+        return self
+
+
+class BridgeOccluder(_OccluderBase):
+    """A deck on two piers; ground targets pass under it along its width axis."""
+
+    type: Literal["bridge"]
+    length_m: float = Field(3.0, gt=0.2, le=50.0, description="span, along yaw")
+    width_m: float = Field(1.5, gt=0.1, le=20.0, description="the deck's width")
+    clearance_m: float = Field(0.8, gt=0.05, le=20.0, description="deck underside height")
+    deck_m: float = Field(0.1, gt=0.01, le=2.0, description="deck thickness")
+    pier_m: float = Field(0.2, gt=0.01, le=5.0, description="pier thickness along the span")
+
+
+class BoxOccluder(_OccluderBase):
+    """A box, on the ground or raised (`elevation_m`, held by nothing: a sign, a roof)."""
+
+    type: Literal["box"]
+    size: tuple[Annotated[float, Field(gt=0.0, le=50.0)],
+                Annotated[float, Field(gt=0.0, le=50.0)],
+                Annotated[float, Field(gt=0.0, le=50.0)]] = Field(
+        (1.0, 1.0, 1.0), description="x, y, z in metres")
+    elevation_m: float = Field(0.0, ge=0.0, le=50.0, description="height of its underside")
+
+
+class TubeOccluder(_OccluderBase):
+    """A raised tunnel (a hollow box open at both ends) for flying targets."""
+
+    type: Literal["tube"]
+    length_m: float = Field(3.0, gt=0.2, le=50.0)
+    inner_width_m: float = Field(1.0, gt=0.05, le=20.0)
+    inner_height_m: float = Field(0.8, gt=0.05, le=20.0)
+    elevation_m: float = Field(1.0, ge=0.0, le=50.0, description="height of its inner floor")
+    wall_m: float = Field(0.06, gt=0.005, le=1.0)
+
+
+Occluder = Annotated[TreeOccluder | BridgeOccluder | BoxOccluder | TubeOccluder,
+                     Field(discriminator="type")]
+OCCLUDER_TYPES = ("tree", "bridge", "box", "tube")
+
+
 class DistractorSpec(_Strict):
     name: Name
     shape: Literal["box", "cylinder", "sphere", "rc_car", "drone", "brick"]
@@ -272,6 +334,7 @@ class Scenario(_Strict):
     targets: list[TargetSpec] = Field(min_length=1)
     tunnels: list[TunnelSpec] = []
     distractors: list[DistractorSpec] = []
+    occluders: list[Occluder] = []
     perception: PerceptionConfig = PerceptionConfig()
     tracking: TrackingConfig = TrackingConfig()
     servo: ServoConfig = ServoConfig()
@@ -287,11 +350,11 @@ class Scenario(_Strict):
     @model_validator(mode="after")
     def _check_references(self) -> Scenario:
         names = [t.name for t in self.targets] + [t.name for t in self.tunnels]
-        names += [d.name for d in self.distractors]
+        names += [d.name for d in self.distractors] + [o.name for o in self.occluders]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise ValueError(f"object names must be unique across targets, tunnels and "
-                             f"distractors; repeated: {dup}")
+            raise ValueError(f"object names must be unique across targets, tunnels, "
+                             f"distractors and occluders; repeated: {dup}")
         reserved = sorted(set(names) & set(RESERVED_NAMES))
         if reserved:
             raise ValueError(f"names {reserved} are reserved; choose other names")
@@ -348,6 +411,8 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
             parts.append(f"[{item}]")
         elif i > 0 and loc[i - 1] == "motion" and item in MOTION_TYPES:
             continue  # pydantic's union tag, not a field the user wrote
+        elif i > 1 and loc[i - 2] == "occluders" and item in OCCLUDER_TYPES:
+            continue
         else:
             parts.append(("." if parts else "") + str(item))
     return "".join(parts) or "(top level)"
@@ -362,10 +427,12 @@ def _format_validation(source: str, err: ValidationError) -> str:
             msg = "unknown field (typo?); see docs/scenarios.md for the allowed fields"
         elif e["type"] == "missing":
             msg = "required field is missing"
-        elif e["type"] == "union_tag_invalid":
-            msg = f"motion type {e['ctx']['tag']} is not one of {', '.join(MOTION_TYPES)}"
-        elif e["type"] == "union_tag_not_found":
-            msg = f"needs a type: one of {', '.join(MOTION_TYPES)}"
+        elif e["type"] in ("union_tag_invalid", "union_tag_not_found"):
+            what, types = ("occluder", OCCLUDER_TYPES) if e["loc"][:1] == ("occluders",) \
+                else ("motion", MOTION_TYPES)
+            msg = (f"{what} type {e['ctx']['tag']} is not one of {', '.join(types)}"
+                   if e["type"] == "union_tag_invalid" else
+                   f"needs a type: one of {', '.join(types)}")
         got = e.get("input")
         shown = "" if e["type"] in ("missing", "union_tag_not_found") or isinstance(
             got, dict) else f" (got {got!r})"

@@ -17,7 +17,16 @@ import numpy as np
 
 from fan_core.control.servo import CameraMount
 from fan_sim.paths import scenes_dir
-from fan_sim.scenario import DistractorSpec, Scenario, TunnelSpec
+from fan_sim.scenario import (
+    BoxOccluder,
+    BridgeOccluder,
+    DistractorSpec,
+    Occluder,
+    Scenario,
+    TreeOccluder,
+    TubeOccluder,
+    TunnelSpec,
+)
 from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES, VEHICLE_BODY
 
 ARENA_FILE = "arena.xml"
@@ -38,12 +47,14 @@ class TunnelBox:
     half_length: float
     half_width: float
     height: float
+    floor: float = 0.0  # a raised tunnel's (tube's) inner floor
 
     def contains(self, px: float, py: float, pz: float) -> bool:
         dx, dy = px - self.x, py - self.y
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         u, v = c * dx + s * dy, -s * dx + c * dy
-        return abs(u) <= self.half_length and abs(v) <= self.half_width and pz <= self.height
+        return (abs(u) <= self.half_length and abs(v) <= self.half_width
+                and self.floor <= pz <= self.height)
 
 
 def _yaw_quat(yaw: float) -> list[float]:
@@ -89,6 +100,54 @@ def _add_distractor(spec: mujoco.MjSpec, d: DistractorSpec) -> None:
     body = spec.worldbody.add_body(name=d.name, pos=[d.position[0], d.position[1], z0 + zc],
                                    quat=quat)
     body.add_geom(name=f"{d.name}/geom", type=gtype, size=size, rgba=rgba)
+
+
+# Colours of the occluder types when the scenario gives none.
+OCCLUDER_COLORS = {"tree": (0.20, 0.36, 0.16), "trunk": (0.36, 0.25, 0.16),
+                   "bridge": (0.55, 0.53, 0.50), "box": (0.45, 0.40, 0.35),
+                   "tube": (0.50, 0.50, 0.56)}
+
+
+def _add_occluder(spec: mujoco.MjSpec, o: Occluder) -> TunnelBox | None:
+    """Body `o.name` with the occluder's geoms ("<name>/<part>"); a tube's inner volume
+    (it hides the flying targets inside it) is returned as a TunnelBox."""
+    body = spec.worldbody.add_body(name=o.name, pos=[o.position[0], o.position[1], 0.0],
+                                   quat=_yaw_quat(math.radians(o.yaw_deg)))
+    rgba = [*(o.color or OCCLUDER_COLORS[o.type]), 1.0]
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    if isinstance(o, TreeOccluder):
+        r, depth = o.canopy_radius_m, o.canopy_depth_m
+        trunk_top = o.height_m - depth / 2
+        body.add_geom(name=f"{o.name}/trunk", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                      size=[o.trunk_radius_m, trunk_top / 2, 0.0], pos=[0.0, 0.0, trunk_top / 2],
+                      rgba=[*OCCLUDER_COLORS["trunk"], 1.0])
+        body.add_geom(name=f"{o.name}/canopy", type=mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+                      size=[r, r, depth / 2], pos=[0.0, 0.0, o.height_m - depth / 2], rgba=rgba)
+    elif isinstance(o, BridgeOccluder):
+        hl, hw = o.length_m / 2, o.width_m / 2
+        body.add_geom(name=f"{o.name}/deck", type=box, size=[hl, hw, o.deck_m / 2],
+                      pos=[0.0, 0.0, o.clearance_m + o.deck_m / 2], rgba=rgba)
+        for end, sign in (("a", 1.0), ("b", -1.0)):
+            body.add_geom(name=f"{o.name}/pier_{end}", type=box,
+                          size=[o.pier_m / 2, hw, o.clearance_m / 2],
+                          pos=[sign * (hl - o.pier_m / 2), 0.0, o.clearance_m / 2], rgba=rgba)
+    elif isinstance(o, BoxOccluder):
+        sx, sy, sz = o.size
+        body.add_geom(name=f"{o.name}/box", type=box, size=[sx / 2, sy / 2, sz / 2],
+                      pos=[0.0, 0.0, o.elevation_m + sz / 2], rgba=rgba)
+    elif isinstance(o, TubeOccluder):
+        hl, hw, h, w, z0 = (o.length_m / 2, o.inner_width_m / 2, o.inner_height_m, o.wall_m,
+                            o.elevation_m)
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            body.add_geom(name=f"{o.name}/wall_{side}", type=box, size=[hl, w / 2, h / 2],
+                          pos=[0.0, sign * (hw + w / 2), z0 + h / 2], rgba=rgba)
+        body.add_geom(name=f"{o.name}/roof", type=box, size=[hl, hw + w, w / 2],
+                      pos=[0.0, 0.0, z0 + h + w / 2], rgba=rgba)
+        body.add_geom(name=f"{o.name}/floor", type=box, size=[hl, hw + w, w / 2],
+                      pos=[0.0, 0.0, z0 - w / 2], rgba=rgba)
+        return TunnelBox(o.name, o.position[0], o.position[1], math.radians(o.yaw_deg),
+                         hl, hw, z0 + h, floor=z0)
+    return None
 
 
 def _attach_model(spec: mujoco.MjSpec, kind: str, name: str, pos: list[float],
@@ -144,6 +203,10 @@ def build_spec(scenario: Scenario) -> tuple[mujoco.MjSpec, list[TunnelBox]]:
     tunnels = [_add_tunnel(spec, t) for t in scenario.tunnels]
     for d in scenario.distractors:
         _add_distractor(spec, d)
+    for o in scenario.occluders:
+        tube = _add_occluder(spec, o)
+        if tube is not None:
+            tunnels.append(tube)
     return spec, tunnels
 
 

@@ -165,6 +165,8 @@ class World:
             name = d.name if d.shape in ("box", "cylinder", "sphere") else \
                 target_body_name(d.name, d.shape)
             bodies[d.name] = m.body(name).id
+        for o in self.scenario.occluders:
+            bodies[o.name] = m.body(o.name).id
         out = {}
         for name, b in bodies.items():
             corners = local_box_corners(m, b)
