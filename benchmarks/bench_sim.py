@@ -8,7 +8,10 @@ Figures:
 - real-time factor of the sim alone: the vehicle hovering, targets moving, the camera
   at the scenario's rate, RGB + segmentation (and RGB alone);
 - the whole step per frame (physics to the next camera tick + render + ground truth)
-  over the rendering alone (RGB + segmentation at the same resolution).
+  over the rendering alone (RGB + segmentation at the same resolution);
+- realism (docs/realism.md): render ms/frame at 320x240 with shadows off and on, with a
+  ground texture made by code and the sun of `[world.light]`; physics steps/s with the
+  built-in controller in still air and in 3 m/s wind with gusts.
 Targets of issue #2: >= 5x real time at 320x240 with segmentation on a 2-core machine,
 and the whole step <= 1.25x the rendering alone.
 """
@@ -98,6 +101,29 @@ def closed_sim(scenario: Scenario, segmentation: bool, seconds: float
     return sim_time / wall, statistics.median(full) * 1e3, statistics.median(render) * 1e3
 
 
+def with_world(scenario: Scenario, **fields: object) -> Scenario:
+    return scenario.model_copy(update={"world": scenario.world.model_validate(
+        {**scenario.world.model_dump(), **fields})})
+
+
+def realism_costs(scenario: Scenario, frames: int) -> None:
+    small = with_camera(scenario, 320, 240)
+    lit = {"ground": {"type": "grass"}, "light": {"cloud_depth": 0.5}}
+    figures = {}
+    for name, fields in (("checker, shadows off", {"shadows": False}),
+                         ("checker, shadows on", {"shadows": True}),
+                         ("grass + sun, shadows off", {**lit, "shadows": False}),
+                         ("grass + sun, shadows on", {**lit, "shadows": True})):
+        figures[name] = render_ms(with_world(small, **fields), False, frames)
+    base = figures["checker, shadows off"]
+    for name, ms in figures.items():
+        print(f"render 320x240 RGB, {name}: {ms:.2f} ms/frame ({ms / base:.2f}x)")
+    _, still = physics_rates(small, 10.0)
+    _, windy = physics_rates(with_world(small, wind={"speed_mps": 3.0}), 10.0)
+    print(f"physics with the controller: {still:,.0f} steps/s in still air, {windy:,.0f} "
+          f"steps/s in 3 m/s wind with gusts ({still / windy:.2f}x the time)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="rc_car")
@@ -124,6 +150,7 @@ def main() -> None:
         what = "RGB+seg" if seg else "RGB    "
         print(f"sim alone 320x240 {what}: {rtf:.1f}x real time; whole step {full:.2f} ms/frame"
               f" vs render alone {render:.2f} ms/frame: ratio {full / render:.3f}")
+    realism_costs(scenario, args.frames)
     print("targets: >= 5x real time with RGB+seg; ratio <= 1.25; "
           f"load average now {os.getloadavg()[0]:.1f}")
 

@@ -26,6 +26,7 @@ from pydantic import (
 from fan_core.config import FollowerConfig, PerceptionConfig, ServoConfig, TrackingConfig
 from fan_core.control.mount import Gimbal
 from fan_sim.paths import scenarios_dir
+from fan_sim.realism.ground import GroundSection, LightSection
 from fan_sim.realism.wind import WindSection
 
 DEFAULT_SCENARIO = "rc_car"
@@ -82,6 +83,10 @@ class WorldSection(_Strict):
     shadows: bool = False
     wind: WindSection = Field(
         WindSection(), description="`[world.wind]`: steady wind and Dryden gusts")
+    ground: GroundSection = Field(
+        GroundSection(), description="`[world.ground]`: checker, or a texture made by code")
+    light: LightSection | None = Field(
+        None, description="`[world.light]`: the sun and clouds; none = the fixed light")
 
     @model_validator(mode="after")
     def _control_divides_physics(self) -> WorldSection:

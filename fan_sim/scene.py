@@ -17,6 +17,7 @@ import numpy as np
 
 from fan_core.control.servo import CameraMount
 from fan_sim.paths import scenes_dir
+from fan_sim.realism.ground import ground_texture
 from fan_sim.scenario import (
     BoxOccluder,
     BridgeOccluder,
@@ -150,6 +151,17 @@ def _add_occluder(spec: mujoco.MjSpec, o: Occluder) -> TunnelBox | None:
     return None
 
 
+def _make_ground(spec: mujoco.MjSpec, scenario: Scenario) -> None:
+    """The ground's texture made by code (fan_sim.realism.ground), one tile per tile_m."""
+    g, size = scenario.world.ground, scenario.world.ground_size_m
+    image = ground_texture(g, scenario.scenario.seed)
+    tex = spec.texture("ground_tex")
+    tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_NONE
+    tex.width, tex.height, tex.nchannel = image.shape[1], image.shape[0], 3
+    tex.data = image.tobytes()
+    spec.material("ground").texrepeat = [size / g.tile_m, size / g.tile_m]
+
+
 def _attach_model(spec: mujoco.MjSpec, kind: str, name: str, pos: list[float],
                   quat: list[float], mocap: bool, color: tuple[float, ...] | None) -> str:
     path = scenes_dir() / "targets" / f"{kind}.xml"
@@ -181,6 +193,15 @@ def build_spec(scenario: Scenario) -> tuple[mujoco.MjSpec, list[TunnelBox]]:
     ground = spec.geom("ground")
     ground.size = [half, half, ground.size[2]]
     spec.material("ground").texrepeat = [w.ground_size_m, w.ground_size_m]  # 1 m tiles
+    if w.ground.type != "checker":
+        _make_ground(spec, scenario)
+    if w.light is not None:
+        sun, light = spec.light("sun"), w.light
+        sun.dir = list(light.direction())
+        sun.diffuse = [light.intensity * c for c in light.color]
+        # The sky's light instead of the headlight (a light at the camera, no shadows).
+        spec.visual.headlight.ambient = [light.ambient] * 3
+        spec.visual.headlight.diffuse = [0.0, 0.0, 0.0]
     if w.shadows:
         spec.visual.quality.shadowsize = 2048
         spec.light("sun").castshadow = True

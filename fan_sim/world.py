@@ -30,6 +30,7 @@ import numpy.typing as npt
 from fan_core.control.mount import GimbalState
 from fan_core.control.servo import CameraMount
 from fan_core.types import BoolArray, CameraIntrinsics, FloatArray, Frame, Pose
+from fan_sim.realism.ground import CloudCover
 from fan_sim.realism.wind import Wind, WindLoad
 from fan_sim.render import CameraRenderer, Int32Image
 from fan_sim.scenario import Scenario
@@ -147,6 +148,11 @@ class World:
         # The camera's mount: read before the gimbal moves the model's camera.
         self._mount = replace(camera_mount(m), gimbal=scenario.camera.mount.gimbal())
         self._gimbal = None if self._mount.gimbal is None else GimbalState(self._mount.gimbal)
+        light = scenario.world.light
+        self._sun = m.light("sun").id
+        self._sun_diffuse = m.light_diffuse[self._sun].copy()
+        self._clouds = None if light is None or light.cloud_depth <= 0.0 else CloudCover(
+            light.cloud_depth, light.cloud_period_s, scenario.scenario.seed)
         if not external_motors:
             v = scenario.vehicle
             self._vehicle = SimVehicle(m, self.data, VehicleLimits(
@@ -272,9 +278,7 @@ class World:
         qa = self._qa
         for _ in range(n):
             if wind is not None and load is not None:
-                force, torque = load.wrench(d, wind.step())
-                frc[:3] = force
-                frc[3:] = torque
+                frc[:] = load.wrench6(d, wind.step())
             mujoco.mj_step(m, d)
             if gimbal is not None:
                 gimbal.step(d.qpos[qa + 3:qa + 7], self._dt)
@@ -496,6 +500,9 @@ class World:
         seg_on = self.segmentation if segmentation is None else segmentation
         renderer = self._ensure_renderer()
         self._sync()
+        if self._clouds is not None:  # the sun through the passing clouds, now
+            self.model.light_diffuse[self._sun] = \
+                self._sun_diffuse * self._clouds.transmission(self.time)
         rgb, seg = renderer.render(self.data, seg_on)
         counts = None if seg is None else [
             int(np.count_nonzero(seg == k + 1)) for k in range(len(self._targets))]

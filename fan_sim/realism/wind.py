@@ -244,26 +244,45 @@ class WindLoad:
         box = self.box
         areas = np.array([box[1] * box[2], box[0] * box[2], box[0] * box[1]])
         self.coefficients = 0.5 * float(model.opt.density) * areas  # N / (m/s)^2, box axes
+        self._coef = self.coefficients.tolist()
+        aligned = np.allclose(self._box_in_body, np.eye(3), atol=1e-12)
+        self._box_rows = None if aligned else self._box_in_body.tolist()
 
     def wrench(self, data: mujoco.MjData, wind: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(force, torque) in the world frame on the body's centre of mass in `wind`
         (m/s, world), from the current qpos / qvel."""
+        out = self.wrench6(data, wind)
+        return np.array(out[:3]), np.array(out[3:])
+
+    def wrench6(self, data: mujoco.MjData, wind: FloatArray) -> list[float]:
+        """`wrench` as 6 floats (force, torque), in scalar arithmetic: it runs every
+        physics step, and numpy's per-call cost on 3-vectors is most of the time."""
         qa, va = self._qa, self._va
-        body_rot = np.empty(9)
-        mujoco.mju_quat2Mat(body_rot, data.qpos[qa + 3:qa + 7])
-        body = body_rot.reshape(3, 3)
-        rot = body @ self._box_in_body  # inertia box axes -> world
-        v_world = data.qvel[va:va + 3]
+        w, x, y, z = data.qpos[qa + 3:qa + 7].tolist()
+        body = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+                (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+                (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+        b = self._box_rows
+        rot = body if b is None else [  # inertia box axes -> world
+            [body[i][0] * b[0][j] + body[i][1] * b[1][j] + body[i][2] * b[2][j]
+             for j in range(3)] for i in range(3)]
+        vw = data.qvel[va:va + 3].tolist()
         if self._offset:  # the free joint's rate is body-local; velocity at the CoM
-            v_world = v_world + _cross(body @ data.qvel[va + 3:va + 6], body @ self._ipos)
-        v = v_world @ rot
-        r = v - wind @ rot
-        force = rot @ (-self.coefficients * (np.abs(r) * r - np.abs(v) * v))
-        cp = body[:, 2] * CP_OFFSET_M
-        return force, _cross(cp, force)
+            om = [sum(body[i][k] * float(data.qvel[va + 3 + k]) for k in range(3))
+                  for i in range(3)]
+            arm = [sum(body[i][k] * float(self._ipos[k]) for k in range(3)) for i in range(3)]
+            vw = [vw[i] + c for i, c in enumerate(_cross3(om, arm))]
+        air = wind.tolist()
+        local = []
+        for i in range(3):
+            v = rot[0][i] * vw[0] + rot[1][i] * vw[1] + rot[2][i] * vw[2]
+            r = v - (rot[0][i] * air[0] + rot[1][i] * air[1] + rot[2][i] * air[2])
+            local.append(-self._coef[i] * (abs(r) * r - abs(v) * v))
+        force = [rot[i][0] * local[0] + rot[i][1] * local[1] + rot[i][2] * local[2]
+                 for i in range(3)]
+        cp = [body[i][2] * CP_OFFSET_M for i in range(3)]
+        return force + _cross3(cp, force)
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    # np.cross costs ~10x this on 3-vectors, and it runs every physics step.
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+def _cross3(a: list[float], b: list[float]) -> list[float]:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
