@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from fan_core.control.servo import CameraMount
+from fan_core.geometry import quat_to_matrix, yaw_to_quat
 from fan_sim.paths import scenes_dir
 from fan_sim.scenario import DistractorSpec, Scenario, TunnelSpec
 from fan_sim.vehicle.params import CAMERA_NAME, MOTOR_NAMES, VEHICLE_BODY
@@ -46,10 +47,6 @@ class TunnelBox:
         return abs(u) <= self.half_length and abs(v) <= self.half_width and pz <= self.height
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
 def tunnel_box(t: TunnelSpec) -> TunnelBox:
     return TunnelBox(t.name, t.position[0], t.position[1], math.radians(t.yaw_deg),
                      t.length_m / 2, t.inner_width_m / 2, t.inner_height_m)
@@ -57,7 +54,7 @@ def tunnel_box(t: TunnelSpec) -> TunnelBox:
 
 def _add_tunnel(spec: mujoco.MjSpec, t: TunnelSpec) -> TunnelBox:
     body = spec.worldbody.add_body(name=t.name, pos=[t.position[0], t.position[1], 0.0],
-                                   quat=_yaw_quat(math.radians(t.yaw_deg)))
+                                   quat=yaw_to_quat(math.radians(t.yaw_deg)).tolist())
     hl, hw, h, w = t.length_m / 2, t.inner_width_m / 2, t.inner_height_m, t.wall_m
     rgba = [*t.color, 1.0]
     box = mujoco.mjtGeom.mjGEOM_BOX
@@ -71,7 +68,7 @@ def _add_tunnel(spec: mujoco.MjSpec, t: TunnelSpec) -> TunnelBox:
 
 def _add_distractor(spec: mujoco.MjSpec, d: DistractorSpec) -> None:
     z0 = d.position[2] if len(d.position) == 3 else 0.0
-    quat = _yaw_quat(math.radians(d.yaw_deg))
+    quat = yaw_to_quat(math.radians(d.yaw_deg)).tolist()
     if d.shape in KIND_BODY:
         _attach_model(spec, d.shape, d.name, [d.position[0], d.position[1], z0], quat,
                       mocap=False, color=d.color)
@@ -137,7 +134,7 @@ def build_spec(scenario: Scenario) -> tuple[mujoco.MjSpec, list[TunnelBox]]:
             act.dyntype = mujoco.mjtDyn.mjDYN_NONE
     vehicle = spec.body("vehicle")
     vehicle.pos = [veh.start[0], veh.start[1], vehicle.pos[2]]
-    vehicle.quat = _yaw_quat(math.radians(veh.yaw_deg))
+    vehicle.quat = yaw_to_quat(math.radians(veh.yaw_deg)).tolist()
     for t in scenario.targets:
         _attach_model(spec, t.kind, t.name, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
                       mocap=True, color=t.color)
@@ -163,10 +160,7 @@ def local_box_corners(model: mujoco.MjModel, body_id: int) -> np.ndarray:
     pts = []
     for g in body_geoms(model, body_id):
         center, half = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
-        rot = np.array(model.geom_quat[g])
-        flat = np.zeros(9)
-        mujoco.mju_quat2Mat(flat, rot)
-        mat = flat.reshape(3, 3)
+        mat = quat_to_matrix(model.geom_quat[g])
         for sx in (-1, 1):
             for sy in (-1, 1):
                 for sz in (-1, 1):

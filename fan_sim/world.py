@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from fan_core.geometry import matrix_to_quat, quat_to_matrix, yaw_to_quat
 from fan_core.types import BoolArray, CameraIntrinsics, FloatArray, Frame, Pose
 from fan_sim.render import CameraRenderer, Int32Image
 from fan_sim.scenario import Scenario
@@ -256,7 +257,7 @@ class World:
         qa, va = self._qa, self._va
         self.data.qpos[qa:qa + 3] = position
         if quaternion is None:
-            quaternion = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+            quaternion = yaw_to_quat(yaw)
         q = np.asarray(quaternion, dtype=float)
         self.data.qpos[qa + 3:qa + 7] = q / np.linalg.norm(q)
         self.data.qvel[va:va + 6] = 0.0
@@ -285,13 +286,11 @@ class World:
     def imu(self) -> ImuSample:
         d, qa, va = self.data, self._qa, self._va
         quat = d.qpos[qa + 3:qa + 7].copy()
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, quat)
         return ImuSample(
             time=float(d.time),
             accel=d.sensordata[self._accel_adr:self._accel_adr + 3].copy(),
             gyro=d.qvel[va + 3:va + 6].copy(),
-            mag=rot.reshape(3, 3).T @ self.model.opt.magnetic,
+            mag=quat_to_matrix(quat).T @ self.model.opt.magnetic,
             quaternion=quat,
             position=d.qpos[qa:qa + 3].copy(),
             velocity=d.qvel[va:va + 3].copy(),
@@ -320,8 +319,7 @@ class World:
         time t (default: now)."""
         x, y, z, yaw = self._trajectories[self._target_index(name)].pose(
             self.time if t is None else t)
-        return Pose(np.array([x, y, z]), np.array([math.cos(yaw / 2), 0.0, 0.0,
-                                                   math.sin(yaw / 2)]))
+        return Pose(np.array([x, y, z]), yaw_to_quat(yaw))
 
     def target_velocity(self, name: str, t: float | None = None) -> FloatArray:
         """World velocity of a target (central difference of its trajectory)."""
@@ -354,9 +352,7 @@ class World:
         """Pose of the camera (OpenCV axes) in the world now."""
         self._sync()
         rot = self.data.cam_xmat[self._cam_id].reshape(3, 3) @ _MJ_TO_CV
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
-        return Pose(self.data.cam_xpos[self._cam_id].copy(), quat)
+        return Pose(self.data.cam_xpos[self._cam_id].copy(), matrix_to_quat(rot))
 
     def _object(self, name: str) -> _Object:
         try:
@@ -414,7 +410,7 @@ class World:
         for traj, mocap in zip(self._trajectories, self._mocap, strict=True):
             x, y, z, yaw = traj.pose(t)
             d.mocap_pos[mocap] = (x, y, z)
-            d.mocap_quat[mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+            d.mocap_quat[mocap] = yaw_to_quat(yaw)
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_camlight(self.model, d)
         self._synced_step = self._steps

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from fan_core.geometry import quat_to_yaw
 from fan_core.types import FlightMode, VehicleState, VelocityCommand
 from fan_core.vehicle.base import Vehicle, VehicleError, check_command
 from fan_sim.vehicle.controller import CascadedController, ControllerGains
@@ -172,7 +173,7 @@ class SimVehicle(Vehicle):
         if mode is FlightMode.VELOCITY and t - self._cmd_time > lim.command_timeout_s:
             # The stream stopped: hover where it did (HOLD, as every adapter reports it).
             self._hold = (px, py, pz)
-            self._yaw_sp = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            self._yaw_sp = quat_to_yaw((qw, qx, qy, qz))
             self._mode = mode = FlightMode.HOLD
         if mode is FlightMode.VELOCITY:
             sp = self._vel_sp
@@ -180,7 +181,7 @@ class SimVehicle(Vehicle):
                 self._yaw_sp = self._yaw_cmd
             else:
                 yaw_ff = self._yaw_rate_cmd
-                yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+                yaw = quat_to_yaw((qw, qx, qy, qz))
                 # Integrate the heading setpoint, kept near the real heading so a
                 # saturated yaw never winds up.
                 err = (self._yaw_sp + yaw_ff * dt - yaw + math.pi) % (2 * math.pi) - math.pi
@@ -228,8 +229,7 @@ class SimVehicle(Vehicle):
         return (vx, vy, _clamp(kp * (hz - pz), vmax_z))
 
     def _current_yaw(self) -> float:
-        qw, qx, qy, qz = self._data.qpos[self._qa + 3:self._qa + 7].tolist()
-        return math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+        return quat_to_yaw(self._data.qpos[self._qa + 3:self._qa + 7].tolist())
 
 
 def _clamp(v: float, lim: float) -> float:
