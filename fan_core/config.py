@@ -7,9 +7,20 @@ Unknown fields are errors, so a typo never silently falls back to a default.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    model_validator,
+)
+
+# Largest pixel coordinate a query may give (an 8K frame is 7680 wide).
+MAX_PIXEL = 10_000.0
 
 # The choices of each option, named once: the fields below, the CLI's choices and
 # fan_sim's RunOptions all use these (typing.get_args gives the values).
@@ -21,11 +32,27 @@ RedetectionName = Literal["auto", "tracker", "human"]
 ServoKind = Literal["p", "pid"]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class StrictModel(BaseModel):
+    """The base of every configuration model (follower config, scenario files).
+
+    Unknown fields are errors, models are immutable, and no float may be NaN or
+    infinite. Numbers and booleans are declared with pydantic's `StrictFloat` (an int
+    is accepted), `StrictInt` and `StrictBool`, so `"320"`, `"yes"` or `true` is never
+    silently converted into a number or a flag; containers stay lax, so the lists a TOML
+    file gives fill tuple fields. Every numeric field has a lower and an upper bound
+    (tests/fan_core/test_config.py checks both rules for every model).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-class QuerySpec(_Strict):
+_Strict = StrictModel  # the former name, for code written against it
+
+# A pixel coordinate of a query on the reference frame.
+Pixel = Annotated[StrictFloat, Field(ge=0.0, le=MAX_PIXEL)]
+
+
+class QuerySpec(StrictModel):
     """One labelled query. Exactly the field that matches `kind` must be given.
 
     kind = "click": `pixel` (u, v) on the reference frame, or (simulation only) `on`,
@@ -39,8 +66,8 @@ class QuerySpec(_Strict):
 
     label: str = Field(min_length=1)
     kind: Literal["click", "box", "image", "text"]
-    pixel: tuple[float, float] | None = None
-    box: tuple[float, float, float, float] | None = None
+    pixel: tuple[Pixel, Pixel] | None = None
+    box: tuple[Pixel, Pixel, Pixel, Pixel] | None = None
     on: str | None = None
     image: Path | None = None
     mask: Path | None = None
@@ -58,10 +85,13 @@ class QuerySpec(_Strict):
             need = {"click": "'pixel' or 'on'", "box": "'box' or 'on'", "image": "'image'",
                     "text": "'text'"}[self.kind]
             raise ValueError(f"query {self.label!r} of kind {self.kind!r} needs {need}")
+        if self.box is not None and not (self.box[2] > self.box[0] and self.box[3] > self.box[1]):
+            raise ValueError(f"query {self.label!r}: box {list(self.box)} is [x0, y0, x1, y1] "
+                             f"with x1 > x0 and y1 > y0")
         return self
 
 
-class PerceptionConfig(_Strict):
+class PerceptionConfig(StrictModel):
     descriptor: DescriptorName = Field(
         "color", description="per-pixel descriptor backend (color: weights-free)")
     detector: DetectorName = Field(
@@ -69,12 +99,14 @@ class PerceptionConfig(_Strict):
         "majority / kmeans: the paper's baselines on Seg masks")
     segmenter: SegmenterName = Field(
         "classical", description="class-agnostic masks for the mask-level detectors and clicks")
-    alpha: float = Field(0.6, ge=-1.0, le=1.0, description="cosine threshold")
+    alpha: StrictFloat = Field(0.6, ge=-1.0, le=1.0, description="cosine threshold")
     target_label: str = Field("target", description="the label of the query to follow")
     queries: tuple[QuerySpec, ...] = Field((), description="[[perception.queries]] entries")
-    min_area_px: int = Field(20, ge=1, description="smallest detection kept (pixels)")
-    stride: int = Field(4, ge=1, description="descriptor grid stride in pixels (color backend)")
-    refine_masks: bool = Field(
+    min_area_px: StrictInt = Field(
+        20, ge=1, le=1_000_000, description="smallest detection kept (pixels)")
+    stride: StrictInt = Field(
+        4, ge=1, le=64, description="descriptor grid stride in pixels (color backend)")
+    refine_masks: StrictBool = Field(
         True, description="re-decide the edges of grid-resolution masks on the frame's pixels")
     checkpoint: Path | None = Field(
         None, description="descriptor backend checkpoint (dino, dinov2, clip)")
@@ -82,7 +114,7 @@ class PerceptionConfig(_Strict):
     device: str = Field("cpu", description="torch device of the open-set backends")
     dtype: Dtype = Field(
         "float32", description="precision of the open-set backends")
-    compile: bool = Field(False, description="torch.compile the open-set backends")
+    compile: StrictBool = Field(False, description="torch.compile the open-set backends")
 
     @model_validator(mode="after")
     def _target_among_queries(self) -> PerceptionConfig:
@@ -96,24 +128,32 @@ class PerceptionConfig(_Strict):
         return self
 
 
-class TrackingConfig(_Strict):
+class TrackingConfig(StrictModel):
     redetection: RedetectionName = Field(
         "auto", description="when lost: auto (stored descriptors), tracker (its own gated "
         "search) or human (wait for provide_click / provide_box)")
-    tau: int = Field(5, ge=1, description="store the target's descriptor every tau frames")
-    memory_size: int = Field(50, ge=1, description="stored descriptors kept (newest)")
-    lost_after_frames: int = Field(3, ge=1, description="missed frames before LOST")
-    min_confidence: float = Field(
+    tau: StrictInt = Field(
+        5, ge=1, le=10_000, description="store the target's descriptor every tau frames")
+    memory_size: StrictInt = Field(
+        50, ge=1, le=10_000, description="stored descriptors kept (newest)")
+    lost_after_frames: StrictInt = Field(
+        3, ge=1, le=10_000, description="missed frames before LOST")
+    min_confidence: StrictFloat = Field(
         0.5, ge=0.0, le=1.0,
         description="confidence = cosine to the target x visible fraction of its expected area")
-    gate_scale: float = Field(2.0, gt=0.0, description="gate radius in target sizes")
-    gate_min_px: float = Field(16.0, ge=0.0, description="gate radius added to the above")
-    appearance_rate: float = Field(0.1, ge=0.0, le=1.0, description="appearance model EMA rate")
-    max_coast_s: float = Field(
-        0.3, ge=0.0, description="motion-model extrapolation when lost: image motion mixes the "
+    gate_scale: StrictFloat = Field(
+        2.0, gt=0.0, le=100.0, description="gate radius in target sizes")
+    gate_min_px: StrictFloat = Field(
+        16.0, ge=0.0, le=MAX_PIXEL, description="gate radius added to the above")
+    appearance_rate: StrictFloat = Field(
+        0.1, ge=0.0, le=1.0, description="appearance model EMA rate")
+    max_coast_s: StrictFloat = Field(
+        0.3, ge=0.0, le=60.0,
+        description="motion-model extrapolation when lost: image motion mixes the "
         "target's with the camera's, so beyond a few frames the gate's growth does better")
-    search_growth_px_s: float = Field(
-        80.0, ge=0.0, description="growth of the re-detection gate while lost (pixels/s)")
+    search_growth_px_s: StrictFloat = Field(
+        80.0, ge=0.0, le=MAX_PIXEL,
+        description="growth of the re-detection gate while lost (pixels/s)")
     auto_search: Literal["gated", "frame"] = Field(
         "gated", description="auto re-detection: accept candidates only inside the gate "
         "around where the target was lost, widening at search_growth_px_s (a look-alike "
@@ -121,22 +161,26 @@ class TrackingConfig(_Strict):
         "paper's)")
 
 
-class ServoConfig(_Strict):
+class ServoConfig(StrictModel):
     kind: ServoKind = Field(
         "p", description="p uses kp alone; pid adds ki and kd (so a file can hold both)")
-    kp: float = Field(1.0, ge=0.0, description="1/s: m/s of command per metre of offset")
-    ki: float = Field(0.0, ge=0.0, description="1/s^2, pid only")
-    kd: float = Field(0.0, ge=0.0, description="s (unitless gain on m/s), pid only")
-    integral_limit: float = Field(1.0, ge=0.0, description="m*s, anti-windup clamp")
-    filter_cutoff_hz: float = Field(5.0, gt=0.0, description="low-pass on the command")
-    max_speed_mps: float = Field(3.0, gt=0.0, description="horizontal speed clamp")
-    max_accel_mps2: float = Field(
-        6.0, gt=0.0, description="slew limit on the command: bounds the tilt that tips the "
+    kp: StrictFloat = Field(
+        1.0, ge=0.0, le=20.0, description="1/s: m/s of command per metre of offset")
+    ki: StrictFloat = Field(0.0, ge=0.0, le=20.0, description="1/s^2, pid only")
+    kd: StrictFloat = Field(0.0, ge=0.0, le=10.0, description="s (unitless gain on m/s), pid only")
+    integral_limit: StrictFloat = Field(1.0, ge=0.0, le=100.0, description="m*s, anti-windup clamp")
+    filter_cutoff_hz: StrictFloat = Field(
+        5.0, gt=0.0, le=1e6, description="low-pass on the command")
+    max_speed_mps: StrictFloat = Field(3.0, gt=0.0, le=30.0, description="horizontal speed clamp")
+    max_accel_mps2: StrictFloat = Field(
+        6.0, gt=0.0, le=1e6,
+        description="slew limit on the command: bounds the tilt that tips the "
         "rigidly mounted camera away from the target")
-    target_height_m: float = Field(0.0, ge=0.0, description="target height above ground")
+    target_height_m: StrictFloat = Field(
+        0.0, ge=0.0, le=100.0, description="target height above ground")
 
 
-class FollowerConfig(_Strict):
+class FollowerConfig(StrictModel):
     perception: PerceptionConfig = PerceptionConfig()
     tracking: TrackingConfig = TrackingConfig()
     servo: ServoConfig = ServoConfig()

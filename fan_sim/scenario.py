@@ -16,14 +16,21 @@ from typing import Annotated, Any, Literal
 import tomllib
 from pydantic import (
     AfterValidator,
-    BaseModel,
-    ConfigDict,
     Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
     ValidationError,
     model_validator,
 )
 
-from fan_core.config import FollowerConfig, PerceptionConfig, ServoConfig, TrackingConfig
+from fan_core.config import (
+    FollowerConfig,
+    PerceptionConfig,
+    ServoConfig,
+    StrictModel,
+    TrackingConfig,
+)
 from fan_sim.paths import scenarios_dir
 
 DEFAULT_SCENARIO = "rc_car"
@@ -31,31 +38,47 @@ DEFAULT_SCENARIO = "rc_car"
 # Names that queries may use with `on` besides the scenario's own objects.
 RESERVED_NAMES = ("ground", "vehicle")
 
+# Bounds of every position, height and time in a scenario (docs/scenarios.md). Values
+# beyond them are typos, and some would overflow or stall the run (a 1e12 m start).
+MAX_COORD_M = 1000.0  # |x|, |y|: a 2 km square around the origin (the ground: <= 500 m)
+MAX_HEIGHT_M = 100.0  # z of points; the follower flies at most this high
+MAX_TIME_S = 3600.0  # the longest run
+MAX_PATH_M = 10_000.0  # length of a path through its waypoints (resampled every 5 mm)
+# Longest climb to the altitude (and descent from it) at the vehicle's speeds: the runner
+# gives take-off and landing 30 s each, and the last metres go slower.
+CLIMB_LIMIT_S = 20.0
+
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", max_length=40)]
-Vec2 = tuple[float, float]
+Coord = Annotated[StrictFloat, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Height = Annotated[StrictFloat, Field(ge=0.0, le=MAX_HEIGHT_M)]
+Seconds = Annotated[StrictFloat, Field(ge=0.0, le=MAX_TIME_S)]
+Degrees = Annotated[StrictFloat, Field(ge=-360.0, le=360.0)]
+Vec2 = tuple[Coord, Coord]
 
 
 def _check_point(value: tuple[float, ...]) -> tuple[float, ...]:
     if len(value) not in (2, 3):
         raise ValueError(f"a point is [x, y] or [x, y, z] in metres, got {len(value)} value(s)")
+    if len(value) == 3 and not 0.0 <= value[2] <= MAX_HEIGHT_M:
+        raise ValueError(f"the z of a point is 0..{MAX_HEIGHT_M:g} m above the ground, "
+                         f"got {value[2]}")
     return value
 
 
-Point = Annotated[tuple[float, ...], AfterValidator(_check_point)]
-Rgb = tuple[
-    Annotated[float, Field(ge=0, le=1)],
-    Annotated[float, Field(ge=0, le=1)],
-    Annotated[float, Field(ge=0, le=1)],
-]
-PositiveRange = tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]]
+Point = Annotated[tuple[Coord, ...], AfterValidator(_check_point)]
+Unit = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
+Rgb = tuple[Unit, Unit, Unit]
+Speed = Annotated[StrictFloat, Field(ge=0.0, le=30.0)]
+PushSeconds = Annotated[StrictFloat, Field(ge=0.05, le=60.0)]
+PushMetres = Annotated[StrictFloat, Field(ge=0.0, le=100.0)]
+Size = Annotated[StrictFloat, Field(gt=0.0, le=20.0)]
 
 
 class ScenarioError(ValueError):
     """A scenario could not be found or is invalid; str() is a message for the user."""
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+_Strict = StrictModel  # the former name, for code written against it
 
 
 def _check_range(value: tuple[float, float], what: str) -> None:
@@ -63,21 +86,22 @@ def _check_range(value: tuple[float, float], what: str) -> None:
         raise ValueError(f"{what} is a [min, max] range, got min {value[0]} > max {value[1]}")
 
 
-class ScenarioSection(_Strict):
+class ScenarioSection(StrictModel):
     name: Name
-    seed: int = Field(0, ge=0)
-    duration_s: float = Field(gt=0.0, le=3600.0)
+    seed: StrictInt = Field(0, ge=0, le=2**32 - 1)
+    duration_s: StrictFloat = Field(gt=0.0, le=MAX_TIME_S)
     description: str = ""
     target: Name | None = Field(
         None, description="the target the follower follows; default: the first target"
     )
 
 
-class WorldSection(_Strict):
-    physics_rate_hz: float = Field(250.0, ge=250.0, le=5000.0)
-    control_rate_hz: float = Field(250.0, ge=50.0, le=5000.0)
-    ground_size_m: float = Field(40.0, gt=2.0, le=500.0, description="side of the square ground")
-    shadows: bool = False
+class WorldSection(StrictModel):
+    physics_rate_hz: StrictFloat = Field(250.0, ge=250.0, le=5000.0)
+    control_rate_hz: StrictFloat = Field(250.0, ge=50.0, le=5000.0)
+    ground_size_m: StrictFloat = Field(
+        40.0, gt=2.0, le=500.0, description="side of the square ground")
+    shadows: StrictBool = False
 
     @model_validator(mode="after")
     def _control_divides_physics(self) -> WorldSection:
@@ -98,32 +122,45 @@ class WorldSection(_Strict):
         return round(self.physics_rate_hz / self.control_rate_hz)
 
 
-class CameraSection(_Strict):
-    width: int = Field(320, ge=16, le=1920)
-    height: int = Field(240, ge=16, le=1440)
-    fovy_deg: float = Field(60.0, gt=5.0, lt=150.0, description="vertical field of view")
-    rate_hz: float = Field(30.0, gt=0.0, le=250.0)
+class CameraSection(StrictModel):
+    width: StrictInt = Field(320, ge=16, le=1920)
+    height: StrictInt = Field(240, ge=16, le=1440)
+    fovy_deg: StrictFloat = Field(60.0, gt=5.0, lt=150.0, description="vertical field of view")
+    rate_hz: StrictFloat = Field(
+        30.0, ge=1.0, le=250.0, description="frames per simulated second")
 
 
-class VehicleSection(_Strict):
+class VehicleSection(StrictModel):
     start: Vec2 = (0.0, 0.0)
-    altitude_m: float = Field(4.0, ge=0.5, le=100.0, description="take-off altitude above start")
-    yaw_deg: float = Field(0.0, ge=-360.0, le=360.0, description="ENU: 0 = east, CCW positive")
-    motor_time_constant_s: float = Field(0.02, ge=0.0, le=0.5, description="0 = no motor lag")
-    command_timeout_s: float = Field(0.5, gt=0.0, le=10.0)
-    max_speed_mps: float = Field(5.0, gt=0.0, le=20.0)
-    max_tilt_deg: float = Field(35.0, gt=5.0, le=60.0)
-    takeoff_speed_mps: float = Field(1.5, gt=0.0, le=5.0)
-    land_speed_mps: float = Field(0.7, gt=0.0, le=3.0)
+    altitude_m: StrictFloat = Field(
+        4.0, ge=0.5, le=100.0, description="take-off altitude above start")
+    yaw_deg: Degrees = Field(0.0, description="ENU: 0 = east, CCW positive")
+    motor_time_constant_s: StrictFloat = Field(0.02, ge=0.0, le=0.5, description="0 = no motor lag")
+    command_timeout_s: StrictFloat = Field(0.5, gt=0.0, le=10.0)
+    max_speed_mps: StrictFloat = Field(5.0, gt=0.0, le=20.0)
+    max_tilt_deg: StrictFloat = Field(35.0, gt=5.0, le=60.0)
+    takeoff_speed_mps: StrictFloat = Field(1.5, gt=0.0, le=5.0)
+    land_speed_mps: StrictFloat = Field(0.7, gt=0.0, le=3.0)
+
+    @model_validator(mode="after")
+    def _climb_and_descent_fit_the_timeouts(self) -> VehicleSection:
+        for what, speed, height in (("takeoff", self.takeoff_speed_mps, self.altitude_m),
+                                    ("land", self.land_speed_mps, self.altitude_m - 0.5)):
+            if height / speed > CLIMB_LIMIT_S:
+                raise ValueError(
+                    f"{what}_speed_mps {speed} m/s covers altitude_m {self.altitude_m} m in "
+                    f"{height / speed:.0f} s; at most {CLIMB_LIMIT_S:g} s (the run's take-off "
+                    f"and landing time out at 30 s): raise the speed or lower the altitude")
+        return self
 
 
-class StillMotion(_Strict):
+class StillMotion(StrictModel):
     type: Literal["still"]
     position: Point
-    yaw_deg: float = 0.0
+    yaw_deg: Degrees = 0.0
 
 
-class PathMotion(_Strict):
+class PathMotion(StrictModel):
     """Along waypoints (a closed loop by default) with a speed profile.
 
     The speed is `speed_mps`, reached at `accel_mps2` after waiting until `start_s`,
@@ -132,16 +169,16 @@ class PathMotion(_Strict):
     """
 
     type: Literal["path"]
-    waypoints: list[Point] = Field(min_length=2)
-    closed: bool = True
+    waypoints: list[Point] = Field(min_length=2, max_length=1000)
+    closed: StrictBool = True
     interpolation: Literal["spline", "linear"] = "spline"
-    height_m: float | None = Field(
-        None, ge=0.0, description="z of 2-D waypoints; default: on the ground (drone: required)"
+    height_m: Height | None = Field(
+        None, description="z of 2-D waypoints; default: on the ground (drone: required)"
     )
-    speed_mps: float = Field(1.0, ge=0.0, le=30.0)
-    start_s: float = Field(0.0, ge=0.0)
-    accel_mps2: float = Field(1.0, gt=0.0, le=50.0)
-    speed_profile: list[Vec2] | None = None
+    speed_mps: StrictFloat = Field(1.0, ge=0.0, le=30.0)
+    start_s: Seconds = 0.0
+    accel_mps2: StrictFloat = Field(1.0, gt=0.0, le=50.0)
+    speed_profile: list[tuple[Seconds, Speed]] | None = Field(None, max_length=1000)
 
     @model_validator(mode="after")
     def _check(self) -> PathMotion:
@@ -151,30 +188,36 @@ class PathMotion(_Strict):
             if math.dist(a[:2], b[:2]) < 1e-6 and (len(a) < 3 or len(b) < 3 or a[2] == b[2]):
                 raise ValueError(
                     f"consecutive waypoints {list(a)} and {list(b)} are the same point")
+        z = self.height_m or 0.0
+        pts = [(w[0], w[1], w[2] if len(w) == 3 else z) for w in self.waypoints]
+        legs = zip(pts, pts[1:] + pts[:1] if self.closed else pts[1:], strict=False)
+        length = sum(math.dist(p, q) for p, q in legs)
+        if length > MAX_PATH_M:
+            raise ValueError(f"the path through the waypoints is {length:.0f} m long; at most "
+                             f"{MAX_PATH_M:g} m")
         if self.speed_profile is not None:
             times = [p[0] for p in self.speed_profile]
             if not self.speed_profile:
                 raise ValueError("speed_profile needs at least one [time_s, speed_mps] point")
-            if times[0] < 0 or any(t1 <= t0 for t0, t1 in zip(times, times[1:], strict=False)):
-                raise ValueError(f"speed_profile times must be >= 0 and increasing, got {times}")
-            if any(p[1] < 0 for p in self.speed_profile):
-                raise ValueError("speed_profile speeds must be >= 0")
+            if any(t1 <= t0 for t0, t1 in zip(times, times[1:], strict=False)):
+                raise ValueError(f"speed_profile times must be increasing, got {times}")
         return self
 
 
-class BurstsMotion(_Strict):
+class BurstsMotion(StrictModel):
     """Moved by hand: still, then pushed a random distance in a random direction over a
     short time, again and again, inside `area`. Random draws come from the scenario seed."""
 
     type: Literal["bursts"]
     start: Vec2
-    yaw_deg: float = 0.0
-    area: tuple[float, float, float, float] = Field(description="x_min, y_min, x_max, y_max")
-    first_s: float = Field(3.0, ge=0.0, description="time of the first push")
-    pause_s: PositiveRange = (2.0, 5.0)
-    push_s: PositiveRange = (0.5, 1.5)
-    distance_m: PositiveRange = (0.3, 1.2)
-    turn_deg: float = Field(45.0, ge=0.0, le=180.0, description="largest turn per push")
+    yaw_deg: Degrees = 0.0
+    area: tuple[Coord, Coord, Coord, Coord] = Field(description="x_min, y_min, x_max, y_max")
+    first_s: Seconds = Field(3.0, description="time of the first push")
+    pause_s: tuple[Seconds, Seconds] = (2.0, 5.0)
+    # At least 50 ms a push: the pushes are drawn one by one as time passes.
+    push_s: tuple[PushSeconds, PushSeconds] = (0.5, 1.5)
+    distance_m: tuple[PushMetres, PushMetres] = (0.3, 1.2)
+    turn_deg: StrictFloat = Field(45.0, ge=0.0, le=180.0, description="largest turn per push")
 
     @model_validator(mode="after")
     def _check(self) -> BurstsMotion:
@@ -186,8 +229,6 @@ class BurstsMotion(_Strict):
         _check_range(self.pause_s, "pause_s")
         _check_range(self.push_s, "push_s")
         _check_range(self.distance_m, "distance_m")
-        if self.push_s[0] <= 0:
-            raise ValueError("push_s must be > 0")
         return self
 
 
@@ -195,7 +236,7 @@ Motion = Annotated[StillMotion | PathMotion | BurstsMotion, Field(discriminator=
 MOTION_TYPES = ("still", "path", "bursts")
 
 
-class TargetSpec(_Strict):
+class TargetSpec(StrictModel):
     name: Name
     kind: Literal["rc_car", "drone", "brick"]
     motion: Motion
@@ -214,36 +255,36 @@ class TargetSpec(_Strict):
         return self
 
 
-class TunnelSpec(_Strict):
+class TunnelSpec(StrictModel):
     name: Name = "tunnel"
     position: Vec2 = Field(description="centre of the tunnel on the ground")
-    yaw_deg: float = Field(0.0, description="direction of the tunnel's axis, ENU")
-    length_m: float = Field(2.0, gt=0.1, le=50.0)
-    inner_width_m: float = Field(0.6, gt=0.05, le=10.0)
-    inner_height_m: float = Field(0.35, gt=0.05, le=10.0)
-    wall_m: float = Field(0.06, gt=0.005, le=1.0)
+    yaw_deg: Degrees = Field(0.0, description="direction of the tunnel's axis, ENU")
+    length_m: StrictFloat = Field(2.0, gt=0.1, le=50.0)
+    inner_width_m: StrictFloat = Field(0.6, gt=0.05, le=10.0)
+    inner_height_m: StrictFloat = Field(0.35, gt=0.05, le=10.0)
+    wall_m: StrictFloat = Field(0.06, gt=0.005, le=1.0)
     color: Rgb = (0.50, 0.50, 0.56)
 
 
-class DistractorSpec(_Strict):
+class DistractorSpec(StrictModel):
     name: Name
     shape: Literal["box", "cylinder", "sphere", "rc_car", "drone", "brick"]
     position: Point
-    yaw_deg: float = 0.0
-    size: tuple[float, ...] = Field(
-        (0.3, 0.3, 0.3), description="box: x, y, z; cylinder: radius, height; sphere: radius"
-    )
+    yaw_deg: Degrees = 0.0
+    size: tuple[Size, ...] = Field(
+        (0.3, 0.3, 0.3), min_length=1, max_length=3,
+        description="box: x, y, z; cylinder: radius, height; sphere: radius")
     color: Rgb | None = None
 
     @model_validator(mode="after")
     def _check_size(self) -> DistractorSpec:
         need = {"box": 3, "cylinder": 2, "sphere": 1}.get(self.shape)
-        if need is not None and (len(self.size) < need or any(s <= 0 for s in self.size[:need])):
+        if need is not None and len(self.size) < need:
             raise ValueError(f"a {self.shape} needs size with {need} positive value(s)")
         return self
 
 
-class Scenario(_Strict):
+class Scenario(StrictModel):
     scenario: ScenarioSection
     world: WorldSection = WorldSection()
     camera: CameraSection = CameraSection()
@@ -279,7 +320,14 @@ class Scenario(_Strict):
             raise ValueError(f"scenario.target {self.scenario.target!r} is not a target; "
                              f"targets are {targets}")
         known = set(names) | {"ground"}
+        width, height = self.camera.width, self.camera.height
         for i, q in enumerate(self.perception.queries):
+            given = q.pixel if q.pixel is not None else q.box
+            if given is not None and not (0 <= given[0] < width and 0 <= given[1] < height):
+                what = f"{'pixel' if q.pixel is not None else 'box'} {list(given)}"
+                raise ValueError(f"perception.queries[{i}] (label {q.label!r}): {what} lies "
+                                 f"outside the camera's {width}x{height} image ([camera] width "
+                                 f"and height); give pixels of the reference frame")
             if q.on is not None and q.on not in known:
                 raise ValueError(f"perception.queries[{i}] (label {q.label!r}): on = {q.on!r} "
                                  f"names no object; known: {sorted(known)}")
