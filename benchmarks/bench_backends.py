@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fan_core.perception.synthetic import Blob, render
+from fan_testing.synthetic import Blob, render
 
 SIZES = ((240, 320), (480, 640))
 # Paper, Table I (models alone) and Table II (detection), RTX 2070: (320x240, 640x480).
@@ -85,7 +85,7 @@ def time_fps(fn: Callable[[np.ndarray], object], images: list[np.ndarray]) -> fl
 
 
 def write_checkpoints(root: Path, kinds: list[str]) -> dict[str, Path]:
-    from fan_core.perception.random_checkpoints import write_random_checkpoint
+    from fan_testing.random_checkpoints import write_random_checkpoint
 
     paths = {}
     for kind in kinds:
@@ -178,7 +178,7 @@ def bench_detectors(ck: dict[str, Path], device: str, size: tuple[int, int], ite
     """
     from fan_core.perception.descriptors.clip import ClipBackend
     from fan_core.perception.descriptors.dino import DinoBackend
-    from fan_core.perception.detection.mask import MaskDetector
+    from fan_core.perception.detection.mask_level import MaskDetector
     from fan_core.perception.detection.pixel import PixelDetector
     from fan_core.perception.detection.voting import KMeansDetector, MajorityVotingDetector
     from fan_core.perception.query import QuerySet

@@ -37,9 +37,9 @@ from fan_core.perception.factory import build_pipeline  # noqa: E402
 from fan_core.perception.pipeline import PerceptionState  # noqa: E402
 from fan_core.perception.query import QuerySet, encode_queries  # noqa: E402
 from fan_core.perception.segmentation.classical import ClassicalSegmenter  # noqa: E402
-from fan_core.perception.synthetic import Blob, as_frame, ground_texture, render  # noqa: E402
 from fan_core.perception.tracking import MaskTracker, TrackerParams  # noqa: E402
 from fan_core.types import Frame, ImageU8  # noqa: E402
+from fan_testing.synthetic import Blob, as_frame, ground_texture, render  # noqa: E402
 
 PAPER_DINO_SOLO_FPS = 15.67  # 320x240, RTX 2070 (Follow Anything, table of speeds)
 

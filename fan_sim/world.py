@@ -271,7 +271,8 @@ class World:
 
     # ------------------------------------------------------------------ external motors
     def set_motor_commands(self, commands: FloatArray | tuple[float, ...] | list[float]) -> None:
-        """Motor commands 1..4 (PX4's numbering, DESIGN.md) in [0, 1]; values are clipped."""
+        """Motor commands 1..4 (PX4's none_iris numbering, docs/px4.md) in [0, 1]; values
+        are clipped."""
         if self._vehicle is not None:
             raise WorldError("the in-process vehicle drives the motors; build the World with "
                              "external_motors=True to set motor commands from outside")

@@ -34,7 +34,7 @@ _SEGMENTERS = {
 }
 _DETECTORS = {
     "pixel": "fan_core.perception.detection.pixel:PixelDetector",
-    "mask": "fan_core.perception.detection.mask:MaskDetector",
+    "mask": "fan_core.perception.detection.mask_level:MaskDetector",
     "majority": "fan_core.perception.detection.voting:MajorityVotingDetector",
     "kmeans": "fan_core.perception.detection.voting:KMeansDetector",
 }

@@ -19,6 +19,7 @@ import math
 import signal
 import subprocess
 import sys
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from types import FrameType
@@ -26,7 +27,6 @@ from typing import Annotated, Any, get_args, get_origin
 
 import pytest
 import tomli_w
-import tomllib
 from annotated_types import Ge, Gt, Le, Lt
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -244,7 +244,8 @@ def check_mutant(data: dict[str, Any], folder: Path, fly: bool) -> str:
             assert "not in the camera's view" in str(err), err
             return "run error"
     assert result.completed
-    assert result.summary["follow_duration_s"] == pytest.approx(2.0, abs=0.1)
+    period = 1.0 / scenario.camera.rate_hz  # following ends on the last frame before 2 s
+    assert 2.0 - period - 1e-6 <= result.summary["follow_duration_s"] <= 2.0 + 1e-6
     return "flew"
 
 

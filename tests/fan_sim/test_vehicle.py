@@ -178,7 +178,8 @@ def test_mixer_allocation_matches_geometry(brick_scenario: Scenario) -> None:
 
 
 def test_rotor_geometry_is_px4_iris(brick_scenario: Scenario) -> None:
-    """DESIGN.md's 10016_none_iris table (FRD) converted to FLU: y negated."""
+    """PX4's 10016_none_iris rotor table (FRD; docs/px4.md, scenes/quadrotor.xml) in FLU:
+    y negated."""
     world = World(brick_scenario, segmentation=False)
     params = world.vehicle.params
     frd = [(0.1515, 0.245, "ccw"), (-0.1515, -0.1875, "ccw"), (0.1515, -0.245, "cw"),

@@ -1,4 +1,4 @@
-"""Synthetic top-down scenes shared by the perception tests (fan_core.perception.synthetic)."""
+"""Synthetic top-down scenes shared by the perception tests (fan_testing.synthetic)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fan_core.config import QuerySpec
-from fan_core.perception.synthetic import Blob, ground_texture, render
 from fan_core.types import BoolArray, ImageU8
+from fan_testing.synthetic import Blob, ground_texture, render
 
 H, W = 240, 320
 RED = (200, 40, 40)

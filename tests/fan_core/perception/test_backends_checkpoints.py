@@ -22,7 +22,7 @@ from fan_core.perception.checkpoints import (
     resolve_device,
 )
 from fan_core.perception.descriptors.dino import DinoBackend
-from fan_core.perception.random_checkpoints import write_random_checkpoint
+from fan_testing.random_checkpoints import write_random_checkpoint
 
 
 @pytest.fixture(autouse=True)

@@ -12,12 +12,12 @@ import torch
 from fan_core.config import QuerySpec
 from fan_core.perception.checkpoints import CheckpointError
 from fan_core.perception.descriptors.clip import CLIP_MEAN, CLIP_STD, ClipBackend
-from fan_core.perception.detection.mask import MaskDetector
+from fan_core.perception.detection.mask_level import MaskDetector
 from fan_core.perception.query import QuerySet, encode_queries
-from fan_core.perception.random_checkpoints import write_random_checkpoint
 from fan_core.perception.segmentation.base import Segmenter
 from fan_core.perception.segmentation.sam import SamSegmenter
 from fan_core.types import BoolArray, FloatArray, ImageU8
+from fan_testing.random_checkpoints import write_random_checkpoint
 
 
 @pytest.fixture(autouse=True)

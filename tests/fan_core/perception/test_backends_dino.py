@@ -12,7 +12,7 @@ from fan_core.config import QuerySpec
 from fan_core.perception.descriptors.dino import DinoBackend, last_key_projection
 from fan_core.perception.detection.pixel import PixelDetector
 from fan_core.perception.query import encode_queries
-from fan_core.perception.random_checkpoints import write_random_checkpoint
+from fan_testing.random_checkpoints import write_random_checkpoint
 
 
 @pytest.fixture(autouse=True)

@@ -11,8 +11,8 @@ import pytest
 
 from fan_core.config import PerceptionConfig, QuerySpec
 from fan_core.perception.factory import build_pipeline
-from fan_core.perception.random_checkpoints import write_random_checkpoint
 from fan_core.types import CameraIntrinsics, Frame
+from fan_testing.random_checkpoints import write_random_checkpoint
 
 
 @pytest.fixture(autouse=True)

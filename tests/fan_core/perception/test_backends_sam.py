@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from fan_core.perception.random_checkpoints import write_random_checkpoint
 from fan_core.perception.segmentation.sam import (
     SamSegmenter,
     box_nms,
     masks_to_boxes,
     stability_score,
 )
+from fan_testing.random_checkpoints import write_random_checkpoint
 
 
 @pytest.fixture(autouse=True)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fan_core.perception.descriptors.base import DescriptorMap, normalize
-from fan_core.perception.detection.mask import MaskDetector
+from fan_core.perception.detection.mask_level import MaskDetector
 from fan_core.perception.detection.voting import KMeansDetector, MajorityVotingDetector, kmeans
 from fan_core.perception.query import QuerySet
 from fan_core.perception.segmentation.base import Segmenter
@@ -157,7 +157,7 @@ def test_weighted_kmeans_known_centres() -> None:
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from fan_core.perception.random_checkpoints import write_random_checkpoint
+    from fan_testing.random_checkpoints import write_random_checkpoint
 
     root = tmp_path_factory.mktemp("voting")
     return {k: write_random_checkpoint(k, root / k) for k in ("dino", "sam")}

@@ -10,8 +10,8 @@ from fan_core.perception.descriptors.color import ColorDescriptor
 from fan_core.perception.detection import MaskDetector, PixelDetector
 from fan_core.perception.query import QuerySet, encode_queries
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
-from fan_core.perception.synthetic import Blob
 from fan_core.types import mask_iou
+from fan_testing.synthetic import Blob
 
 BLUE_CAR = Blob("blue", (40, 60, 200), (220.0, 60.0), (24.0, 12.0), 0.0)
 ORANGE_CAR = Blob("orange", (230, 130, 40), (250.0, 190.0), (24.0, 12.0), -30.0)

@@ -22,7 +22,7 @@ from fan_core.perception.factory import (
 )
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
-from fan_core.perception.synthetic import as_frame
+from fan_testing.synthetic import as_frame
 
 
 def test_defaults_are_weights_free() -> None:
@@ -80,7 +80,7 @@ def test_color_pipeline_imports_no_torch() -> None:
         import numpy as np
         from fan_core.config import PerceptionConfig, QuerySpec
         from fan_core.perception.factory import build_pipeline
-        from fan_core.perception.synthetic import as_frame
+        from fan_testing.synthetic import as_frame
         img = np.zeros((48, 64, 3), np.uint8); img[10:20, 10:30] = (200, 40, 40)
         q = (QuerySpec(label="target", kind="click", pixel=(20, 15)),)
         pipe = build_pipeline(PerceptionConfig(queries=q, detector="mask"), img)

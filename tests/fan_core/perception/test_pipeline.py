@@ -9,8 +9,8 @@ import pytest
 from fan_core.config import FollowerConfig, PerceptionConfig, QuerySpec, TrackingConfig
 from fan_core.perception.factory import build_pipeline
 from fan_core.perception.pipeline import PerceptionState, TargetPipeline
-from fan_core.perception.synthetic import Blob, as_frame
 from fan_core.types import mask_iou
+from fan_testing.synthetic import Blob, as_frame
 
 D, T, L, R = (PerceptionState.DETECTING, PerceptionState.TRACKING, PerceptionState.LOST,
               PerceptionState.REDETECTING)

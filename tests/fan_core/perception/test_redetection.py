@@ -10,8 +10,8 @@ from fan_core.perception.descriptors.base import DescriptorMap
 from fan_core.perception.factory import build_pipeline
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.redetection import DescriptorMemory
-from fan_core.perception.synthetic import Blob, as_frame
 from fan_core.types import mask_iou
+from fan_testing.synthetic import Blob, as_frame
 
 
 def _dmap(vectors: list[np.ndarray]) -> list[DescriptorMap]:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
-from fan_core.perception.synthetic import Blob
 from fan_core.types import mask_iou
+from fan_testing.synthetic import Blob
 
 BLUE = Blob("blue", (40, 60, 200), (250.0, 60.0), (30.0, 20.0), 10.0)
 

@@ -8,9 +8,9 @@ import pytest
 from fan_core.perception.descriptors.color import ColorDescriptor
 from fan_core.perception.detection import PixelDetector
 from fan_core.perception.query import encode_queries
-from fan_core.perception.synthetic import Blob
 from fan_core.perception.tracking import MaskTracker, TrackerParams
 from fan_core.types import mask_iou
+from fan_testing.synthetic import Blob
 
 
 @pytest.fixture(scope="module")
