@@ -155,13 +155,37 @@ def _encode_one(
     return _encode_box(spec, reference_image, ref_map, segmenter)
 
 
-def _check_inside(spec: QuerySpec, u: float, v: float, size: tuple[int, int]) -> None:
+# -- clicks and boxes: one home for the query encoder and the pipeline's human prompts --
+
+def check_prompt(what: str, size: tuple[int, int], point: tuple[float, float] | None = None,
+                 box: Sequence[float] | np.ndarray | None = None) -> None:
+    """Refuse a click outside an image of `size` (h, w), or a box that is empty or whose
+    top-left corner lies outside it; `what` names the prompt in the message."""
     big_h, big_w = size
-    if not (0 <= u < big_w and 0 <= v < big_h):
-        raise ValueError(
-            f"query {spec.label!r}: point ({u:.1f}, {v:.1f}) lies outside the reference image "
-            f"of {big_w}x{big_h}; give coordinates in pixels of that image"
-        )
+    corners = [] if point is None else [point]
+    if box is not None:
+        x0, y0, x1, y1 = (float(c) for c in box)
+        if not (x1 > x0 and y1 > y0):
+            raise ValueError(f"{what}: box {tuple(float(c) for c in box)} must have x1 > x0 "
+                             f"and y1 > y0")
+        corners.append((x0, y0))
+    for u, v in corners:
+        if not (0 <= u < big_w and 0 <= v < big_h):
+            raise ValueError(
+                f"{what}: point ({u:.1f}, {v:.1f}) lies outside the image of {big_w}x{big_h}; "
+                f"give coordinates in pixels of that image")
+
+
+def prompt_mask(segmenter: Segmenter, image: ImageU8,
+                point: tuple[float, float] | None = None,
+                box: Sequence[float] | np.ndarray | None = None) -> BoolArray | None:
+    """The segmenter's mask of the object under a click and/or inside a box (cut to the
+    box), or None when it finds nothing there (callers then fall back on descriptors)."""
+    box_array = None if box is None else np.asarray(box, dtype=float)
+    mask = segmenter.segment_prompt(image, point=point, box=box_array)
+    if box_array is not None:
+        mask = mask & box_to_mask(box_array, *image.shape[:2])
+    return mask if mask.any() else None
 
 
 def _encode_click(
@@ -169,11 +193,10 @@ def _encode_click(
 ) -> F32Array:
     assert spec.pixel is not None
     u, v = spec.pixel
-    _check_inside(spec, u, v, dmap.image_size)
-    if segmenter is not None:
-        mask = segmenter.segment_prompt(image, point=(u, v))
-        if mask.any():
-            return dmap.pool(mask)
+    check_prompt(f"query {spec.label!r}", dmap.image_size, point=(u, v))
+    mask = prompt_mask(segmenter, image, point=(u, v)) if segmenter is not None else None
+    if mask is not None:
+        return dmap.pool(mask)
     return click_descriptor(dmap, u, v)
 
 
@@ -193,18 +216,11 @@ def _encode_box(
     spec: QuerySpec, image: ImageU8, dmap: DescriptorMap, segmenter: Segmenter | None
 ) -> F32Array:
     assert spec.box is not None
-    x0, y0, x1, y1 = spec.box
-    big_h, big_w = dmap.image_size
-    if not (x1 > x0 and y1 > y0):
-        raise ValueError(f"query {spec.label!r}: box {spec.box} must have x1 > x0 and y1 > y0")
-    _check_inside(spec, x0, y0, dmap.image_size)
-    box_mask = box_to_mask(spec.box, big_h, big_w)
-    if segmenter is not None:
-        mask = segmenter.segment_prompt(image, box=np.asarray(spec.box, dtype=float))
-        mask = mask & box_mask
-        if mask.any():
-            return dmap.pool(mask)
-    return dmap.pool(box_mask)
+    check_prompt(f"query {spec.label!r}", dmap.image_size, box=spec.box)
+    mask = prompt_mask(segmenter, image, box=spec.box) if segmenter is not None else None
+    if mask is not None:
+        return dmap.pool(mask)
+    return dmap.pool(box_to_mask(spec.box, *dmap.image_size))
 
 
 def box_to_mask(box: Sequence[float] | np.ndarray, height: int, width: int) -> BoolArray:

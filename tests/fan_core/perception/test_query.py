@@ -10,8 +10,15 @@ import pytest
 
 from fan_core.config import PerceptionConfig, QuerySpec
 from fan_core.perception.descriptors.color import ColorDescriptor
-from fan_core.perception.query import QuerySet, encode_queries
+from fan_core.perception.query import (
+    QuerySet,
+    box_to_mask,
+    check_prompt,
+    encode_queries,
+    prompt_mask,
+)
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
+from fan_core.types import mask_iou
 
 
 @pytest.fixture(scope="module")
@@ -101,8 +108,9 @@ def test_target_label_defaults_to_first_when_no_target(scene, backend) -> None:
     (QuerySpec(label="target", kind="click", pixel=(400.0, 10.0)), True, ValueError, "outside"),
     (QuerySpec(label="target", kind="click", pixel=(10.0, 10.0)), False, ValueError,
      "reference image"),
-    (QuerySpec(label="target", kind="box", box=(50.0, 50.0, 40.0, 60.0)), True, ValueError,
-     "x1 > x0"),
+    # Refused by QuerySpec itself; built unvalidated to test the encoder's own check.
+    (QuerySpec.model_construct(label="target", kind="box", box=(50.0, 50.0, 40.0, 60.0)),
+     True, ValueError, "x1 > x0"),
     (QuerySpec(label="target", kind="text", text="a red car"), True, ValueError, "text encoder"),
     (QuerySpec(label="target", kind="image", image=Path("/nonexistent/car.png")), False,
      FileNotFoundError, "does not exist"),
@@ -150,3 +158,29 @@ def test_queryset_validation_and_replace() -> None:
         QuerySet(("a",), np.zeros((1, 8)), "a")
     with pytest.raises(KeyError, match="no query labelled"):
         qs.index("z")
+
+
+def test_prompt_mask_is_the_object_cut_to_the_box(scene) -> None:
+    """The one click/box -> mask path that queries and the pipeline's human prompts share."""
+    image, masks = scene()
+    seg = ClassicalSegmenter()
+    click = prompt_mask(seg, image, point=(60.0, 120.0))
+    assert click is not None and mask_iou(click, masks["car"]) > 0.8
+    tight = (50.0, 112.0, 70.0, 128.0)  # inside the car (48..72 x 114..126)
+    inside = box_to_mask(tight, *image.shape[:2])
+    assert (seg.segment_prompt(image, box=np.array(tight)) & ~inside).sum() > 30
+    boxed = prompt_mask(seg, image, box=tight)
+    assert boxed is not None and not (boxed & ~inside).any()
+    assert mask_iou(boxed, masks["car"] & inside) > 0.9
+
+
+@pytest.mark.parametrize(("point", "box", "message"), [
+    ((320.0, 10.0), None, r"point \(320.0, 10.0\) lies outside the image of 320x240"),
+    ((-0.5, 10.0), None, "outside"),
+    (None, (10.0, 10.0, 5.0, 20.0), "x1 > x0 and y1 > y0"),
+    (None, (330.0, 10.0, 340.0, 20.0), "outside"),
+])
+def test_check_prompt_refuses(point, box, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        check_prompt("provide_click", (240, 320), point=point, box=box)
+    check_prompt("ok", (240, 320), point=(319.0, 239.0), box=(0.0, 0.0, 320.0, 240.0))
