@@ -64,14 +64,22 @@ class QuerySpec(StrictModel):
     kind = "text": `text`, needs a descriptor backend with a text encoder (CLIP).
     """
 
-    label: str = Field(min_length=1)
-    kind: Literal["click", "box", "image", "text"]
-    pixel: tuple[Pixel, Pixel] | None = None
-    box: tuple[Pixel, Pixel, Pixel, Pixel] | None = None
-    on: str | None = None
-    image: Path | None = None
-    mask: Path | None = None
-    text: str | None = None
+    label: str = Field(min_length=1, description="what the query names (target_label, "
+                       "ground, tunnel, ...); queries sharing a label are averaged")
+    kind: Literal["click", "box", "image", "text"] = Field(description="how it is given")
+    pixel: tuple[Pixel, Pixel] | None = Field(
+        None, description="click: `[u, v]` on the reference frame")
+    box: tuple[Pixel, Pixel, Pixel, Pixel] | None = Field(
+        None, description="box: `[x0, y0, x1, y1]` on the reference frame, x1 > x0, y1 > y0")
+    on: str | None = Field(
+        None, description="click or box, simulation only: the scene object the simulated "
+        "user clicks on (its projected centre) or boxes")
+    image: Path | None = Field(
+        None, description="image: an example RGB image (relative to the scenario file)")
+    mask: Path | None = Field(
+        None, description="image: a binary mask of the object in it (non-zero = object); "
+        "default: the whole image")
+    text: str | None = Field(None, description="text: needs the `clip` descriptor")
 
     @model_validator(mode="after")
     def _check_kind_fields(self) -> QuerySpec:

@@ -65,7 +65,9 @@ def _check_point(value: tuple[float, ...]) -> tuple[float, ...]:
     return value
 
 
-Point = Annotated[tuple[Coord, ...], AfterValidator(_check_point)]
+# [x, y] or [x, y, z]; the schema's item counts document what the validator enforces.
+Point = Annotated[tuple[Coord, ...], Field(json_schema_extra={"minItems": 2, "maxItems": 3}),
+                  AfterValidator(_check_point)]
 Unit = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
 Rgb = tuple[Unit, Unit, Unit]
 Speed = Annotated[StrictFloat, Field(ge=0.0, le=30.0)]
@@ -87,21 +89,29 @@ def _check_range(value: tuple[float, float], what: str) -> None:
 
 
 class ScenarioSection(StrictModel):
-    name: Name
-    seed: StrictInt = Field(0, ge=0, le=2**32 - 1)
-    duration_s: StrictFloat = Field(gt=0.0, le=MAX_TIME_S)
-    description: str = ""
+    name: Name = Field(description="the run's name (summary, recording, default `--out`)")
+    seed: StrictInt = Field(
+        0, ge=0, le=2**32 - 1,
+        description="every random draw in the run comes from it (brick pushes, ...)")
+    duration_s: StrictFloat = Field(
+        gt=0.0, le=MAX_TIME_S, description="how long `fan run` follows (simulated seconds)")
+    description: str = Field("", description="one line for humans")
     target: Name | None = Field(
-        None, description="the target the follower follows; default: the first target"
-    )
+        None, description="the target the follower follows (default: the first); metrics "
+        "compare against it. Must name a `[[targets]]` entry")
 
 
 class WorldSection(StrictModel):
-    physics_rate_hz: StrictFloat = Field(250.0, ge=250.0, le=5000.0)
-    control_rate_hz: StrictFloat = Field(250.0, ge=50.0, le=5000.0)
+    physics_rate_hz: StrictFloat = Field(
+        250.0, ge=250.0, le=5000.0, description="MuJoCo step rate (timestep = 1 / rate)")
+    control_rate_hz: StrictFloat = Field(
+        250.0, ge=50.0, le=5000.0, description="rate of the in-process vehicle's controller; "
+        "must divide `physics_rate_hz` a whole number of times (e.g. 250 with 500)")
     ground_size_m: StrictFloat = Field(
-        40.0, gt=2.0, le=500.0, description="side of the square ground")
-    shadows: StrictBool = False
+        40.0, gt=2.0, le=500.0, description="side of the square, textured ground (1 m "
+        "checker tiles)")
+    shadows: StrictBool = Field(
+        False, description="shadow mapping; costs render time with the software renderer")
 
     @model_validator(mode="after")
     def _control_divides_physics(self) -> WorldSection:
@@ -123,24 +133,36 @@ class WorldSection(StrictModel):
 
 
 class CameraSection(StrictModel):
-    width: StrictInt = Field(320, ge=16, le=1920)
-    height: StrictInt = Field(240, ge=16, le=1440)
-    fovy_deg: StrictFloat = Field(60.0, gt=5.0, lt=150.0, description="vertical field of view")
+    width: StrictInt = Field(320, ge=16, le=1920, description="image width in pixels")
+    height: StrictInt = Field(240, ge=16, le=1440, description="image height in pixels")
+    fovy_deg: StrictFloat = Field(
+        60.0, gt=5.0, lt=150.0, description="vertical field of view; pixels are square, "
+        "principal point at the centre")
     rate_hz: StrictFloat = Field(
-        30.0, ge=1.0, le=250.0, description="frames per simulated second")
+        30.0, ge=1.0, le=250.0, description="frames per simulated second "
+        "(`World.advance_frame`)")
 
 
 class VehicleSection(StrictModel):
-    start: Vec2 = (0.0, 0.0)
+    start: Vec2 = Field((0.0, 0.0), description="where it stands, disarmed, at t = 0")
     altitude_m: StrictFloat = Field(
-        4.0, ge=0.5, le=100.0, description="take-off altitude above start")
-    yaw_deg: Degrees = Field(0.0, description="ENU: 0 = east, CCW positive")
-    motor_time_constant_s: StrictFloat = Field(0.02, ge=0.0, le=0.5, description="0 = no motor lag")
-    command_timeout_s: StrictFloat = Field(0.5, gt=0.0, le=10.0)
-    max_speed_mps: StrictFloat = Field(5.0, gt=0.0, le=20.0)
-    max_tilt_deg: StrictFloat = Field(35.0, gt=5.0, le=60.0)
-    takeoff_speed_mps: StrictFloat = Field(1.5, gt=0.0, le=5.0)
-    land_speed_mps: StrictFloat = Field(0.7, gt=0.0, le=3.0)
+        4.0, ge=0.5, le=100.0, description="take-off altitude above the start (the follower "
+        "flies there); climbing to it at `takeoff_speed_mps`, and down at `land_speed_mps`, "
+        f"takes at most {CLIMB_LIMIT_S:g} s")
+    yaw_deg: Degrees = Field(0.0, description="heading at the start (0 = east, 90 = north)")
+    motor_time_constant_s: StrictFloat = Field(
+        0.02, ge=0.0, le=0.5, description="first-order lag of each motor's thrust behind its "
+        "command; 0 = none")
+    command_timeout_s: StrictFloat = Field(
+        0.5, gt=0.0, le=10.0,
+        description="a velocity command older than this is replaced by a hover")
+    max_speed_mps: StrictFloat = Field(
+        5.0, gt=0.0, le=20.0, description="velocity commands are clamped to this speed")
+    max_tilt_deg: StrictFloat = Field(
+        35.0, gt=5.0, le=60.0, description="the controller never tilts further")
+    takeoff_speed_mps: StrictFloat = Field(1.5, gt=0.0, le=5.0, description="climb speed")
+    land_speed_mps: StrictFloat = Field(
+        0.7, gt=0.0, le=3.0, description="descent speed (slower over the last half metre)")
 
     @model_validator(mode="after")
     def _climb_and_descent_fit_the_timeouts(self) -> VehicleSection:
@@ -155,9 +177,9 @@ class VehicleSection(StrictModel):
 
 
 class StillMotion(StrictModel):
-    type: Literal["still"]
-    position: Point
-    yaw_deg: Degrees = 0.0
+    type: Literal["still"] = Field(description="stands still")
+    position: Point = Field(description="`[x, y]` on the ground; a drone needs `[x, y, z]`")
+    yaw_deg: Degrees = Field(0.0, description="heading")
 
 
 class PathMotion(StrictModel):
@@ -168,17 +190,25 @@ class PathMotion(StrictModel):
     after the last one (zero before the first).
     """
 
-    type: Literal["path"]
-    waypoints: list[Point] = Field(min_length=2, max_length=1000)
-    closed: StrictBool = True
-    interpolation: Literal["spline", "linear"] = "spline"
+    type: Literal["path"] = Field(description="along waypoints")
+    waypoints: list[Point] = Field(
+        min_length=2, max_length=1000, description="the route, passing through every point "
+        f"(>= 3 when closed; at most {MAX_PATH_M:g} m through them)")
+    closed: StrictBool = Field(
+        True, description="loop back to the first point; an open path stops at its last point")
+    interpolation: Literal["spline", "linear"] = Field(
+        "spline", description="centripetal Catmull-Rom through the points, or straight segments")
     height_m: Height | None = Field(
-        None, description="z of 2-D waypoints; default: on the ground (drone: required)"
-    )
-    speed_mps: StrictFloat = Field(1.0, ge=0.0, le=30.0)
-    start_s: Seconds = 0.0
-    accel_mps2: StrictFloat = Field(1.0, gt=0.0, le=50.0)
-    speed_profile: list[tuple[Seconds, Speed]] | None = Field(None, max_length=1000)
+        None, description="z of `[x, y]` waypoints (default: on the ground); a drone needs it "
+        "(or 3-D waypoints)")
+    speed_mps: StrictFloat = Field(1.0, ge=0.0, le=30.0, description="cruise speed along the path")
+    start_s: Seconds = Field(0.0, description="stands still until then")
+    accel_mps2: StrictFloat = Field(
+        1.0, gt=0.0, le=50.0, description="ramps from 0 to `speed_mps` at this rate")
+    speed_profile: list[tuple[Seconds, Speed]] | None = Field(
+        None, max_length=1000, description="`[time_s, speed_mps]` points replacing the three "
+        "above: speed linear between them, zero before the first, held after the last; times "
+        "increasing")
 
     @model_validator(mode="after")
     def _check(self) -> PathMotion:
@@ -208,15 +238,21 @@ class BurstsMotion(StrictModel):
     """Moved by hand: still, then pushed a random distance in a random direction over a
     short time, again and again, inside `area`. Random draws come from the scenario seed."""
 
-    type: Literal["bursts"]
-    start: Vec2
-    yaw_deg: Degrees = 0.0
-    area: tuple[Coord, Coord, Coord, Coord] = Field(description="x_min, y_min, x_max, y_max")
+    type: Literal["bursts"] = Field(description="moved by hand (ground targets)")
+    start: Vec2 = Field(description="where it lies at t = 0; inside `area`")
+    yaw_deg: Degrees = Field(0.0, description="heading at the start")
+    area: tuple[Coord, Coord, Coord, Coord] = Field(
+        description="`[x_min, y_min, x_max, y_max]`: it is never pushed out of this rectangle")
     first_s: Seconds = Field(3.0, description="time of the first push")
-    pause_s: tuple[Seconds, Seconds] = (2.0, 5.0)
+    pause_s: tuple[Seconds, Seconds] = Field(
+        (2.0, 5.0), description="`[min, max]`: still this long between pushes (uniform draw)")
     # At least 50 ms a push: the pushes are drawn one by one as time passes.
-    push_s: tuple[PushSeconds, PushSeconds] = (0.5, 1.5)
-    distance_m: tuple[PushMetres, PushMetres] = (0.3, 1.2)
+    push_s: tuple[PushSeconds, PushSeconds] = Field(
+        (0.5, 1.5), description="`[min, max]`: each push lasts this long, with a smooth start "
+        "and stop")
+    distance_m: tuple[PushMetres, PushMetres] = Field(
+        (0.3, 1.2), description="`[min, max]`: how far each push moves it, in a random "
+        "direction")
     turn_deg: StrictFloat = Field(45.0, ge=0.0, le=180.0, description="largest turn per push")
 
     @model_validator(mode="after")
@@ -237,10 +273,15 @@ MOTION_TYPES = ("still", "path", "bursts")
 
 
 class TargetSpec(StrictModel):
-    name: Name
-    kind: Literal["rc_car", "drone", "brick"]
-    motion: Motion
-    color: Rgb | None = Field(None, description="overrides the main colour of the model")
+    name: Name = Field(description="unique among targets, tunnels and distractors; `ground` "
+                       "and `vehicle` are reserved")
+    kind: Literal["rc_car", "drone", "brick"] = Field(
+        description="the model (`scenes/targets/<kind>.xml`): red RC car (0.44 m), "
+        "blue-and-yellow small drone (0.36 m), orange clay brick (0.23 m)")
+    motion: Motion = Field(description="how it moves; `type` picks one of the three below")
+    color: Rgb | None = Field(
+        None, description="replaces the model's main colour (car paint, drone frame, brick "
+        "clay)")
 
     @model_validator(mode="after")
     def _drone_height(self) -> TargetSpec:
@@ -256,25 +297,29 @@ class TargetSpec(StrictModel):
 
 
 class TunnelSpec(StrictModel):
-    name: Name = "tunnel"
+    name: Name = Field("tunnel", description="unique; queries may click `on` it")
     position: Vec2 = Field(description="centre of the tunnel on the ground")
-    yaw_deg: Degrees = Field(0.0, description="direction of the tunnel's axis, ENU")
-    length_m: StrictFloat = Field(2.0, gt=0.1, le=50.0)
-    inner_width_m: StrictFloat = Field(0.6, gt=0.05, le=10.0)
-    inner_height_m: StrictFloat = Field(0.35, gt=0.05, le=10.0)
-    wall_m: StrictFloat = Field(0.06, gt=0.005, le=1.0)
-    color: Rgb = (0.50, 0.50, 0.56)
+    yaw_deg: Degrees = Field(0.0, description="direction of its axis (ENU)")
+    length_m: StrictFloat = Field(2.0, gt=0.1, le=50.0, description="along the axis")
+    inner_width_m: StrictFloat = Field(
+        0.6, gt=0.05, le=10.0, description="free space inside (the RC car is 0.22 m wide)")
+    inner_height_m: StrictFloat = Field(
+        0.35, gt=0.05, le=10.0, description="free space inside (the RC car is 0.16 m tall)")
+    wall_m: StrictFloat = Field(0.06, gt=0.005, le=1.0, description="wall and roof thickness")
+    color: Rgb = Field((0.50, 0.50, 0.56), description="`[r, g, b]`")
 
 
 class DistractorSpec(StrictModel):
-    name: Name
-    shape: Literal["box", "cylinder", "sphere", "rc_car", "drone", "brick"]
-    position: Point
-    yaw_deg: Degrees = 0.0
+    name: Name = Field(description="unique; queries may click `on` it")
+    shape: Literal["box", "cylinder", "sphere", "rc_car", "drone", "brick"] = Field(
+        description="a primitive, or a parked copy of a target model")
+    position: Point = Field(description="`[x, y]` stands on the ground; `z` lifts its bottom")
+    yaw_deg: Degrees = Field(0.0, description="heading")
     size: tuple[Size, ...] = Field(
         (0.3, 0.3, 0.3), min_length=1, max_length=3,
-        description="box: x, y, z; cylinder: radius, height; sphere: radius")
-    color: Rgb | None = None
+        description="box: full x, y, z; cylinder: radius, height; sphere: radius (ignored "
+        "for models)")
+    color: Rgb | None = Field(None, description="`[r, g, b]` (default: grey / the model's)")
 
     @model_validator(mode="after")
     def _check_size(self) -> DistractorSpec:
