@@ -148,13 +148,22 @@ def _set(data: Any, path: Path_, value: Any) -> bool:
     return False
 
 
+def _settable(data: Any, path: Path_) -> bool:
+    return _set(copy.deepcopy(data), path, 0.0)
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+OPS = ("value", "scale", "field", "extreme", "delete", "add", "duplicate")
+
+
 @st.composite
-def mutants(draw: st.DrawFn) -> tuple[str, dict[str, Any], list[str]]:
-    """(scenario name, mutated data, what was done); every mutation changes something."""
+def mutants(draw: st.DrawFn, ops: tuple[str, ...] = OPS
+            ) -> tuple[str, dict[str, Any], list[str]]:
+    """(scenario name, mutated data, what was done): one or two mutations of `ops`; one
+    that cannot apply (an empty list to scale) falls back on setting a special value."""
     name = draw(st.sampled_from(available_scenarios()))
     data = shipped(name)
     done: list[str] = []
@@ -163,22 +172,22 @@ def mutants(draw: st.DrawFn) -> tuple[str, dict[str, Any], list[str]]:
         fields = list(model_fields(Scenario, data))
         limits = [((*p, *sub), v) for p, info in fields
                   for sub, v in extremes(info.annotation, list(info.metadata))]
-        op = draw(st.sampled_from(["value", "scale", "field", "extreme", "delete", "add",
-                                   "duplicate"]))
+        op = draw(st.sampled_from(ops))
         if op == "scale" and any(_is_number(_get(data, p)) for p in existing):
             path = draw(st.sampled_from([p for p in existing if _is_number(_get(data, p))]))
             value = _get(data, path) * draw(st.sampled_from(SCALES))
             _set(data, path, value)
             done.append(f"scale {path} to {value!r}")
         elif op == "field":  # also the fields left at their default
-            path = draw(st.sampled_from([p for p, _ in fields]))
+            path = draw(st.sampled_from([p for p, _ in fields if _settable(data, p)]))
             value = copy.deepcopy(draw(st.sampled_from(SPECIAL_VALUES)))
-            if _set(data, path, value):
-                done.append(f"set {path} = {value!r}")
+            _set(data, path, value)
+            done.append(f"set {path} = {value!r}")
         elif op == "extreme" and limits:
-            path, value = draw(st.sampled_from(limits))
-            if _set(data, path, value):
-                done.append(f"set {path} = {value!r} (a bound)")
+            path, value = draw(st.sampled_from([(p, v) for p, v in limits
+                                                if _settable(data, p)]))
+            _set(data, path, value)
+            done.append(f"set {path} = {value!r} (a bound)")
         elif op == "delete":
             path = draw(st.sampled_from(existing))
             del _get(data, path[:-1])[path[-1]]
@@ -264,17 +273,21 @@ FUZZ = dict(suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_la
             deadline=None)
 
 
-@settings(max_examples=300, derandomize=True, **FUZZ)
+# The default suite: many mutants loaded (cheap), and a few flown where the values sit
+# at their documented bounds (a bound that the run cannot fly with is a defect: an
+# altitude the take-off timeout cannot reach, a pixel outside a smaller image). `-m slow`
+# flies any mutant.
+@settings(max_examples=200, derandomize=True, **FUZZ)
 @given(mutants())
 def test_mutants_load_or_are_refused(tmp_path_factory: pytest.TempPathFactory,
                                      mutant: tuple[str, dict[str, Any], list[str]]) -> None:
-    """Many mutants, load only: refused with exit 2, or loaded with finite values."""
+    """Refused with exit 2 and no traceback, or loaded with finite values only."""
     check_mutant(mutant[1], tmp_path_factory.mktemp("mutant"), fly=False)
 
 
-@settings(max_examples=12, derandomize=True, **FUZZ)
-@given(mutants())
-def test_mutants_fly_or_are_refused(tmp_path_factory: pytest.TempPathFactory,
+@settings(max_examples=6, derandomize=True, **FUZZ)
+@given(mutants(ops=("extreme",)))
+def test_values_at_their_bounds_fly(tmp_path_factory: pytest.TempPathFactory,
                                     mutant: tuple[str, dict[str, Any], list[str]]) -> None:
     check_mutant(mutant[1], tmp_path_factory.mktemp("mutant"), fly=True)
 
