@@ -25,7 +25,6 @@ error and no landing request: the autopilot is in charge then.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -248,8 +247,7 @@ class Mission:
         try:
             self._land()
         except Exception as exc:  # noqa: BLE001 - reported with the original error
-            if sys.version_info >= (3, 11):
-                error.add_note(f"then landing failed too: {exc}")
+            error.add_note(f"then landing failed too: {exc}")
 
     def _end(self) -> MissionReport:
         self._enter(MissionPhase.DONE)

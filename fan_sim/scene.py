@@ -180,8 +180,6 @@ def camera_mount(model: mujoco.MjModel) -> CameraMount:
             mujoco.mjtCamLight.mjCAMLIGHT_FIXED):
         raise ValueError(f"camera {CAMERA_NAME!r} must be fixed to body {VEHICLE_BODY!r} "
                          f"(mode fixed) for its mount to be known; check scenes/quadrotor.xml")
-    flat = np.empty(9)
-    mujoco.mju_quat2Mat(flat, model.cam_quat[cam.id])
     # MuJoCo's camera looks along its -z with y up; OpenCV's along +z with y down.
-    rotation = flat.reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+    rotation = quat_to_matrix(model.cam_quat[cam.id]) @ np.diag([1.0, -1.0, -1.0])
     return CameraMount(rotation=rotation, offset=model.cam_pos[cam.id].copy())
