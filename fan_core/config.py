@@ -93,9 +93,6 @@ class QuerySpec(StrictModel):
             need = {"click": "'pixel' or 'on'", "box": "'box' or 'on'", "image": "'image'",
                     "text": "'text'"}[self.kind]
             raise ValueError(f"query {self.label!r} of kind {self.kind!r} needs {need}")
-        if self.box is not None and not (self.box[2] > self.box[0] and self.box[3] > self.box[1]):
-            raise ValueError(f"query {self.label!r}: box {list(self.box)} is [x0, y0, x1, y1] "
-                             f"with x1 > x0 and y1 > y0")
         return self
 
 

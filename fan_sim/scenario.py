@@ -367,11 +367,20 @@ class Scenario(StrictModel):
         known = set(names) | {"ground"}
         width, height = self.camera.width, self.camera.height
         for i, q in enumerate(self.perception.queries):
-            given = q.pixel if q.pixel is not None else q.box
-            if given is not None and not (0 <= given[0] < width and 0 <= given[1] < height):
+            if q.box is not None and not (q.box[0] < q.box[2] and q.box[1] < q.box[3]):
+                raise ValueError(f"perception.queries[{i}] (label {q.label!r}): box "
+                                 f"{list(q.box)} must be [x0, y0, x1, y1] with x0 < x1 and "
+                                 f"y0 < y1")
+            # As fan_core.preflight checks them against the live camera: a pixel inside
+            # the image, a box within it.
+            outside = (q.pixel is not None and not (0 <= q.pixel[0] < width
+                                                    and 0 <= q.pixel[1] < height)) or (
+                q.box is not None and not (q.box[2] <= width and q.box[3] <= height))
+            if outside:
+                given = q.pixel if q.pixel is not None else q.box or ()
                 what = f"{'pixel' if q.pixel is not None else 'box'} {list(given)}"
                 raise ValueError(f"perception.queries[{i}] (label {q.label!r}): {what} lies "
-                                 f"outside the camera's {width}x{height} image ([camera] width "
+                                 f"outside the {width}x{height} camera image ([camera] width "
                                  f"and height); give pixels of the reference frame")
             if q.on is not None and q.on not in known:
                 raise ValueError(f"perception.queries[{i}] (label {q.label!r}): on = {q.on!r} "

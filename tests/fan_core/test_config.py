@@ -83,7 +83,6 @@ def test_ints_fill_floats_and_lists_fill_tuples() -> None:
     ({"kind": "click", "pixel": [math.nan, 3.0]}, "finite number"),
     ({"kind": "click", "pixel": [-1.0, 3.0]}, "greater than or equal to 0"),
     ({"kind": "click", "pixel": ["10", 3.0]}, "valid number"),
-    ({"kind": "box", "box": [50.0, 50.0, 40.0, 60.0]}, "x1 > x0 and y1 > y0"),
 ])
 def test_bad_queries_are_refused(spec: dict[str, Any], problem: str) -> None:
     with pytest.raises(ValidationError, match=problem):

@@ -1,4 +1,5 @@
-"""fan_core.geometry against independent references: scipy's Rotation and MuJoCo's mju_*.
+"""fan_core.geometry against an independent reference: scipy's Rotation (MuJoCo's mju_*
+in tests/fan_sim/test_geometry_mujoco.py).
 
 Property tests over random unit quaternions and Euler angles (Hypothesis), plus the
 edge cases where naive formulas fail: half turns (trace -1, w = 0) and gimbal lock.
@@ -8,7 +9,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -176,18 +176,3 @@ def test_yaw_conventions(yaw_enu: float) -> None:
     yaw_ned = g.yaw_enu_to_ned(yaw_enu)
     assert g.wrap_pi(g.quat_to_yaw(q_ned) - yaw_ned) == pytest.approx(0.0, abs=1e-7)
     assert g.wrap_pi(g.yaw_ned_to_enu(yaw_ned) - yaw_enu) == pytest.approx(0.0, abs=1e-9)
-
-
-@fast
-@given(quaternions())
-def test_matches_mujoco(q: np.ndarray) -> None:
-    """The simulator used mju_quat2Mat / mju_mat2Quat before; these agree to 1e-12."""
-    flat = np.zeros(9)
-    mujoco.mju_quat2Mat(flat, q)
-    r = g.quat_to_matrix(q)
-    assert np.allclose(r, flat.reshape(3, 3), atol=1e-12, rtol=0.0)
-    mj_q = np.zeros(4)
-    mujoco.mju_mat2Quat(mj_q, r.reshape(-1))
-    ours = g.matrix_to_quat(r)
-    assert np.allclose(ours, mj_q, atol=1e-12, rtol=0.0) or np.allclose(
-        ours, -mj_q, atol=1e-12, rtol=0.0)

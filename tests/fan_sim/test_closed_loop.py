@@ -145,7 +145,11 @@ def test_a_run_whose_simulated_time_stops_ends_with_an_error(
     """MuJoCo resets unstable physics (here a NaN start, which validation also refuses)
     and time stays at one step: the take-off deadline alone would never fire."""
     monkeypatch.chdir(tmp_path)  # MuJoCo logs the warnings to MUJOCO_LOG.TXT here
+    from fan_sim import runner
     from fan_sim.frame_source import SimulationStuck
+
+    # Past validation, which refuses the NaN (run_scenario validates the options again).
+    monkeypatch.setattr(runner, "apply_options", lambda scenario, options: scenario)
 
     sc = load_scenario("rc_car")
     bad = sc.model_copy(update={"vehicle": sc.vehicle.model_copy(

@@ -78,7 +78,13 @@ REFUSED = [
     (("targets", 0, "motion", "waypoints", 0), [0.0, 0.0, -2.0],
      "targets[0].motion.waypoints[0]: the z of a point is 0..100 m"),
     (("perception", "queries", 2, "pixel"), [400.0, 10.0],
-     "pixel [400.0, 10.0] lies outside the camera's 320x240 image"),
+     "pixel [400.0, 10.0] lies outside the 320x240 camera image"),
+    (("perception", "queries", 2), {"label": "ground", "kind": "box",
+                                    "box": [300.0, 10.0, 330.0, 20.0]},
+     "box [300.0, 10.0, 330.0, 20.0] lies outside the 320x240 camera image"),
+    (("perception", "queries", 2), {"label": "ground", "kind": "box",
+                                    "box": [50.0, 50.0, 40.0, 60.0]},
+     "box [50.0, 50.0, 40.0, 60.0] must be [x0, y0, x1, y1] with x0 < x1 and y0 < y1"),
     (("vehicle", "altitude_m"), 100.0, "takeoff_speed_mps 1.5 m/s covers altitude_m 100.0 m "
                                        "in 67 s; at most 20 s"),
     (("vehicle", "land_speed_mps"), 0.01, "land_speed_mps 0.01 m/s covers altitude_m 4.0 m "

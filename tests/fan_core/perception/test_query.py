@@ -108,9 +108,8 @@ def test_target_label_defaults_to_first_when_no_target(scene, backend) -> None:
     (QuerySpec(label="target", kind="click", pixel=(400.0, 10.0)), True, ValueError, "outside"),
     (QuerySpec(label="target", kind="click", pixel=(10.0, 10.0)), False, ValueError,
      "reference image"),
-    # Refused by QuerySpec itself; built unvalidated to test the encoder's own check.
-    (QuerySpec.model_construct(label="target", kind="box", box=(50.0, 50.0, 40.0, 60.0)),
-     True, ValueError, "x1 > x0"),
+    (QuerySpec(label="target", kind="box", box=(50.0, 50.0, 40.0, 60.0)), True, ValueError,
+     "x1 > x0"),
     (QuerySpec(label="target", kind="text", text="a red car"), True, ValueError, "text encoder"),
     (QuerySpec(label="target", kind="image", image=Path("/nonexistent/car.png")), False,
      FileNotFoundError, "does not exist"),
