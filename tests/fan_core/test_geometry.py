@@ -16,21 +16,12 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from fan_core import geometry as g
+from fan_testing.strategies import quaternions
 
 TOL = 1e-9
-unit = st.floats(-1.0, 1.0, allow_nan=False)
 angle = st.floats(-4.0 * math.pi, 4.0 * math.pi, allow_nan=False)
 vector = st.tuples(*(st.floats(-100.0, 100.0, allow_nan=False),) * 3).map(np.array)
 fast = settings(max_examples=150, deadline=None)
-
-
-@st.composite
-def quaternions(draw: st.DrawFn) -> np.ndarray:
-    """Unit quaternions of either sign (w, x, y, z), including the axis-aligned ones."""
-    q = np.array([draw(unit) for _ in range(4)])
-    if np.linalg.norm(q) < 1e-3:
-        q = np.array([0.0, 0.0, 0.0, 1.0])
-    return q / np.linalg.norm(q)
 
 
 def scipy_rot(q: np.ndarray) -> Rotation:

@@ -8,19 +8,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from fan_core import geometry as g
-
-unit = st.floats(-1.0, 1.0, allow_nan=False)
-
-
-@st.composite
-def quaternions(draw: st.DrawFn) -> np.ndarray:
-    q = np.array([draw(unit) for _ in range(4)])
-    if np.linalg.norm(q) < 1e-3:
-        q = np.array([0.0, 0.0, 0.0, 1.0])
-    return q / np.linalg.norm(q)
+from fan_testing.strategies import quaternions
 
 
 @settings(max_examples=150, deadline=None)
