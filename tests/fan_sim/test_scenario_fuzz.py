@@ -33,9 +33,10 @@ from hypothesis import strategies as st
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
+from fan_core.mission import MissionError
 from fan_sim.cli import EXIT_USAGE, main
 from fan_sim.paths import scenarios_dir
-from fan_sim.runner import RunError, RunOptions, run_scenario
+from fan_sim.runner import RunOptions, run_scenario
 from fan_sim.scenario import Scenario, ScenarioError, available_scenarios, load_scenario
 
 Path_ = tuple[str | int, ...]
@@ -247,7 +248,7 @@ def check_mutant(data: dict[str, Any], folder: Path, fly: bool) -> str:
     with wall_limit(RUN_WALL_LIMIT_S):
         try:
             result = run_scenario(scenario, folder / "run", options)
-        except RunError as err:
+        except MissionError as err:
             # A designed, explained failure of a valid scenario (the clicked object is
             # out of view at the reference frame): not a crash.
             assert "not in the camera's view" in str(err), err
