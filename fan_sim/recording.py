@@ -36,6 +36,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from fan_core.geometry import matrix_to_quat, rotate
 from fan_core.types import BoolArray, CameraIntrinsics, Detections, FloatArray, Frame, Pose
 from fan_sim.scene import target_body_name
 from fan_sim.vehicle.params import VEHICLE_BODY
@@ -160,8 +161,7 @@ def _object_of(model: mujoco.MjModel, data: mujoco.MjData, name: str, role: Role
         if kind is None or not _descends(model, int(model.geom_bodyid[g]), body):
             continue
         rot = rot_b.T @ data.geom_xmat[g].reshape(3, 3)
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
+        quat = matrix_to_quat(rot)
         size = np.array(model.geom_size[g], dtype=float)
         if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
             size = np.full(3, size[0])
@@ -408,7 +408,7 @@ class Recorder:
                                       lengths=2 * sizes[:, 1], quaternions=quats,
                                       colors=colors, fill_mode=fill, labels=labels)
             else:  # capsule: rerun's runs from its origin along +z
-                axis = np.array([_rotate(s.quaternion, np.array([0, 0, s.size[1]]))
+                axis = np.array([rotate(s.quaternion, np.array([0, 0, s.size[1]]))
                                  for s in some])
                 arch = rr.Capsules3D(translations=centers - axis, radii=sizes[:, 0],
                                      lengths=2 * sizes[:, 1], quaternions=quats,
@@ -584,9 +584,3 @@ def _outline(mask: BoolArray) -> rr.LineStrips2D | rr.Clear:
     if not strips:
         return rr.Clear(recursive=False)
     return rr.LineStrips2D(strips, colors=[OUTLINE_COLOR], radii=[0.4], draw_order=3.0)
-
-
-def _rotate(wxyz: FloatArray, v: FloatArray) -> FloatArray:
-    w, x, y, z = (float(c) for c in wxyz)
-    u = np.array([x, y, z])
-    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)

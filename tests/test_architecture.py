@@ -1,6 +1,7 @@
 """The architecture's import rules, enforced by import-linter (pyproject.toml
 [tool.importlinter]): fan_core, the code that flies, never imports mujoco, fan_sim or
-sitl; sitl never imports fan_sim.
+sitl; sitl never imports fan_sim (it reaches the world through sitl.port); fan_sim never
+imports sitl (it finds PX4 by the `fan.vehicles` entry point).
 
 A second, independent check reads every module's imports with `ast`, so the rule for
 fan_core holds even where import-linter is not installed.
@@ -37,13 +38,16 @@ def test_core_never_imports_the_simulator_or_the_bridge() -> None:
     assert "1 kept, 0 broken" in proc.stdout
 
 
-@pytest.mark.xfail(strict=True, reason="sitl.bridge and sitl.session import fan_sim.world "
-                   "today; the contract holds once sitl talks to the world through its own "
-                   "Protocol (issue 8 item 5). Remove this mark then: strict, so it fails as "
-                   "soon as the contract holds.")
-def test_sitl_never_imports_fan_sim() -> None:
+def test_sitl_reaches_the_simulator_only_through_its_port() -> None:
     proc = lint_imports("sitl")
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "1 kept, 0 broken" in proc.stdout
+
+
+def test_fan_sim_finds_px4_by_its_entry_point_not_by_import() -> None:
+    proc = lint_imports("sim")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "1 kept, 0 broken" in proc.stdout
 
 
 def test_the_contracts_catch_a_violation(tmp_path: Path) -> None:

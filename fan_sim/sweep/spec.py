@@ -25,12 +25,12 @@ import hashlib
 import itertools
 import json
 import math
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fan_sim.scenario import Scenario, ScenarioError, load_scenario, parse_scenario

@@ -9,11 +9,11 @@ import importlib
 import inspect
 import math
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
 
 from sitl import port as port_module
 from sitl.port import ImuReading, RunSection, ScenarioView, SimulatorPort, VehicleSection

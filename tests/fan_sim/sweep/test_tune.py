@@ -3,12 +3,12 @@ variant with an unknown field skipped, a study that resumes (slow)."""
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
 import pytest
-import tomllib
 
 from fan_core.config import ServoConfig
 from fan_sim.sweep.executor import LocalExecutor
