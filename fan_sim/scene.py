@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from fan_core.control.servo import CameraMount
+from fan_core.geometry import quat_to_matrix, yaw_to_quat
 from fan_sim.paths import scenes_dir
 from fan_sim.realism.ground import ground_texture
 from fan_sim.scenario import (
@@ -58,10 +59,6 @@ class TunnelBox:
                 and self.floor <= pz <= self.height)
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
 def tunnel_box(t: TunnelSpec) -> TunnelBox:
     return TunnelBox(t.name, t.position[0], t.position[1], math.radians(t.yaw_deg),
                      t.length_m / 2, t.inner_width_m / 2, t.inner_height_m)
@@ -69,7 +66,7 @@ def tunnel_box(t: TunnelSpec) -> TunnelBox:
 
 def _add_tunnel(spec: mujoco.MjSpec, t: TunnelSpec) -> TunnelBox:
     body = spec.worldbody.add_body(name=t.name, pos=[t.position[0], t.position[1], 0.0],
-                                   quat=_yaw_quat(math.radians(t.yaw_deg)))
+                                   quat=yaw_to_quat(math.radians(t.yaw_deg)).tolist())
     hl, hw, h, w = t.length_m / 2, t.inner_width_m / 2, t.inner_height_m, t.wall_m
     rgba = [*t.color, 1.0]
     box = mujoco.mjtGeom.mjGEOM_BOX
@@ -83,7 +80,7 @@ def _add_tunnel(spec: mujoco.MjSpec, t: TunnelSpec) -> TunnelBox:
 
 def _add_distractor(spec: mujoco.MjSpec, d: DistractorSpec) -> None:
     z0 = d.position[2] if len(d.position) == 3 else 0.0
-    quat = _yaw_quat(math.radians(d.yaw_deg))
+    quat = yaw_to_quat(math.radians(d.yaw_deg)).tolist()
     if d.shape in KIND_BODY:
         _attach_model(spec, d.shape, d.name, [d.position[0], d.position[1], z0], quat,
                       mocap=False, color=d.color)
@@ -113,7 +110,7 @@ def _add_occluder(spec: mujoco.MjSpec, o: Occluder) -> TunnelBox | None:
     """Body `o.name` with the occluder's geoms ("<name>/<part>"); a tube's inner volume
     (it hides the flying targets inside it) is returned as a TunnelBox."""
     body = spec.worldbody.add_body(name=o.name, pos=[o.position[0], o.position[1], 0.0],
-                                   quat=_yaw_quat(math.radians(o.yaw_deg)))
+                                   quat=yaw_to_quat(math.radians(o.yaw_deg)).tolist())
     rgba = [*(o.color or OCCLUDER_COLORS[o.type]), 1.0]
     box = mujoco.mjtGeom.mjGEOM_BOX
     if isinstance(o, TreeOccluder):
@@ -217,7 +214,7 @@ def build_spec(scenario: Scenario) -> tuple[mujoco.MjSpec, list[TunnelBox]]:
             act.dyntype = mujoco.mjtDyn.mjDYN_NONE
     vehicle = spec.body("vehicle")
     vehicle.pos = [veh.start[0], veh.start[1], vehicle.pos[2]]
-    vehicle.quat = _yaw_quat(math.radians(veh.yaw_deg))
+    vehicle.quat = yaw_to_quat(math.radians(veh.yaw_deg)).tolist()
     for t in scenario.targets:
         _attach_model(spec, t.kind, t.name, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
                       mocap=True, color=t.color)
@@ -247,10 +244,7 @@ def local_box_corners(model: mujoco.MjModel, body_id: int) -> np.ndarray:
     pts = []
     for g in body_geoms(model, body_id):
         center, half = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
-        rot = np.array(model.geom_quat[g])
-        flat = np.zeros(9)
-        mujoco.mju_quat2Mat(flat, rot)
-        mat = flat.reshape(3, 3)
+        mat = quat_to_matrix(model.geom_quat[g])
         for sx in (-1, 1):
             for sy in (-1, 1):
                 for sz in (-1, 1):
@@ -270,8 +264,6 @@ def camera_mount(model: mujoco.MjModel) -> CameraMount:
             mujoco.mjtCamLight.mjCAMLIGHT_FIXED):
         raise ValueError(f"camera {CAMERA_NAME!r} must be fixed to body {VEHICLE_BODY!r} "
                          f"(mode fixed) for its mount to be known; check scenes/quadrotor.xml")
-    flat = np.empty(9)
-    mujoco.mju_quat2Mat(flat, model.cam_quat[cam.id])
     # MuJoCo's camera looks along its -z with y up; OpenCV's along +z with y down.
-    rotation = flat.reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+    rotation = quat_to_matrix(model.cam_quat[cam.id]) @ np.diag([1.0, -1.0, -1.0])
     return CameraMount(rotation=rotation, offset=model.cam_pos[cam.id].copy())

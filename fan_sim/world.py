@@ -29,6 +29,7 @@ import numpy.typing as npt
 
 from fan_core.control.mount import GimbalState
 from fan_core.control.servo import CameraMount
+from fan_core.geometry import matrix_to_quat, quat_to_matrix, yaw_to_quat
 from fan_core.types import BoolArray, CameraIntrinsics, FloatArray, Frame, Pose
 from fan_sim.realism.ground import CloudCover
 from fan_sim.realism.wind import Wind, WindLoad
@@ -311,7 +312,7 @@ class World:
         qa, va = self._qa, self._va
         self.data.qpos[qa:qa + 3] = position
         if quaternion is None:
-            quaternion = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+            quaternion = yaw_to_quat(yaw)
         q = np.asarray(quaternion, dtype=float)
         self.data.qpos[qa + 3:qa + 7] = q / np.linalg.norm(q)
         self.data.qvel[va:va + 6] = 0.0
@@ -327,7 +328,8 @@ class World:
 
     # ------------------------------------------------------------------ external motors
     def set_motor_commands(self, commands: FloatArray | tuple[float, ...] | list[float]) -> None:
-        """Motor commands 1..4 (PX4's numbering, DESIGN.md) in [0, 1]; values are clipped."""
+        """Motor commands 1..4 (PX4's none_iris numbering, docs/px4.md) in [0, 1]; values
+        are clipped."""
         if self._vehicle is not None:
             raise WorldError("the in-process vehicle drives the motors; build the World with "
                              "external_motors=True to set motor commands from outside")
@@ -342,13 +344,11 @@ class World:
     def imu(self) -> ImuSample:
         d, qa, va = self.data, self._qa, self._va
         quat = d.qpos[qa + 3:qa + 7].copy()
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, quat)
         return ImuSample(
             time=float(d.time),
             accel=d.sensordata[self._accel_adr:self._accel_adr + 3].copy(),
             gyro=d.qvel[va + 3:va + 6].copy(),
-            mag=rot.reshape(3, 3).T @ self.model.opt.magnetic,
+            mag=quat_to_matrix(quat).T @ self.model.opt.magnetic,
             quaternion=quat,
             position=d.qpos[qa:qa + 3].copy(),
             velocity=d.qvel[va:va + 3].copy(),
@@ -377,8 +377,7 @@ class World:
         time t (default: now)."""
         x, y, z, yaw = self._trajectories[self._target_index(name)].pose(
             self.time if t is None else t)
-        return Pose(np.array([x, y, z]), np.array([math.cos(yaw / 2), 0.0, 0.0,
-                                                   math.sin(yaw / 2)]))
+        return Pose(np.array([x, y, z]), yaw_to_quat(yaw))
 
     def target_velocity(self, name: str, t: float | None = None) -> FloatArray:
         """World velocity of a target (central difference of its trajectory)."""
@@ -411,9 +410,7 @@ class World:
         """Pose of the camera (OpenCV axes) in the world now."""
         self._sync()
         rot = self.data.cam_xmat[self._cam_id].reshape(3, 3) @ _MJ_TO_CV
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
-        return Pose(self.data.cam_xpos[self._cam_id].copy(), quat)
+        return Pose(self.data.cam_xpos[self._cam_id].copy(), matrix_to_quat(rot))
 
     def _object(self, name: str) -> _Object:
         try:
@@ -471,7 +468,7 @@ class World:
         for traj, mocap in zip(self._trajectories, self._mocap, strict=True):
             x, y, z, yaw = traj.pose(t)
             d.mocap_pos[mocap] = (x, y, z)
-            d.mocap_quat[mocap] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+            d.mocap_quat[mocap] = yaw_to_quat(yaw)
         if self._gimbal is not None:
             self._aim_camera(self._gimbal.angles)
         mujoco.mj_kinematics(self.model, d)

@@ -10,49 +10,48 @@ ground has structure at the scale of a few pixels (gravel, grass blades) and of 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field, StrictBool, StrictFloat, StrictInt
+
+from fan_core.config import StrictModel
 
 GroundType = Literal["checker", "grass", "asphalt", "gravel"]
 Rgb = tuple[float, float, float]
 UInt8Image = npt.NDArray[np.uint8]
+_Unit = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class GroundSection(_Model):
+class GroundSection(StrictModel):
     """`[world.ground]`: the ground's texture."""
 
     type: GroundType = Field(
         "checker", description="`checker` (the default look), or a texture made by code: "
         "`grass`, `asphalt`, `gravel`")
-    tile_m: float = Field(8.0, ge=1.0, le=100.0,
+    tile_m: StrictFloat = Field(8.0, ge=1.0, le=100.0,
                           description="metres of ground one texture tile covers")
-    resolution_px: int = Field(512, ge=64, le=4096,
+    resolution_px: StrictInt = Field(512, ge=64, le=4096,
                                description="texture tile size in pixels (square)")
-    lines: bool = Field(False, description="painted white lane lines across each tile")
+    lines: StrictBool = Field(False, description="painted white lane lines across each tile")
 
 
-class LightSection(_Model):
+class LightSection(StrictModel):
     """`[world.light]`: the sun, the ambient light, and a cloud that dims the sun."""
 
-    azimuth_deg: float = Field(
+    azimuth_deg: StrictFloat = Field(
         135.0, ge=-360.0, le=360.0,
         description="where the sun is, ENU (0 = in the east, 90 = in the north)")
-    elevation_deg: float = Field(60.0, ge=5.0, le=90.0, description="sun above the horizon")
-    intensity: float = Field(0.8, ge=0.0, le=2.0, description="sun's diffuse strength")
-    color: tuple[float, float, float] = Field(
+    elevation_deg: StrictFloat = Field(60.0, ge=5.0, le=90.0, description="sun above the horizon")
+    intensity: StrictFloat = Field(0.8, ge=0.0, le=2.0, description="sun's diffuse strength")
+    color: tuple[_Unit, _Unit, _Unit] = Field(
         (1.0, 0.97, 0.90), description="sun's colour, [r, g, b] 0..1")
-    ambient: float = Field(0.35, ge=0.0, le=1.0, description="light from the whole sky")
-    cloud_depth: float = Field(
+    ambient: StrictFloat = Field(0.35, ge=0.0, le=1.0, description="light from the whole sky")
+    cloud_depth: StrictFloat = Field(
         0.0, ge=0.0, le=1.0,
         description="how much a passing cloud dims the sun at its thickest; 0 = clear sky")
-    cloud_period_s: float = Field(
+    cloud_period_s: StrictFloat = Field(
         20.0, ge=1.0, le=3600.0, description="typical time between clouds")
 
     def direction(self) -> tuple[float, float, float]:

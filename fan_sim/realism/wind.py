@@ -37,8 +37,9 @@ import math
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field, StrictBool, StrictFloat
 
+from fan_core.config import StrictModel
 from fan_core.types import FloatArray
 
 FT = 0.3048  # metres per foot
@@ -49,20 +50,18 @@ CP_OFFSET_M = 0.03
 MIN_PASSING_SPEED_MPS = 1.0
 
 
-class WindSection(BaseModel):
+class WindSection(StrictModel):
     """The wind over the arena: steady, plus Dryden gusts scaled from the wind at 6 m."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    speed_mps: float = Field(
+    speed_mps: StrictFloat = Field(
         0.0, ge=0.0, le=30.0, description="steady horizontal wind speed; 0 = still air")
-    direction_deg: float = Field(
+    direction_deg: StrictFloat = Field(
         0.0, ge=-360.0, le=360.0,
         description="where the wind blows TO, ENU (0 = toward east, 90 = toward north)")
-    gusts: bool = Field(
+    gusts: StrictBool = Field(
         True, description="Dryden turbulence (MIL-F-8785C low-altitude) on top of the "
         "steady wind")
-    w20_mps: float | None = Field(
+    w20_mps: StrictFloat | None = Field(
         None, ge=0.0, le=40.0,
         description="wind speed at 6 m (20 ft) that sets the gusts' intensity "
         "(sigma_w = 0.1 w20); default: speed_mps (light: 7.7, moderate: 15.4, severe: 23)")
