@@ -36,6 +36,7 @@ from fan_core.mission import MissionError
 from fan_core.perception.errors import BackendError
 from fan_core.preflight import PreflightError
 from fan_core.stop import Interrupted, StopRequest, stop_on_signals
+from fan_sim.expect import evaluate_expectations, format_expectations
 from fan_sim.outdir import OutDirError, check_out_dir
 from fan_sim.runner import (
     RunOptions,
@@ -234,7 +235,11 @@ def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,
         print(f"\nresults in {out}/ (summary.json"
               + (", recording.rrd: open with `rerun " + str(out / "recording.rrd") + "`)"
                  if options.record else ")"))
-    return result.completed
+    # The scenario's [expect] bounds: each with its measured value; one failed: exit 1.
+    checks = evaluate_expectations(scenario.expectations, result.summary)
+    if checks:
+        print(format_expectations(checks, failed_only=args.quiet))
+    return result.completed and all(c.passed for c in checks)
 
 
 def _fly_live(args: argparse.Namespace, scenario: Scenario, out: Path,

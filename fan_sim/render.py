@@ -2,8 +2,10 @@
 
 A thin layer over MuJoCo's low-level renderer (mjv_updateScene / mjr_render /
 mjr_readPixels) instead of mujoco.Renderer, so one scene update serves both the RGB
-and the segmentation pass, buffers are reused, and segment ids map to target ids
-through a cached lookup table instead of a Python loop per frame.
+and the segmentation pass, buffers are reused, and segment ids map to object ids
+through a cached lookup table instead of a Python loop per frame. `render_alone` re-draws
+the last scene's segmentation with one object alone (the others moved out of sight),
+for the pixels it would cover if nothing hid it.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class CameraRenderer:
                              else np.asarray(geom_labels, dtype=np.int32))
         self._lut: Int32Image | None = None
         self._lut_ngeom = -1
+        self._scene_labels: Int32Image = np.zeros(0, dtype=np.int32)  # per scene geom
 
     def _update(self, data: mujoco.MjData) -> None:
         self._gl.make_current()
@@ -78,6 +81,10 @@ class CameraRenderer:
         rgb = self._rgb[::-1].copy()  # OpenGL rows run bottom-up; the copy is the caller's
         if not segmentation:
             return rgb, None
+        return rgb, self._render_segmentation()
+
+    def _render_segmentation(self) -> Int32Image:
+        """The (H, W) label image of the current scene (new array)."""
         flags = self._scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
         flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
@@ -90,10 +97,29 @@ class CameraRenderer:
         lut = self._segment_lut()
         view = self._segbuf[::-1]
         if len(lut) <= 256:  # one channel encodes every segment id
-            return rgb, np.take(lut, view[:, :, 0])
+            return np.take(lut, view[:, :, 0])
         ids = (view[:, :, 0].astype(np.int32) | (view[:, :, 1].astype(np.int32) << 8)
                | (view[:, :, 2].astype(np.int32) << 16))
-        return rgb, lut[np.minimum(ids, len(lut) - 1)]
+        return lut[np.minimum(ids, len(lut) - 1)]
+
+    def render_alone(self, data: mujoco.MjData, label: int) -> Int32Image:
+        """The segmentation of the scene last rendered from `data` with every labelled
+        object but `label` moved out of sight (so nothing hides it). One extra
+        segmentation pass; the scene is left as it was."""
+        self._segment_lut()
+        others = np.flatnonzero((self._scene_labels != 0) & (self._scene_labels != label))
+        geoms = self._scene.geoms
+        # Far below the ground and beyond the far clipping plane: not drawn at all.
+        away = data.cam_xpos[self._camera.fixedcamid] - np.array([0.0, 0.0, 1e7])
+        saved = [geoms[int(i)].pos.copy() for i in others]
+        try:
+            for i in others:
+                geoms[int(i)].pos[:] = away
+            self._gl.make_current()
+            return self._render_segmentation()
+        finally:
+            for i, pos in zip(others, saved, strict=True):
+                geoms[int(i)].pos[:] = pos
 
     def _segment_lut(self) -> Int32Image:
         """Segment colour (scene geom index + 1) -> label. The scene holds the same
@@ -103,11 +129,14 @@ class CameraRenderer:
         if self._lut is not None and scn.ngeom == self._lut_ngeom:
             return self._lut
         lut = np.zeros(scn.ngeom + 1, dtype=np.int32)
+        scene_labels = np.zeros(scn.ngeom, dtype=np.int32)
         for i in range(scn.ngeom):
             g = scn.geoms[i]
-            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                lut[g.segid + 1] = self._geom_labels[g.objid]
-        self._lut, self._lut_ngeom = lut, scn.ngeom
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                scene_labels[i] = self._geom_labels[g.objid]
+                if g.segid >= 0:
+                    lut[g.segid + 1] = scene_labels[i]
+        self._lut, self._lut_ngeom, self._scene_labels = lut, scn.ngeom, scene_labels
         return lut
 
     def close(self) -> None:

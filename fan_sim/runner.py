@@ -39,6 +39,7 @@ from fan_core.perception.factory import PerceptionModels, build_models
 from fan_core.preflight import check_models, check_queries
 from fan_core.stop import Interrupted, StopRequest
 from fan_core.vehicle.base import Vehicle
+from fan_sim.expect import expectation_summary
 from fan_sim.frame_source import SimClock, SimFrameSource
 from fan_sim.metrics import MetricsRecorder
 from fan_sim.observers import ProgressBar, RecordingObserver, SimObserver, SimObservers
@@ -283,6 +284,7 @@ class _SimRun:
         }
         if report is not None and report.frames:
             head.update(self.metrics.summary())
+        head.update(expectation_summary(sc.expectations, head))  # the [expect] verdict
         return head
 
 

@@ -24,6 +24,7 @@ from pydantic import (
 )
 
 from fan_core.config import FollowerConfig, PerceptionConfig, ServoConfig, TrackingConfig
+from fan_sim.expect import Expectation, parse_expect
 from fan_sim.paths import scenarios_dir
 
 DEFAULT_SCENARIO = "rc_car"
@@ -243,6 +244,14 @@ class DistractorSpec(_Strict):
         return self
 
 
+def _check_expect(value: dict[str, Any]) -> dict[str, Any]:
+    parse_expect(value)  # raises ValueError naming the metric and the known ones
+    return value
+
+
+ExpectSection = Annotated[dict[str, Any], AfterValidator(_check_expect)]
+
+
 class Scenario(_Strict):
     scenario: ScenarioSection
     world: WorldSection = WorldSection()
@@ -254,6 +263,8 @@ class Scenario(_Strict):
     perception: PerceptionConfig = PerceptionConfig()
     tracking: TrackingConfig = TrackingConfig()
     servo: ServoConfig = ServoConfig()
+    expect: ExpectSection = Field(
+        default_factory=dict, description="pass/fail bounds on summary metrics (fan_sim.expect)")
     source: Path | None = Field(None, exclude=True, description="file it was loaded from")
 
     @model_validator(mode="before")
@@ -314,6 +325,11 @@ class Scenario(_Strict):
             if t.name == name:
                 return t
         raise KeyError(f"no target {name!r}; targets are {[t.name for t in self.targets]}")
+
+    @property
+    def expectations(self) -> tuple[Expectation, ...]:
+        """The `[expect]` bounds, parsed (empty when the section is absent)."""
+        return parse_expect(self.expect)
 
     def follower_config(self) -> FollowerConfig:
         return FollowerConfig(perception=self.perception, tracking=self.tracking,

@@ -7,6 +7,10 @@ the downward camera, and the ground truth that metrics need.
         sim_frame = world.advance_frame()   # steps physics to the next camera tick, renders
         ...                                 # sim_frame.frame is what fan_core sees
 
+Ground truth: every object (targets, tunnels, distractors) has its own id in the
+segmentation render, and each target's `visible_fraction` says how much of it other
+objects hide (see `World.render`).
+
 Time is simulated: `step()` advances one physics step (1 / physics_rate_hz); the
 vehicle's controller runs every `control_decimation` steps. Targets are evaluated
 from their trajectories whenever the world is looked at (render, ground truth), so
@@ -38,6 +42,18 @@ from fan_sim.vehicle.sim_vehicle import SimVehicle, VehicleLimits
 # OpenCV camera axes (x right, y down, z forward) from MuJoCo's (x right, y up, -z forward).
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
 
+# A target is occluded when less than this share of it can be seen (other objects hide
+# the rest); the metrics' occlusion intervals and "visible again" use the same line.
+OCCLUDED_BELOW = 0.5
+# Below this many pixels of a target in the image (as if nothing hid it), its visible
+# fraction comes from rays to points on it instead of from pixel counts.
+MIN_FRACTION_PIXELS = 20
+# Geom groups the camera renders (the renderer hides group 3: the vehicle's own frame).
+VISIBLE_GROUPS = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)
+# Ray targets per axis on the top face of a target's box (3 x 3 = 9 rays), shrunk
+# towards its centre so that they fall on the body rather than on the box's corners.
+_RAY_GRID = np.array([-0.35, 0.0, 0.35])
+
 
 class WorldError(RuntimeError):
     """A request the world cannot serve; the message says why and what to do instead."""
@@ -55,17 +71,34 @@ class TargetTruth:
     in_view: bool  # the centre projects inside the image
     in_tunnel: bool  # its centre is inside a tunnel: hidden from above
     pixel_count: int | None  # visible pixels (None when segmentation was not rendered)
+    # Share of the target that no other object hides from the camera, in [0, 1]: visible
+    # pixels over the pixels it would cover with nothing in front of it, or, when less
+    # than MIN_FRACTION_PIXELS of it would be in the image (or without segmentation),
+    # the share of 9 rays from the camera to points on it that nothing blocks. So it is
+    # known when the target is outside the image too (nothing hides it: 1.0).
+    visible_fraction: float = 1.0
+    unoccluded_pixel_count: int | None = None  # in this image, with nothing in front
+    hidden_by: str | None = None  # the object hiding most of what is hidden of it
 
     @property
     def occluded(self) -> bool:
-        return self.in_tunnel
+        """Hidden by other objects (any: a tunnel, a box, another target), whether or not
+        it is in the image."""
+        return self.visible_fraction < OCCLUDED_BELOW
 
 
 @dataclass(frozen=True)
 class SimFrame:
     frame: Frame
-    segmentation: Int32Image | None  # (H, W): 0 = no target, k + 1 = target k
+    # (H, W) object ids: 0 = ground (and the vehicle), k + 1 = target k, then the
+    # tunnels and the distractors in scenario order; `object_names[id - 1]` names them.
+    segmentation: Int32Image | None
     truth: tuple[TargetTruth, ...]
+    object_names: tuple[str, ...] = ()
+
+    def object_name(self, label: int) -> str:
+        """The name of the object with segmentation id `label` ("ground" for 0)."""
+        return self.object_names[label - 1] if label > 0 else "ground"
 
     def truth_of(self, name: str) -> TargetTruth:
         for t in self.truth:
@@ -134,7 +167,11 @@ class World:
         self._target_bodies = [m.body(target_body_name(t.name, t.kind)).id for t in self._targets]
         self._mocap = [int(m.body_mocapid[b]) for b in self._target_bodies]
         self._objects = self._index_objects()
+        # Segmentation ids: dict order of _objects (targets, tunnels, distractors) + 1.
+        self.object_names: tuple[str, ...] = tuple(self._objects)
         self._geom_labels = self._make_geom_labels()
+        self._object_body_ids = np.array([o.body_id for o in self._objects.values()])
+        self._object_corners = np.stack([o.corners for o in self._objects.values()])
         self._renderer: CameraRenderer | None = None
         self._stepper: Callable[[], None] | None = None
         self._vehicle: SimVehicle | None = None
@@ -163,11 +200,12 @@ class World:
         return out
 
     def _make_geom_labels(self) -> npt.NDArray[np.int32]:
-        labels = np.zeros(self.model.ngeom, dtype=np.int32)
-        for k, b in enumerate(self._target_bodies):
-            start, n = int(self.model.body_geomadr[b]), int(self.model.body_geomnum[b])
-            labels[start:start + n] = k + 1
-        return labels
+        """Segmentation id per geom: its object's (the body it hangs from under the world)."""
+        m = self.model
+        root_label = np.zeros(m.nbody, dtype=np.int32)
+        for label, obj in enumerate(self._objects.values(), start=1):
+            root_label[obj.body_id] = label
+        return root_label[m.body_rootid[m.geom_bodyid]].astype(np.int32)
 
     def reset(self) -> None:
         """Back to t = 0: vehicle disarmed at its start, targets at their start, the same
@@ -427,7 +465,14 @@ class World:
         return self._renderer
 
     def render(self, segmentation: bool | None = None) -> SimFrame:
-        """The camera image now, with intrinsics, camera pose and ground truth."""
+        """The camera image now, with intrinsics, camera pose and ground truth.
+
+        Each target's `visible_fraction` costs a second segmentation render only in the
+        frames where another object's image box overlaps the target's (then the target
+        is drawn alone to count the pixels it would cover); otherwise the segmentation's
+        own count is the unoccluded count, and a target outside the image is tested with
+        9 rays.
+        """
         seg_on = self.segmentation if segmentation is None else segmentation
         renderer = self._ensure_renderer()
         self._sync()
@@ -436,11 +481,14 @@ class World:
             int(np.count_nonzero(seg == k + 1)) for k in range(len(self._targets))]
         frame = Frame(image=rgb, timestamp=self.time, intrinsics=self.intrinsics,
                       camera_pose=self.camera_pose(), index=self._frame_index)
-        truth = tuple(self._truth(k, counts) for k in range(len(self._targets)))
+        boxes = self._object_boxes()
+        truth = tuple(self._truth(k, counts, boxes, seg) for k in range(len(self._targets)))
         self._frame_index += 1
-        return SimFrame(frame=frame, segmentation=seg, truth=truth)
+        return SimFrame(frame=frame, segmentation=seg, truth=truth,
+                        object_names=self.object_names)
 
-    def _truth(self, k: int, counts: list[int] | None) -> TargetTruth:
+    def _truth(self, k: int, counts: list[int] | None, boxes: FloatArray,
+               seg: Int32Image | None) -> TargetTruth:
         t = self._targets[k]
         d = self.data
         b = self._target_bodies[k]
@@ -448,13 +496,98 @@ class World:
         center = d.xpos[b] + d.xmat[b].reshape(3, 3) @ obj.center
         px = self.project_point(center)
         cx, cy, cz = (float(v) for v in center)
+        pixels = None if counts is None else counts[k]
+        fraction, unoccluded, hider = self._visibility(k, pixels, boxes, seg)
         return TargetTruth(
             name=t.name, kind=t.kind, label=k + 1,
             pose=Pose(d.xpos[b].copy(), d.xquat[b].copy()),
             center_px=px, in_view=px is not None,
             in_tunnel=any(tb.contains(cx, cy, cz) for tb in self.tunnels),
-            pixel_count=None if counts is None else counts[k],
+            pixel_count=pixels, visible_fraction=fraction, unoccluded_pixel_count=unoccluded,
+            hidden_by=None if hider is None else self.object_names[hider - 1],
         )
+
+    # ------------------------------------------------------------------ visibility
+    def _object_boxes(self) -> FloatArray:
+        """(n_objects, 6) image box of every object now: x0, y0, x1, y1 (unclipped
+        pixels) and its nearest and farthest depth; an object reaching behind the camera
+        gets a box over the whole image."""
+        d = self.data
+        rot = d.xmat[self._object_body_ids].reshape(-1, 3, 3)
+        world = d.xpos[self._object_body_ids][:, None, :] + np.einsum(
+            "nij,nkj->nki", rot, self._object_corners)
+        pc = self._to_camera(world.reshape(-1, 3)).reshape(world.shape)
+        z = pc[..., 2]
+        k = self.intrinsics
+        safe = np.maximum(z, 1e-6)
+        u = k.fx * pc[..., 0] / safe + k.cx
+        v = k.fy * pc[..., 1] / safe + k.cy
+        out = np.stack([u.min(1), v.min(1), u.max(1), v.max(1), z.min(1), z.max(1)], axis=1)
+        behind = z.min(1) <= 1e-6
+        out[behind, :4] = (-np.inf, -np.inf, np.inf, np.inf)
+        return out
+
+    def _visibility(self, k: int, pixels: int | None, boxes: FloatArray,
+                    seg: Int32Image | None) -> tuple[float, int | None, int | None]:
+        """(visible fraction, unoccluded pixel count in the image, id of the object
+        hiding most of the hidden part or None) of target k; see TargetTruth."""
+        x0, y0, x1, y1, _, _ = boxes[k]
+        w, h = self.intrinsics.width, self.intrinsics.height
+        outside = x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h
+        if not self._may_be_hidden(k, boxes):  # nothing can be in front of it
+            return 1.0, 0 if outside and pixels is not None else pixels, None
+        if pixels is None or seg is None or outside:
+            fraction, hider = self._ray_visibility(k)
+            return fraction, None if pixels is None else 0, hider
+        alone = self._ensure_renderer().render_alone(self.data, k + 1) == k + 1
+        unoccluded = int(np.count_nonzero(alone))
+        partly_outside = x0 < 0 or y0 < 0 or x1 > w or y1 > h
+        if partly_outside or unoccluded < MIN_FRACTION_PIXELS:
+            # The pixels in the image would speak for that part of it alone (its end
+            # still under a tunnel's roof, say), or are too few: ask the rays.
+            fraction, hider = self._ray_visibility(k)
+            return fraction, unoccluded, hider
+        in_front = np.bincount(seg[alone], minlength=k + 2)
+        in_front[k + 1] = 0
+        hider = int(np.argmax(in_front)) if in_front.any() else 0
+        return min(pixels / unoccluded, 1.0), unoccluded, hider or None
+
+    @staticmethod
+    def _may_be_hidden(k: int, boxes: FloatArray) -> bool:
+        """Some other object's image box (unclipped: also outside the image) overlaps
+        target k's and reaches nearer the camera than the far side of the target."""
+        x0, y0, x1, y1, _, far = boxes[k]
+        others = np.delete(boxes, k, axis=0)
+        return bool(((others[:, 0] < x1) & (others[:, 2] > x0) & (others[:, 1] < y1)
+                     & (others[:, 3] > y0) & (others[:, 4] < far)).any())
+
+    def _ray_visibility(self, k: int) -> tuple[float, int | None]:
+        """Share of 9 rays from the camera to points on the top of target k's box that
+        no other geom blocks (a ray that misses the target's mesh but meets nothing on
+        the way to the point counts as seen), and the id of the object blocking most."""
+        d = self.data
+        b = self._target_bodies[k]
+        corners = self._objects[self._targets[k].name].corners
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        mid, half = (lo + hi) / 2, (hi - lo) / 2
+        gx, gy = np.meshgrid(_RAY_GRID, _RAY_GRID)
+        local = np.stack([mid[0] + 2 * gx.ravel() * half[0], mid[1] + 2 * gy.ravel() * half[1],
+                          np.full(gx.size, hi[2])], axis=1)
+        points = d.xpos[b] + local @ d.xmat[b].reshape(3, 3).T
+        origin = d.cam_xpos[self._cam_id].copy()
+        vec = points - origin
+        dist_to = np.linalg.norm(vec, axis=1)
+        geomid = np.empty(len(points), dtype=np.int32)
+        dist = np.empty(len(points))
+        mujoco.mj_multiRay(self.model, d, origin, (vec / dist_to[:, None]).ravel(),
+                           VISIBLE_GROUPS, 1, -1, geomid, dist, None, len(points),
+                           float(dist_to.max()) + 1.0)
+        labels = self._geom_labels[np.maximum(geomid, 0)]
+        blocked = (geomid >= 0) & (dist < dist_to - 1e-3) & (labels != k + 1)
+        if not blocked.any():
+            return 1.0, None
+        hider = int(np.bincount(labels[blocked]).argmax())
+        return float(1.0 - blocked.mean()), hider or None
 
     def next_frame_time(self) -> float:
         """Time of the next camera tick (k / rate_hz) not before now."""

@@ -68,12 +68,18 @@ def test_targets_appear_where_the_reported_camera_projects_them(
         assert x1 >= xs.max() and y1 >= ys.max()
 
 
-def test_segmentation_ids_are_the_target_bodies(world: World) -> None:
+def test_segmentation_ids_are_the_object_bodies(world: World) -> None:
     world.place_vehicle((0.0, 0.0, 4.0), yaw=math.pi / 2)
     sim = world.render()
     seg = sim.segmentation
     assert seg.dtype == np.int32 and seg.shape == (240, 320)
-    assert set(np.unique(seg)) == {0, 1, 2, 3}
+    # Targets 1..3 in order, then the tunnel; 0 is the ground.
+    assert sim.object_names == ("car", "drone", "brick", "tunnel")
+    assert set(np.unique(seg)) == {0, 1, 2, 3, 4}
+    assert sim.object_name(4) == "tunnel" and sim.object_name(0) == "ground"
+    ys, xs = np.nonzero(seg == 4)
+    assert np.linalg.norm([xs.mean() - world.project("tunnel")[0],
+                           ys.mean() - world.project("tunnel")[1]]) < 6.0
     for k, truth in enumerate(sim.truth):
         assert truth.label == k + 1 and truth.name == world.target_names[k]
         assert truth.pixel_count == int((seg == truth.label).sum())
@@ -168,7 +174,82 @@ def test_segmentation_with_more_than_255_scene_geoms() -> None:
     with World(sc) as world:
         world.place_vehicle((0.0, 0.0, 4.0))
         sim = world.render()
-        assert set(np.unique(sim.segmentation)) == {0, 1}
+        # The brick is 1, every pebble has its own id after it.
+        assert sim.object_names[0] == "brick" and len(sim.object_names) == 271
+        labels = set(np.unique(sim.segmentation))
+        assert 1 in labels and len(labels) > 200 and max(labels) <= 271
         ys, xs = np.nonzero(sim.segmentation == 1)
         centroid = np.array([xs.mean() + 0.5, ys.mean() + 0.5])
         assert np.linalg.norm(centroid - np.array(world.project("brick"))) < 3.0
+
+
+def _post_scenario(height: float) -> Scenario:
+    """A car with a post (a box) 0.45 m east of it; seen from 1 m east of the car, 1.8 m
+    up, the post hides the car's east side, more of it the taller the post."""
+    return make_scenario([still("car", "rc_car", [0.0, 0.0], 90.0)],
+                         distractors=[{"name": "post", "shape": "box", "position": [0.45, 0.0],
+                                       "size": [0.3, 0.6, height]}])
+
+
+@pytest.mark.parametrize("height,lo,hi", [(0.3, 1.0, 1.0), (0.5, 0.6, 0.9), (0.6, 0.3, 0.6),
+                                          (0.8, 0.0, 0.0)])
+def test_visible_fraction_of_a_target_behind_a_box(height: float, lo: float, hi: float) -> None:
+    with World(_post_scenario(height)) as world:
+        world.place_vehicle((1.0, 0.0, 1.8), yaw=math.pi / 2)
+        sim = world.render()
+        car = sim.truth_of("car")
+        assert lo <= car.visible_fraction <= hi
+        assert car.unoccluded_pixel_count > 1000  # what it would cover, post or not
+        assert car.pixel_count == pytest.approx(car.visible_fraction
+                                                * car.unoccluded_pixel_count, abs=1)
+        assert car.occluded is (car.visible_fraction < 0.5)
+        assert car.hidden_by == (None if height <= 0.3 else "post")
+        assert not car.in_tunnel  # no tunnel: the old test would call it unoccluded
+        assert np.count_nonzero(sim.segmentation == sim.object_names.index("post") + 1) > 500
+
+
+def test_visibility_outside_the_image_comes_from_rays() -> None:
+    """Out of the image, a car in a tunnel is hidden and one beside it is not."""
+    sc = make_scenario([still("car", "rc_car", [0.0, 0.0], 0.0),
+                        still("beside", "rc_car", [0.0, 0.8], 0.0)],
+                       tunnels=[{"name": "tunnel", "position": [0.0, 0.0]}])
+    with World(sc) as world:
+        world.place_vehicle((0.0, 8.0, 4.0), yaw=0.0)
+        sim = world.render()
+        inside, beside = sim.truth
+        assert inside.pixel_count == 0 and beside.pixel_count == 0
+        assert inside.unoccluded_pixel_count == 0
+        assert inside.visible_fraction == 0.0 and inside.occluded
+        assert inside.hidden_by == "tunnel"
+        assert beside.visible_fraction == 1.0 and not beside.occluded
+
+
+def test_a_target_hides_another() -> None:
+    """Any occluder counts: a drone hovering over a car hides it from above."""
+    sc = make_scenario([still("car", "rc_car", [0.0, 0.0], 0.0),
+                        still("drone", "drone", [0.0, 0.0, 1.0], 0.0)])
+    with World(sc) as world:
+        world.place_vehicle((0.0, 0.0, 4.0))
+        car = world.render().truth_of("car")
+        assert car.hidden_by == "drone"
+        assert 0.0 < car.visible_fraction < 0.9
+
+
+def test_the_extra_render_only_when_another_object_may_hide_the_target(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The default loop: the car alone in the image costs no second render; the car at
+    the tunnel does."""
+    with World(load_scenario("rc_car")) as world:
+        renderer = world._ensure_renderer()  # noqa: SLF001 - counting its calls is the point
+        calls = []
+        original = renderer.render_alone
+        monkeypatch.setattr(renderer, "render_alone",
+                            lambda data, label: calls.append(label) or original(data, label))
+        for t, hidden in ((12.0, False), (25.2, False), (26.0, True)):
+            world.step_until(t)
+            x, y, _ = world.target_pose("car").position
+            world.place_vehicle((x, y, 4.0), yaw=math.pi / 2)
+            calls.clear()
+            car = world.render().truth_of("car")
+            assert car.occluded is hidden
+            assert len(calls) == (0 if t == 12.0 else 1)
