@@ -137,8 +137,10 @@ class PolylineDistance:
     def __init__(self, line_cell_m: float = 0.005, point_cell_m: float = 0.02) -> None:
         self.line_cell_m = line_cell_m
         self.point_cell_m = point_cell_m
-        self._line_cells: set[tuple[int, int]] = set()
-        self._points: dict[tuple[int, int], int] = {}
+        # Cells (ix, iy) are kept as one int each, ix * 2^32 + iy: a third of the memory
+        # of a tuple.
+        self._line_cells: set[int] = set()
+        self._points: dict[int, int] = {}
         self._last: tuple[float, float] | None = None
 
     @property
@@ -151,26 +153,34 @@ class PolylineDistance:
         last = self._last
         self._last = (x, y)
         if last is None:
-            self._line_cells.add((math.floor(x / h), math.floor(y / h)))
+            self._line_cells.add((math.floor(x / h) << 32) + math.floor(y / h))
             return
         x0, y0 = last
         dx, dy = x - x0, y - y0
         n = max(math.ceil(math.hypot(dx, dy) / h), 1)
-        self._line_cells.update((math.floor((x0 + dx * i / n) / h),
-                                 math.floor((y0 + dy * i / n) / h)) for i in range(1, n + 1))
+        self._line_cells.update((math.floor((x0 + dx * i / n) / h) << 32)
+                                + math.floor((y0 + dy * i / n) / h) for i in range(1, n + 1))
 
     def add_point(self, x: float, y: float) -> None:
         h = self.point_cell_m
-        key = (math.floor(x / h), math.floor(y / h))
+        key = (math.floor(x / h) << 32) + math.floor(y / h)
         self._points[key] = self._points.get(key, 0) + 1
+
+    @staticmethod
+    def _centres(keys: np.ndarray, cell: float) -> FloatArray:
+        ix = (keys + (1 << 31)) >> 32
+        iy = keys - (ix << 32)
+        return (np.stack([ix, iy], axis=1).astype(float) + 0.5) * cell
 
     def mean(self) -> float:
         if not self._points or not self._line_cells:
             raise ValueError("PolylineDistance.mean: needs a vertex and a point")
-        line = (np.array(list(self._line_cells), dtype=float) + 0.5) * self.line_cell_m
-        cells = np.array(list(self._points), dtype=float)
+        line = self._centres(np.fromiter(self._line_cells, np.int64, len(self._line_cells)),
+                             self.line_cell_m)
+        points = self._centres(np.fromiter(self._points, np.int64, len(self._points)),
+                               self.point_cell_m)
         counts = np.fromiter(self._points.values(), dtype=float, count=len(self._points))
-        dist, _ = cKDTree(line).query((cells + 0.5) * self.point_cell_m)
+        dist, _ = cKDTree(line).query(points)
         return float(np.dot(dist, counts) / counts.sum())
 
     @property

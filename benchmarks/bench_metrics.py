@@ -1,0 +1,156 @@
+"""Cost of the honest metrics (prints figures, asserts nothing).
+
+    python benchmarks/bench_metrics.py [--seconds 20] [--scenarios rc_car twin_parked ...]
+
+Figures, per scenario, on a world whose vehicle is put over the followed target every
+frame (so the target passes its tunnels and look-alikes as in a run):
+- ms per frame of World.render (RGB + segmentation + ground truth with each target's
+  visible fraction) against the renderer alone (RGB + segmentation) on the same states,
+  alternating frame by frame; the ratio; and the share of frames that needed the second
+  segmentation pass (another object overlapping the target) or rays (target partly
+  outside the image);
+- microseconds per frame of MetricsRecorder.on_frame on those frames;
+and, once, summary() time and memory after a synthetic 3600 s feed (108 000 frames).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+import tracemalloc
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from fan_core.follower import FollowerState, FollowerStep  # noqa: E402
+from fan_core.perception.pipeline import PerceptionState  # noqa: E402
+from fan_core.types import Detections, Frame, Pose  # noqa: E402
+from fan_sim.metrics import MetricsRecorder  # noqa: E402
+from fan_sim.scenario import load_scenario  # noqa: E402
+from fan_sim.world import SimFrame, TargetTruth, World  # noqa: E402
+
+
+@dataclass
+class _Perception:
+    target: Detections
+    state: PerceptionState = PerceptionState.TRACKING
+
+
+def _step(sim: SimFrame, name: str) -> FollowerStep:
+    mask = sim.mask(name)
+    h, w = mask.shape
+    target = Detections(mask[None], np.zeros((1, 4)), np.ones(1), np.zeros(1, np.int64)) \
+        if mask.any() else Detections.empty(h, w)
+    return FollowerStep(sim.frame.timestamp, FollowerState.FOLLOW, _Perception(target),
+                        None, None, None)
+
+
+def scenario_costs(name: str, seconds: float) -> None:
+    sc = load_scenario(name)
+    target = sc.target_name
+    world = World(sc)
+    renderer = world._ensure_renderer()  # noqa: SLF001 - the renderer alone is the baseline
+    counts = {"alone": 0, "rays": 0}
+    alone, rays = renderer.render_alone, world._ray_visibility  # noqa: SLF001
+
+    def count_alone(data, label):  # noqa: ANN001, ANN202
+        counts["alone"] += 1
+        return alone(data, label)
+
+    def count_rays(k):  # noqa: ANN001, ANN202
+        counts["rays"] += 1
+        return rays(k)
+
+    renderer.render_alone = count_alone  # type: ignore[method-assign]
+    world._ray_visibility = count_rays  # type: ignore[method-assign]  # noqa: SLF001
+    metrics = MetricsRecorder(target)
+    start = 6.0  # as a run: following starts after take-off
+    world.step_until(start)
+    full, base, score = [], [], []
+    while world.time < start + seconds:
+        world.step_until(world.next_frame_time())
+        x, y, _ = world.target_pose(target).position
+        world.place_vehicle((x - 0.3, y, sc.vehicle.altitude_m), yaw=math.radians(90.0))
+        t0 = time.perf_counter()
+        renderer.render(world.data, True)
+        t1 = time.perf_counter()
+        sim = world.render()
+        t2 = time.perf_counter()
+        step = _step(sim, target)
+        t3 = time.perf_counter()
+        metrics.on_frame(sim, step, world.vehicle_pose())
+        t4 = time.perf_counter()
+        base.append(t1 - t0)
+        full.append(t2 - t1)
+        score.append(t4 - t3)
+        world.step_until(world.time + world.physics_dt)
+    world.close()
+    n = len(full)
+    b, f = statistics.median(base) * 1e3, statistics.median(full) * 1e3
+    mean_b, mean_f = statistics.fmean(base) * 1e3, statistics.fmean(full) * 1e3
+    print(f"{name:14s} {n:5d} frames: World.render {f:.2f} ms (mean {mean_f:.2f}) vs renderer "
+          f"alone {b:.2f} ms (mean {mean_b:.2f}): ratio of means {mean_f / mean_b:.3f}; "
+          f"second pass in {100 * counts['alone'] / n:.1f} % of frames, rays in "
+          f"{100 * counts['rays'] / n:.1f} %; on_frame {statistics.median(score) * 1e6:.0f} us")
+
+
+def long_feed(frames: int) -> None:
+    """A synthetic hour: summary() time and the memory the recorder holds."""
+    h, w = 24, 32
+    seg = np.zeros((h, w), np.int32)
+    seg[4:10, 4:12] = 1
+    mask = seg == 1
+    step = FollowerStep(0.0, FollowerState.FOLLOW, _Perception(Detections(
+        mask[None], np.zeros((1, 4)), np.ones(1), np.zeros(1, np.int64))), None, None, None)
+    from fan_core.types import CameraIntrinsics
+
+    k = CameraIntrinsics.from_fovy(60.0, w, h)
+    image = np.zeros((h, w, 3), np.uint8)
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    t = np.arange(frames) / 30.0
+    target = np.stack([3 * np.cos(t), 3 * np.sin(t)], 1)
+    follower = np.stack([3.1 * np.cos(t - 0.4), 3.1 * np.sin(t - 0.4)], 1)
+    rec = MetricsRecorder("car")
+    tracemalloc.start()
+    started = time.perf_counter()
+    for i in range(frames):
+        truth = TargetTruth("car", "rc_car", 1, Pose(np.array([*target[i], 0.0]), quat),
+                            (8.0, 7.0), True, False, 48)
+        rec.on_frame(SimFrame(Frame(image, t[i], k, None), seg, (truth,), ("car",)), step,
+                     Pose(np.array([*follower[i], 4.0]), quat))
+    fed = time.perf_counter() - started
+    held, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    started = time.perf_counter()
+    rec.summary()
+    print(f"synthetic feed of {frames} frames ({frames / 30:.0f} s): fed in {fed:.1f} s "
+          f"(traced), summary() {1e3 * (time.perf_counter() - started):.1f} ms; recorder "
+          f"holds {held / 1e3:.0f} KB (peak {peak / 1e3:.0f} KB); the per-sample recorder "
+          f"it replaces held about {frames * 0.25:.0f} KB")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=24.0, help="simulated seconds each")
+    parser.add_argument("--scenarios", nargs="+",
+                        default=["rc_car", "twin_parked", "distractors", "long_tunnel"])
+    parser.add_argument("--frames", type=int, default=108_000, help="synthetic feed length")
+    args = parser.parse_args()
+    print(f"fan_sim metrics benchmark: {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f} (other processes on the cores slow every figure)")
+    for name in args.scenarios:
+        scenario_costs(name, args.seconds)
+    long_feed(args.frames)
+    print(f"load average now {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
