@@ -97,6 +97,13 @@ class PerceptionConfig(_Strict):
 
 
 class TrackingConfig(_Strict):
+    """Tracking, re-detection, the world-frame target estimator, coasting and identity.
+
+    Sizes are on the ground (metres), in standard deviations of the estimator, or
+    relative to the target's own apparent size: none is in pixels, so a 320x240 and a
+    1280x720 camera, at 4 m or at 8 m, behave alike (docs/tracking.md).
+    """
+
     redetection: RedetectionName = Field(
         "auto", description="when lost: auto (stored descriptors), tracker (its own gated "
         "search) or human (wait for provide_click / provide_box)")
@@ -106,19 +113,63 @@ class TrackingConfig(_Strict):
     min_confidence: float = Field(
         0.5, ge=0.0, le=1.0,
         description="confidence = cosine to the target x visible fraction of its expected area")
-    gate_scale: float = Field(2.0, gt=0.0, description="gate radius in target sizes")
-    gate_min_px: float = Field(16.0, ge=0.0, description="gate radius added to the above")
     appearance_rate: float = Field(0.1, ge=0.0, le=1.0, description="appearance model EMA rate")
-    max_coast_s: float = Field(
-        0.3, ge=0.0, description="motion-model extrapolation when lost: image motion mixes the "
-        "target's with the camera's, so beyond a few frames the gate's growth does better")
-    search_growth_px_s: float = Field(
-        80.0, ge=0.0, description="growth of the re-detection gate while lost (pixels/s)")
     auto_search: Literal["gated", "frame"] = Field(
-        "gated", description="auto re-detection: accept candidates only inside the gate "
-        "around where the target was lost, widening at search_growth_px_s (a look-alike "
-        "elsewhere is not taken while the target is away), or anywhere in the frame (the "
-        "paper's)")
+        "gated", description="auto re-detection: accept candidates only inside the motion "
+        "gate (the estimator's prediction, widening while the target is away; a look-alike "
+        "elsewhere is not taken), or anywhere in the frame (the paper's)")
+    redetect_min_area: float = Field(
+        0.15, ge=0.0, le=1.0, description="a re-detected candidate must show at least this "
+        "fraction of the target's expected area (a sliver at a tunnel's exit is enough)")
+    # -- the world-frame estimator (fan_core/estimation) -----------------------------
+    accel_std_mps2: float = Field(
+        2.0, gt=0.0, description="estimator: how hard the target manoeuvres, the standard "
+        "deviation of its acceleration (m/s^2; Singer model)")
+    accel_time_s: float = Field(
+        0.5, gt=0.0, description="estimator: how long a manoeuvre lasts, the time constant "
+        "of the target's acceleration (s)")
+    hidden_accel_std_mps2: float = Field(
+        0.5, gt=0.0, description="estimator: the same while the target is hidden (a car in a "
+        "tunnel drives on): how fast the prediction's uncertainty, hence the search gate, "
+        "widens")
+    max_speed_mps: float = Field(
+        5.0, gt=0.0, description="estimator: the target's top speed; bounds the velocity "
+        "uncertainty, so a long search widens at this speed at most")
+    centroid_noise: float = Field(
+        0.05, gt=0.0, description="estimator: standard deviation of the mask centroid, as a "
+        "fraction of the target's size (the square root of its area); a partly hidden target "
+        "adds its hidden part's offset")
+    min_visible_fraction: float = Field(
+        0.8, ge=0.0, le=1.0, description="a target less visible than this (hidden, not cut "
+        "by the image's border) is followed on the prediction: its centroid is not its centre")
+    # -- gates (identity of motion) --------------------------------------------------
+    gate_sigma: float = Field(
+        4.0, gt=0.0, description="a track update or re-detection is the target only within "
+        "this many standard deviations of the estimator's prediction (Mahalanobis gate)")
+    gate_min_m: float = Field(
+        0.3, ge=0.0, description="smallest radius of the motion gate on the ground (m)")
+    gate_scale: float = Field(
+        3.0, gt=0.0, description="without a world prior (perception on its own): gate radius "
+        "in target sizes around the image-space prediction")
+    search_growth: float = Field(
+        5.0, ge=0.0, description="without a world prior: growth of the re-detection gate "
+        "while lost, in target sizes per second")
+    image_prediction_s: float = Field(
+        0.3, ge=0.0, description="without a world prior: how far ahead the image-space motion "
+        "model extrapolates; image motion mixes the target's with the camera's")
+    # -- through occlusion -----------------------------------------------------------
+    coast_s: float = Field(
+        3.0, ge=0.0, description="while lost, fly along the predicted track for at most this "
+        "long (s) after the last sighting; then hover and search the whole frame")
+    coast_m: float = Field(
+        6.0, ge=0.0, description="... and at most this far (m) from the last sighting")
+    # -- identity of appearance (look-alikes) ----------------------------------------
+    lookalike_check_s: float = Field(
+        0.5, ge=0.0, description="while tracking, look over the whole frame this often (s) for "
+        "objects like the target; a re-detection in a known look-alike's place is refused "
+        "(0: never look)")
+    lookalike_memory_s: float = Field(
+        30.0, ge=0.0, description="a look-alike not seen for this long (s) is forgotten")
 
 
 class ServoConfig(_Strict):
@@ -128,11 +179,23 @@ class ServoConfig(_Strict):
     ki: float = Field(0.0, ge=0.0, description="1/s^2, pid only")
     kd: float = Field(0.0, ge=0.0, description="s (unitless gain on m/s), pid only")
     integral_limit: float = Field(1.0, ge=0.0, description="m*s, anti-windup clamp")
+    feedforward: bool = Field(
+        True, description="add the estimated target velocity to the P / PID command: a "
+        "target at constant speed is followed without lag")
     filter_cutoff_hz: float = Field(5.0, gt=0.0, description="low-pass on the command")
     max_speed_mps: float = Field(3.0, gt=0.0, description="horizontal speed clamp")
     max_accel_mps2: float = Field(
         6.0, gt=0.0, description="slew limit on the command: bounds the tilt that tips the "
         "rigidly mounted camera away from the target")
+    keep_in_view: bool = Field(
+        True, description="tilt budget: limit the acceleration (hence the tilt of the rigid "
+        "camera) so that the target's predicted position stays inside the image margin")
+    view_margin: float = Field(
+        0.05, ge=0.0, lt=1.0, description="tilt budget: the margin, as a fraction of the "
+        "image's half width / height kept free at each edge, beyond half the target's size")
+    velocity_time_constant_s: float = Field(
+        0.4, gt=0.0, description="tilt budget: how fast the vehicle reaches a commanded "
+        "velocity (its velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC)")
     target_height_m: float = Field(0.0, ge=0.0, description="target height above ground")
 
 

@@ -1,4 +1,5 @@
-"""The follower: frames in, velocity commands out, through the perception pipeline.
+"""The follower: frames in, velocity commands out, through perception and a world-frame
+estimate of the target.
 
 States (see `FollowerState`):
 
@@ -7,26 +8,66 @@ States (see `FollowerState`):
     any airborne state --finish()--> LANDING --touchdown--> DONE
     any state --vehicle FAILSAFE--> FAILSAFE (the follower stops commanding)
 
-While the target is not tracked (ACQUIRE, LOST) the vehicle hovers at the follow
-altitude: a zero-velocity setpoint, not a mode change, so PX4 stays in OFFBOARD and
-following resumes in the very frame the target is found again. A frame in which the
-tracker misses the target but has not yet declared it lost (perception state still
-TRACKING) repeats the last command instead: one missed frame is no reason to brake.
+Each frame: the camera pose from the vehicle's state and the `CameraMount` (on every
+path: simulation, SITL, hardware); the target estimator (fan_core.estimation, a Kalman
+filter of the target's ground position and velocity) predicted to the frame's time and
+projected into the image as a `TargetPrior`, which tells perception where to look and
+which candidates can be the target (its motion gate) and which are known look-alikes;
+the measurement (the tilt-corrected ray through the mask centroid, met with the target's
+plane) gated by the same estimate and fused; then the servo on the estimated offset,
+with the estimated velocity as feedforward and the tilt budget that keeps the target in
+view (fan_core.control.view).
+
+While the target is lost (and on a frame where the tracker misses it), the follower flies
+along the predicted track for at most `[tracking] coast_s` and `coast_m` since the last
+sighting (`FollowerStep.predicted`); beyond that it hovers at the follow altitude - a
+zero-velocity setpoint, not a mode change, so PX4 stays in OFFBOARD - and re-detection
+searches the whole frame, still refusing the look-alikes it knows. A measurement that the
+motion gate refuses is counted (`FollowerStep.rejected`, `Follower.rejected_jumps`) and
+not followed. docs/tracking.md describes all of it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
 
 import numpy as np
 
-from fan_core.config import ServoConfig
-from fan_core.control.servo import CameraMount, Servo, ground_offset
+from fan_core.config import ServoConfig, TrackingConfig
+from fan_core.control.servo import CameraMount, Servo
+from fan_core.control.view import ViewBudget
+from fan_core.estimation.measurement import (
+    ground_measurement,
+    pixels_per_metre,
+    project_covariance,
+)
+from fan_core.estimation.target_filter import (
+    FilterParams,
+    GroundMeasurement,
+    TargetEstimate,
+    TargetFilter,
+)
+from fan_core.perception.detection.masks import describe_mask
 from fan_core.perception.pipeline import PerceptionState
-from fan_core.types import Detections, FlightMode, FloatArray, Frame, VehicleState, VelocityCommand
+from fan_core.perception.prior import Lookalike, TargetPrior
+from fan_core.types import (
+    CameraIntrinsics,
+    Detections,
+    FlightMode,
+    FloatArray,
+    Frame,
+    Pose,
+    VehicleState,
+    VelocityCommand,
+)
 from fan_core.vehicle.base import Vehicle
+
+_DEFAULT_TRACKING = TrackingConfig()
+_MAX_LOOKALIKES = 8
 
 
 class FollowerState(str, Enum):
@@ -41,19 +82,32 @@ class FollowerState(str, Enum):
 
 
 class PerceptionStep(Protocol):
-    """What the follower needs of one perception result (fan_core.perception.pipeline)."""
+    """What the follower needs of one perception result (fan_core.perception.pipeline's
+    PerceptionOutput documents each field)."""
 
     target: Detections
     state: PerceptionState
+    centroid: tuple[float, float] | None
+    visible_fraction: float
+    size_px: float
+    rejected: int
+    lookalikes: tuple[Lookalike, ...]
 
 
 class Perception(Protocol):
-    def process(self, frame: Frame) -> PerceptionStep: ...
+    def process(self, frame: Frame, prior: TargetPrior | None = None) -> PerceptionStep: ...
+
+    def drop(self) -> None: ...
 
 
 @dataclass(frozen=True)
 class FollowerStep:
-    """What the follower did with one frame, for logging and metrics."""
+    """What the follower did with one frame, for logging and metrics.
+
+    estimate: the target estimate the command used (None without a track). predicted:
+    the command followed the prediction, not a measurement of this frame (a missed frame
+    or a coast through an occlusion). rejected: target reports refused by the motion gate
+    or as a known look-alike in this frame."""
 
     timestamp: float
     state: FollowerState
@@ -61,13 +115,43 @@ class FollowerStep:
     target_pixel: tuple[float, float] | None
     error: FloatArray | None  # world xy, target minus vehicle (m)
     command: VelocityCommand | None
+    estimate: TargetEstimate | None = None
+    predicted: bool = False
+    rejected: int = 0
+    prior: TargetPrior | None = None
+
+
+@dataclass
+class _Lookalike:
+    """A tracked object like the target that is not it."""
+
+    filter: TargetFilter
+    size_m: float
+    last_seen: float
+
+
+@dataclass
+class _Sighting:
+    timestamp: float
+    position: FloatArray
+
+
+@dataclass
+class _Track:
+    """The followed target: its estimator, the last sighting, its size on the ground."""
+
+    filter: TargetFilter
+    last_seen: _Sighting | None = None
+    size_m: float = 0.0
+    noise: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
 
 
 class Follower:
-    """Drives a `Vehicle` from the target pixel that perception reports in each frame.
+    """Drives a `Vehicle` from the target that perception reports in each frame.
 
     `perception` may be set after take-off: queries are usually encoded on a frame taken
-    at the follow altitude.
+    at the follow altitude. `tracking` (the `[tracking]` section) defaults to the
+    perception pipeline's own (`perception.tracking`), else to the defaults.
     """
 
     def __init__(
@@ -78,6 +162,7 @@ class Follower:
         altitude_m: float,
         mount: CameraMount | None = None,
         altitude_gain: float = 1.0,
+        tracking: TrackingConfig | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.perception = perception
@@ -87,9 +172,26 @@ class Follower:
         self.mount = mount or CameraMount.downward()
         self.altitude_gain = altitude_gain
         self.state = FollowerState.IDLE
+        self.rejected_jumps = 0
+        self._tracking = tracking
+        self._track: _Track | None = None
+        self._lookalikes: list[_Lookalike] = []
         self._yaw: float | None = None
         self._hold_z = altitude_m
-        self._last_xy = np.zeros(2)
+
+    @property
+    def tracking(self) -> TrackingConfig:
+        if self._tracking is not None:
+            return self._tracking
+        cfg = getattr(self.perception, "tracking", None)
+        return cfg if isinstance(cfg, TrackingConfig) else _DEFAULT_TRACKING
+
+    @property
+    def estimate(self) -> TargetEstimate | None:
+        """The target estimate after the last frame (None before the first sighting)."""
+        track = self._track
+        return track.filter.estimate() if track is not None and track.filter.initialized \
+            else None
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> None:
@@ -133,41 +235,237 @@ class Follower:
         if self.perception is None:
             raise RuntimeError("Follower.on_frame: no perception pipeline is set; set "
                                "`follower.perception` once the queries are encoded")
+        t = frame.timestamp
         vs = self.vehicle.state()
-        result = self.perception.process(frame)
-        target: Detections = result.target
-        pixel = _mask_centroid(target) if len(target) else None
-        error = self._error(frame, vs, pixel) if pixel is not None else None
-        if error is not None:
-            self.state = FollowerState.FOLLOW
-            xy = self.servo.update(error, frame.timestamp)
-        elif self.state is FollowerState.FOLLOW and result.state is PerceptionState.TRACKING:
-            xy = self._last_xy  # a missed frame: the tracker still has the target
+        # Always the vehicle's state and the mount: what hardware has (never a simulator's
+        # exact pose), so the simulated path is the flying one.
+        pose = self.mount.camera_pose(vs.position, vs.quaternion)
+        prior = self._prior(frame.intrinsics, pose, t)
+        result = self.perception.process(frame, prior=prior)
+        pixel = _centroid(result)
+        rejected = int(getattr(result, "rejected", 0))
+        accepted = False
+        if pixel is not None and self._usable(result, frame.intrinsics):
+            m = self._measure(result, pixel, frame.intrinsics, pose, t)
+            if m is not None:
+                ppm = pixels_per_metre(m.position, frame.intrinsics, pose,
+                                       self.servo_config.target_height_m)
+                accepted = self._fuse(m, result, ppm)
+                rejected += int(not accepted)
+        self._observe_lookalikes(result, frame.intrinsics, pose, t)
+        self.rejected_jumps += rejected
+        return self._act(frame, vs, result, prior, pixel if accepted else None, accepted,
+                         rejected)
+
+    # -- estimation --------------------------------------------------------------------
+    def _new_filter(self) -> TargetFilter:
+        cfg = self.tracking
+        return TargetFilter(FilterParams(accel_std_mps2=cfg.accel_std_mps2,
+                                         accel_time_s=cfg.accel_time_s,
+                                         hidden_accel_std_mps2=cfg.hidden_accel_std_mps2,
+                                         max_speed_mps=cfg.max_speed_mps))
+
+    def _usable(self, result: PerceptionStep, intrinsics: CameraIntrinsics) -> bool:
+        """Is the centroid a measurement of the target's centre? Not when the target is
+        mostly hidden (entering a tunnel its centroid slows down, leaving it lags): then
+        the prediction is better. Cut by the image's border it is still used."""
+        visible = float(getattr(result, "visible_fraction", 1.0))
+        if visible >= self.tracking.min_visible_fraction:
+            return True
+        x0, y0, x1, y1 = result.target.boxes[0]
+        return bool(x0 <= 1 or y0 <= 1 or x1 >= intrinsics.width - 1
+                    or y1 >= intrinsics.height - 1)
+
+    def _measure(self, result: PerceptionStep, pixel: tuple[float, float],
+                 intrinsics: CameraIntrinsics, pose: Pose, t: float
+                 ) -> GroundMeasurement | None:
+        """The target's ground position, with a noise of `centroid_noise` target sizes
+        and, for a partly hidden target, the offset of its hidden part's centre (up to half
+        its length, about 0.7 sizes for a car seen from above, taken as one standard
+        deviation with room to spare: the offset is a bias, not noise)."""
+        size_px = float(getattr(result, "size_px", 0.0)) or _mask_size_px(result.target)
+        visible = float(getattr(result, "visible_fraction", 1.0))
+        hidden = 1.0 * (1.0 - min(max(visible, 0.0), 1.0))
+        noise_px = size_px * math.hypot(self.tracking.centroid_noise, hidden)
+        return ground_measurement(pixel, t, intrinsics, pose,
+                                  self.servo_config.target_height_m, max(noise_px, 0.5))
+
+    def _fuse(self, m: GroundMeasurement, result: PerceptionStep, ppm: float | None) -> bool:
+        """Gate the measurement on the prediction and fuse it; False: refused."""
+        cfg = self.tracking
+        track = self._track
+        if track is None or not track.filter.initialized:
+            track = self._track = _Track(self._new_filter())
+            track.filter.initialize(m)
         else:
-            if self.state is FollowerState.FOLLOW:
+            padded = GroundMeasurement(m.timestamp, m.position,
+                                       m.covariance + self._gate_floor(track))
+            if track.filter.gate(padded) > cfg.gate_sigma ** 2:
+                if result.state is PerceptionState.TRACKING and hasattr(self.perception, "drop"):
+                    self.perception.drop()  # type: ignore[union-attr]
+                return False
+            track.filter.update(m)
+        size_px = float(getattr(result, "size_px", 0.0)) or _mask_size_px(result.target)
+        if ppm is not None and size_px > 0:
+            track.size_m = size_px / ppm
+        track.noise = m.covariance
+        track.last_seen = _Sighting(m.timestamp, m.position.copy())
+        self._forget_lookalikes_at(m.position, track.size_m)
+        return True
+
+    def _gate_floor(self, track: _Track) -> FloatArray:
+        """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
+        radius of gate_sigma standard deviations."""
+        cfg = self.tracking
+        radius = math.hypot(cfg.gate_min_m, 0.5 * track.size_m)
+        return (radius / cfg.gate_sigma) ** 2 * np.eye(2)
+
+    def _prior(self, intrinsics: CameraIntrinsics, pose: Pose, t: float) -> TargetPrior:
+        """The estimate predicted to the frame and projected: where perception looks."""
+        cfg = self.tracking
+        h = self.servo_config.target_height_m
+        avoid = self._avoid_zones(intrinsics, pose, t)
+        track = self._track
+        if track is None or not track.filter.initialized:
+            below = pose.position[:2]
+            return TargetPrior(gate_sigma=cfg.gate_sigma, avoid_px=avoid,
+                               px_per_m=pixels_per_metre(below, intrinsics, pose, h))
+        est = track.filter.peek(t)
+        cov = est.position_covariance + track.noise + self._gate_floor(track)
+        got = project_covariance(est.position, cov, intrinsics, pose, h)
+        ppm = pixels_per_metre(est.position, intrinsics, pose, h)
+        if got is None:
+            return TargetPrior(gate_sigma=cfg.gate_sigma, px_per_m=ppm, avoid_px=avoid)
+        centre, cov_px = got
+        return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid)
+
+    # -- look-alikes -------------------------------------------------------------------
+    def _observe_lookalikes(self, result: PerceptionStep, intrinsics: CameraIntrinsics,
+                            pose: Pose, t: float) -> None:
+        """Track what perception reports as like the target but not it. A new look-alike is
+        only taken while the target is tracked elsewhere in the same frame (then it
+        surely is not the target); known ones are updated whenever seen."""
+        cfg = self.tracking
+        h = self.servo_config.target_height_m
+        sure = result.state is PerceptionState.TRACKING and len(result.target) > 0
+        for look in getattr(result, "lookalikes", ()):
+            noise_px = max(cfg.centroid_noise * math.sqrt(look.area_px), 0.5)
+            m = ground_measurement(look.centroid, t, intrinsics, pose, h, noise_px)
+            if m is None:
+                continue
+            known = self._nearest_lookalike(m)
+            ppm = pixels_per_metre(m.position, intrinsics, pose, h)
+            size_m = math.sqrt(look.area_px) / ppm if ppm else 0.0
+            if known is not None:
+                known.filter.update(m)
+                known.last_seen = t
+                known.size_m = size_m or known.size_m
+            elif sure and len(self._lookalikes) < _MAX_LOOKALIKES:
+                f = self._new_filter()
+                f.initialize(m, velocity_std_mps=0.5 * cfg.max_speed_mps)
+                self._lookalikes.append(_Lookalike(f, size_m, t))
+        self._lookalikes = [k for k in self._lookalikes
+                            if t - k.last_seen <= cfg.lookalike_memory_s]
+
+    def _nearest_lookalike(self, m: GroundMeasurement) -> _Lookalike | None:
+        cfg = self.tracking
+        best, best_d2 = None, math.inf
+        for k in self._lookalikes:
+            floor = (max(cfg.gate_min_m, 0.5 * k.size_m) / cfg.gate_sigma) ** 2 * np.eye(2)
+            d2 = k.filter.gate(GroundMeasurement(m.timestamp, m.position, m.covariance + floor))
+            if d2 <= cfg.gate_sigma ** 2 and d2 < best_d2:
+                best, best_d2 = k, d2
+        return best
+
+    def _forget_lookalikes_at(self, position: FloatArray, size_m: float) -> None:
+        """A look-alike where the target now is was the target after all."""
+        keep = []
+        for k in self._lookalikes:
+            est = k.filter.estimate()
+            if float(np.linalg.norm(est.position - position)) > 0.5 * max(size_m, k.size_m):
+                keep.append(k)
+        self._lookalikes = keep
+
+    def _avoid_zones(self, intrinsics: CameraIntrinsics, pose: Pose, t: float
+                     ) -> tuple[tuple[float, float, float], ...]:
+        """Known look-alikes projected into the frame: (u, v, radius), the radius half
+        their size plus their uncertainty, at most their size."""
+        h = self.servo_config.target_height_m
+        zones = []
+        for k in self._lookalikes:
+            est = k.filter.peek(t)
+            ppm = pixels_per_metre(est.position, intrinsics, pose, h)
+            got = project_covariance(est.position, est.position_covariance, intrinsics, pose, h)
+            if got is None or ppm is None:
+                continue
+            (u, v), cov_px = got
+            spread = 2.0 * math.sqrt(max(float(np.linalg.eigvalsh(cov_px)[-1]), 0.0))
+            radius = min(math.hypot(0.5 * k.size_m * ppm, spread), k.size_m * ppm)
+            zones.append((u, v, radius))
+        return tuple(zones)
+
+    # -- command -----------------------------------------------------------------------
+    def _act(self, frame: Frame, vs: VehicleState, result: PerceptionStep,
+             prior: TargetPrior, pixel: tuple[float, float] | None, accepted: bool,
+             rejected: int) -> FollowerStep:
+        t = frame.timestamp
+        track = self._track
+        est: TargetEstimate | None = None
+        predicted = False
+        if accepted and track is not None:
+            self.state = FollowerState.FOLLOW
+            est = track.filter.estimate()
+        elif track is not None and track.filter.initialized and self._may_coast(t):
+            if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
                 self.state = FollowerState.LOST
-            self.servo.pause(frame.timestamp)
+                track.filter.hide()  # from now on predicted straight on
+            est, predicted = track.filter.peek(t), True
+        elif self.state is FollowerState.FOLLOW:
+            self.state = FollowerState.LOST
+        error: FloatArray | None = None
+        if est is not None:
+            error = est.position - vs.position[:2]
+            xy = self.servo.update(error, t, feedforward=est.velocity,
+                                   limit=self._view_limit(frame.intrinsics, vs, est))
+        else:
+            self.servo.pause(t)
             xy = np.zeros(2)
-        self._last_xy = xy
-        command = self._command(frame.timestamp, vs, xy)
+        command = self._command(t, vs, xy)
         self.vehicle.send_velocity(command)
-        return FollowerStep(frame.timestamp, self.state, result, pixel, error, command)
+        return FollowerStep(t, self.state, result, pixel, error, command, est, predicted,
+                            rejected, prior)
+
+    def _may_coast(self, t: float) -> bool:
+        """Within the coast bounds (time and distance since the last sighting)."""
+        track = self._track
+        if track is None or track.last_seen is None:
+            return False
+        cfg = self.tracking
+        if t - track.last_seen.timestamp > cfg.coast_s:
+            return False
+        ahead = track.filter.peek(t).position - track.last_seen.position
+        return float(np.linalg.norm(ahead)) <= cfg.coast_m
+
+    def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
+                    est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:
+        cfg = self.servo_config
+        if not cfg.keep_in_view:
+            return None
+        track = self._track
+        ppm = pixels_per_metre(est.position, intrinsics,
+                               self.mount.camera_pose(vs.position, vs.quaternion),
+                               cfg.target_height_m)
+        pad = 0.5 * track.size_m * ppm if track is not None and ppm is not None else 0.0
+        budget = ViewBudget(intrinsics, self.mount, cfg.view_margin,
+                            cfg.velocity_time_constant_s, pad)
+        target = np.array([est.position[0], est.position[1], cfg.target_height_m])
+        velocity, position, yaw = vs.velocity[:2].copy(), vs.position.copy(), vs.yaw
+        return lambda command: budget.limit(command, velocity, target, position, yaw)
 
     # -- helpers -----------------------------------------------------------------------
     def _reached_altitude(self, vs: VehicleState) -> bool:
         # The vehicle decides when its take-off is complete: it then holds (mode HOLD).
         return vs.mode is FlightMode.HOLD
-
-    def _error(
-        self, frame: Frame, vs: VehicleState, pixel: tuple[float, float]
-    ) -> FloatArray | None:
-        """Target minus vehicle in world xy (m), tilt-corrected through the camera pose."""
-        pose = frame.camera_pose or self.mount.camera_pose(vs.position, vs.quaternion)
-        offset = ground_offset(pixel, frame.intrinsics, pose, self.servo_config.target_height_m)
-        if offset is None:
-            return None
-        # The offset is from the camera; the vehicle's centre may sit beside it.
-        return offset + (pose.position[:2] - vs.position[:2])
 
     def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray) -> VelocityCommand:
         vz = self.altitude_gain * (self._hold_z - float(vs.position[2]))
@@ -176,10 +474,19 @@ class Follower:
                                yaw=self._yaw)
 
 
-def _mask_centroid(target: Detections) -> tuple[float, float]:
-    """Centroid of the first detection's mask; its box centre if the mask is empty."""
-    ys, xs = np.nonzero(target.masks[0])
-    if len(xs):
-        return float(xs.mean()) + 0.5, float(ys.mean()) + 0.5
-    x0, y0, x1, y1 = target.boxes[0]
+def _centroid(result: PerceptionStep) -> tuple[float, float] | None:
+    """The target's mask centroid as perception computed it (from its mask otherwise)."""
+    if not len(result.target):
+        return None
+    given = getattr(result, "centroid", None)
+    if given is not None:
+        return (float(given[0]), float(given[1]))
+    fm = describe_mask(result.target.masks[0])
+    if fm.area:
+        return fm.centroid
+    x0, y0, x1, y1 = result.target.boxes[0]
     return 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+
+
+def _mask_size_px(target: Detections) -> float:
+    return math.sqrt(float(target.masks[0].sum())) if len(target) else 0.0

@@ -6,11 +6,17 @@ the vehicle's own roll and pitch (a 5 degree pitch at 4 m moves the image by 0.3
 We therefore cast the ray through the target pixel with the camera's full attitude,
 intersect it with the target's plane, and servo on that metric ground offset. Gains
 are then in 1/s and do not depend on altitude or focal length.
+
+A P (or PID) term on the offset alone lags a moving target by v / kp. With
+`feedforward`, the target's estimated velocity (fan_core.estimation) is added to the
+command, so a target at constant speed is followed without lag and the P / PID term
+only corrects what the estimate misses.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,7 +111,9 @@ class LowPassFilter:
 
 
 class Servo:
-    """P or PID on the metric ground offset, then low-pass, a speed clamp and a slew limit.
+    """P or PID on the metric ground offset (plus the target's velocity as feedforward),
+    then low-pass, a speed clamp, a slew limit and an optional limit of the caller's
+    (the tilt budget, fan_core.control.view).
 
     The derivative acts on the measured error (no kick when the target is reacquired
     far away); the integral is clamped (anti-windup) and frozen while the target is
@@ -137,11 +145,19 @@ class Servo:
         self._filter.reset(np.zeros(2), timestamp)
         self._output, self._output_time = np.zeros(2), timestamp
 
-    def update(self, error: FloatArray, timestamp: float) -> FloatArray:
-        """Velocity (world xy, m/s) that drives `error` (target minus vehicle, m) to zero."""
+    def update(self, error: FloatArray, timestamp: float,
+               feedforward: FloatArray | None = None,
+               limit: Callable[[FloatArray], FloatArray] | None = None) -> FloatArray:
+        """Velocity (world xy, m/s) that drives `error` (target minus vehicle, m) to zero.
+
+        feedforward: the target's velocity (world xy, m/s), added when the config's
+        `feedforward` is on. limit: applied to the command last (after the slew limit),
+        and what it returns is what the servo remembers as its output."""
         cfg = self.config
         error = np.asarray(error, dtype=float)
         command = cfg.kp * error
+        if cfg.feedforward and feedforward is not None:
+            command = command + np.asarray(feedforward, dtype=float)
         if cfg.kind == "pid":
             dt = 0.0 if self._last_time is None else max(timestamp - self._last_time, 0.0)
             if dt > 0 and self._last_error is not None:
@@ -150,16 +166,19 @@ class Servo:
             command = command + cfg.ki * self._integral
         self._last_error, self._last_time = error, timestamp
         command = _clamp_norm(self._filter.update(command, timestamp), cfg.max_speed_mps)
-        return self._slew(command, timestamp)
+        command = self._slew(command, timestamp)
+        if limit is not None:
+            command = limit(command)
+        self._output, self._output_time = command, timestamp
+        return command
 
     def _slew(self, command: FloatArray, timestamp: float) -> FloatArray:
         """Limit the change of the output to max_accel_mps2 (from rest on the first call)."""
-        dt = 0.0 if self._output_time is None else max(timestamp - self._output_time, 0.0)
-        if self._output_time is not None:
-            step = _clamp_norm(command - self._output, self.config.max_accel_mps2 * dt)
-            command = self._output + step
-        self._output, self._output_time = command, timestamp
-        return command
+        if self._output_time is None:
+            return command
+        dt = max(timestamp - self._output_time, 0.0)
+        step = _clamp_norm(command - self._output, self.config.max_accel_mps2 * dt)
+        return self._output + step
 
 
 def _clamp_norm(v: FloatArray, limit: float) -> FloatArray:

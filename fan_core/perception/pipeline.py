@@ -9,6 +9,13 @@
 A click or box given with provide_click / provide_box is used at the next frame in any
 state (it also gives the first target when no queries were encoded). Time comes from the
 frames' timestamps only.
+
+`process(frame, prior)`: the follower passes where its world-frame estimate expects the
+target (fan_core.perception.prior.TargetPrior). Tracking and re-detection then accept
+only candidates inside that motion gate and never one on a known look-alike; every
+`lookalike_check_s` while tracking, the detector also looks over the whole frame and
+reports the objects like the target that are not it (`PerceptionOutput.lookalikes`),
+which is how the follower learns where the look-alikes are.
 """
 
 from __future__ import annotations
@@ -22,7 +29,8 @@ import numpy as np
 from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.base import DescriptorBackend, DescriptorMap
 from fan_core.perception.detection.base import Detector, grid_components, similarity
-from fan_core.perception.detection.masks import frame_mask
+from fan_core.perception.detection.masks import describe_mask, frame_mask
+from fan_core.perception.prior import Lookalike, TargetPrior
 from fan_core.perception.query import QuerySet, box_to_mask, click_descriptor
 from fan_core.perception.redetection import DescriptorMemory
 from fan_core.perception.segmentation.base import Segmenter
@@ -41,7 +49,14 @@ class PerceptionState(str, Enum):
 class PerceptionOutput:
     """One frame of perception. `target` holds 0 or 1 entries (mask, box, score =
     confidence, extras["cosine"]); `candidates` what the detector found when it ran
-    (else the target); `descriptors` the frame's DescriptorMap, for logging."""
+    (else the target); `descriptors` the frame's DescriptorMap, for logging.
+
+    centroid: the target mask's centroid (u, v), computed once, here. visible_fraction:
+    its area over the whole target's (below 1: partly hidden, so the centroid is off the
+    target's centre). size_px: the whole target's apparent size (sqrt of its area).
+    rejected: candidates like the target that the motion gate or a known look-alike
+    refused this frame (a jump not taken). lookalikes: objects like the target seen this
+    frame that are not it."""
 
     timestamp: float
     frame_index: int
@@ -52,6 +67,11 @@ class PerceptionOutput:
     descriptors: DescriptorMap
     predicted_centroid: tuple[float, float] | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    centroid: tuple[float, float] | None = None
+    visible_fraction: float = 1.0
+    size_px: float = 0.0
+    rejected: int = 0
+    lookalikes: tuple[Lookalike, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -98,17 +118,13 @@ class TargetPipeline:
         self.segmenter = segmenter
         self.refine_masks = refine_masks
         self.target_label = queries.target_label if queries is not None else target_label
-        t = self.tracking
-        self.tracker = MaskTracker(TrackerParams(
-            alpha=alpha, min_area_px=min_area_px, min_confidence=t.min_confidence,
-            lost_after_frames=t.lost_after_frames, gate_scale=t.gate_scale,
-            gate_min_px=t.gate_min_px, appearance_rate=t.appearance_rate,
-            max_coast_s=t.max_coast_s, search_growth_px_s=t.search_growth_px_s,
-            refine=refine_masks))
-        self.memory = DescriptorMemory(t.tau, t.memory_size)
+        self.tracker = MaskTracker(TrackerParams(self.tracking, alpha=alpha,
+                                                 min_area_px=min_area_px, refine=refine_masks))
+        self.memory = DescriptorMemory(self.tracking.tau, self.tracking.memory_size)
         self.state = PerceptionState.DETECTING
         self._prompt: _Prompt | None = None
         self._previous: _Previous | None = None
+        self._last_lookalike_check: float | None = None
 
     # -- human in the loop ----------------------------------------------------------
 
@@ -153,10 +169,13 @@ class TargetPipeline:
         self.state = PerceptionState.DETECTING
         self._prompt = None
         self._previous = None
+        self._last_lookalike_check = None
 
     # -- per frame -------------------------------------------------------------------
 
-    def process(self, frame: Frame) -> PerceptionOutput:
+    def process(self, frame: Frame, prior: TargetPrior | None = None) -> PerceptionOutput:
+        """One frame. prior: where the follower expects the target (None: perception on
+        its own, with the tracker's image-space motion model)."""
         image, t = frame.image, frame.timestamp
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
@@ -170,17 +189,24 @@ class TargetPipeline:
         if self._prompt is not None:
             self._apply_prompt(image, dmap, t)
         if self.state is PerceptionState.TRACKING:
-            self._track(image, dmap, t, out)
+            self._track(image, dmap, t, out, prior)
         elif self.state is PerceptionState.DETECTING:
-            self._detect(image, dmap, t, out, self.queries)
+            self._detect(image, dmap, t, out, self.queries, prior=prior)
         else:
-            self._redetect(image, dmap, t, out)
+            self._redetect(image, dmap, t, out, prior)
         self._previous = _Previous(image, dmap, t)
         out.state = self.state
         return out
 
+    def drop(self) -> None:
+        """The follower refuses the tracked object (its motion contradicts the target's):
+        search again from the next frame, keeping the memory and the appearance."""
+        if self.state is PerceptionState.TRACKING and self.tracker.active:
+            self.state = PerceptionState.LOST
+
     def _detect(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput,
-                queries: QuerySet | None, redetecting: bool = False) -> None:
+                queries: QuerySet | None, redetecting: bool = False,
+                prior: TargetPrior | None = None) -> None:
         if queries is None:
             return
         t0 = time.perf_counter()
@@ -188,28 +214,56 @@ class TargetPipeline:
         out.timings_ms["detection"] = _ms(t0)
         out.candidates = det
         det = det[det.labels == queries.target_index] if len(det) else det
-        det = det[det.areas >= self.min_area_px] if len(det) else det
-        if redetecting and self.tracking.auto_search == "gated" and len(det):
-            (pu, pv), radius = self.tracker.search_gate(t)
-            centres = (det.boxes[:, :2] + det.boxes[:, 2:]) / 2.0
-            det = det[np.hypot(centres[:, 0] - pu, centres[:, 1] - pv) <= radius]
+        det = det[det.areas >= self._min_area(redetecting, prior)] if len(det) else det
         if len(det) == 0:
             return
-        mask, box, score = det.masks[0], det.boxes[0], float(det.scores[0])
+        centroids = [describe_mask(m).centroid for m in det.masks]
+        keep = list(range(len(det)))
+        if redetecting and self.tracking.auto_search == "gated":
+            keep = self._gated(keep, centroids, t, prior)
+        elif prior is not None:
+            keep = [i for i in keep if not prior.avoided(centroids[i])]
+        refused = [i for i in range(len(det)) if i not in keep]
+        out.lookalikes = tuple(Lookalike(centroids[i], float(det.areas[i])) for i in refused)
+        # A jump refused: the best-looking candidate was not the target's motion.
+        out.rejected = int(bool(refused) and refused[0] == 0)
+        if not keep:
+            return
+        k = keep[0]
+        mask, box, score = det.masks[k], det.boxes[k], float(det.scores[k])
         # A re-detected target is often a sliver (coming out of a tunnel): its appearance
         # is the memory's clean mean, not the sliver's edge-mixed descriptor.
         appearance = queries.target_vector if redetecting else None
-        self.tracker.start(mask, dmap, t, anchor=self._anchor(), appearance=appearance)
+        full = self.tracker.expected_area_for(prior) if redetecting else None
+        self.tracker.start(mask, dmap, t, anchor=self._anchor(), appearance=appearance,
+                           full_area=full, px_per_m=prior.px_per_m if prior else None)
         self.memory.observe(dmap, mask)
         self.state = PerceptionState.TRACKING
-        self._set_target(out, mask, box, score, score)
+        self._last_lookalike_check = t
+        self._set_target(out, mask, box, score, score, centroids[k])
 
-    def _track(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput
-               ) -> None:
+    def _min_area(self, redetecting: bool, prior: TargetPrior | None) -> float:
+        """The detectors' floor; re-detecting, also a fraction of the target's size."""
+        if not redetecting or self.tracker.full_area_px <= 0:
+            return float(self.min_area_px)
+        return max(float(self.min_area_px),
+                   self.tracking.redetect_min_area * self.tracker.expected_area_for(prior))
+
+    def _gated(self, keep: list[int], centroids: list[tuple[float, float]], t: float,
+               prior: TargetPrior | None) -> list[int]:
+        """The candidates inside the motion gate: the prior's, else the tracker's own."""
+        if prior is not None:
+            return [i for i in keep if prior.accepts(centroids[i])]
+        (pu, pv), radius = self.tracker.search_gate(t)
+        return [i for i in keep if np.hypot(centroids[i][0] - pu, centroids[i][1] - pv) <= radius]
+
+    def _track(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput,
+               prior: TargetPrior | None) -> None:
         t0 = time.perf_counter()
-        res = self.tracker.update(image, dmap, self.queries, t)
+        res = self.tracker.update(image, dmap, self.queries, t, prior)
         out.timings_ms["tracking"] = _ms(t0)
         out.predicted_centroid = res.predicted
+        out.rejected = res.rejected
         if res.lost:
             self.state = PerceptionState.LOST
             return
@@ -217,11 +271,36 @@ class TargetPipeline:
             return
         if res.confidence >= self.tracking.min_confidence:
             self.memory.observe(dmap, res.found.mask)
-        self._set_target(out, res.found.mask, res.found.box, res.confidence, res.score)
+        self._set_target(out, res.found.mask, res.found.box, res.confidence, res.score,
+                         res.found.centroid)
         out.candidates = out.target
+        self._look_for_lookalikes(image, dmap, t, out)
 
-    def _redetect(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput
-                  ) -> None:
+    def _look_for_lookalikes(self, image: ImageU8, dmap: DescriptorMap, t: float,
+                             out: PerceptionOutput) -> None:
+        """Every lookalike_check_s, the objects like the target elsewhere in the frame."""
+        period = self.tracking.lookalike_check_s
+        if period <= 0 or self.queries is None or not len(out.target):
+            return
+        if self._last_lookalike_check is not None and t - self._last_lookalike_check < period:
+            return
+        self._last_lookalike_check = t
+        t0 = time.perf_counter()
+        det = self.detector.detect(image, dmap, self.queries)
+        out.timings_ms["lookalikes"] = _ms(t0)
+        det = det[det.labels == self.queries.target_index] if len(det) else det
+        min_area = max(float(self.min_area_px),
+                       self.tracking.redetect_min_area * self.tracker.full_area_px)
+        target = out.target.masks[0]
+        found = []
+        for mask, area in zip(det.masks, det.areas, strict=True):
+            if area < min_area or (mask & target).sum() > 0.2 * area:
+                continue
+            found.append(Lookalike(describe_mask(mask).centroid, float(area)))
+        out.lookalikes = tuple(found)
+
+    def _redetect(self, image: ImageU8, dmap: DescriptorMap, t: float, out: PerceptionOutput,
+                  prior: TargetPrior | None) -> None:
         level = self.tracking.redetection
         if level == "human":
             out.predicted_centroid = self.tracker.predict(t)
@@ -229,17 +308,22 @@ class TargetPipeline:
         self.state = PerceptionState.REDETECTING
         if level == "tracker":
             t0 = time.perf_counter()
-            res = self.tracker.search(image, dmap, self.queries, t)
+            res = self.tracker.search(image, dmap, self.queries, t, prior)
             out.timings_ms["tracking"] = _ms(t0)
             out.predicted_centroid = res.predicted
+            out.rejected = res.rejected
             if res.found is not None:
                 self.memory.observe(dmap, res.found.mask)
                 self.state = PerceptionState.TRACKING
-                self._set_target(out, res.found.mask, res.found.box, res.confidence, res.score)
+                self._last_lookalike_check = t
+                self._set_target(out, res.found.mask, res.found.box, res.confidence,
+                                 res.score, res.found.centroid)
                 out.candidates = out.target
             return
-        out.predicted_centroid = self.tracker.predict(t)
-        self._detect(image, dmap, t, out, self._memory_queries(), redetecting=True)
+        out.predicted_centroid = (prior.center_px if prior is not None and prior.positioned
+                                  else self.tracker.predict(t))
+        self._detect(image, dmap, t, out, self._memory_queries(), redetecting=True,
+                     prior=prior)
 
     def _memory_queries(self) -> QuerySet | None:
         """The queries with the target's vector replaced by the memory's mean descriptor."""
@@ -255,7 +339,7 @@ class TargetPipeline:
         return self.memory.query() if len(self.memory) else None
 
     def _set_target(self, out: PerceptionOutput, mask: BoolArray, box: FloatArray,
-                    confidence: float, cosine: float) -> None:
+                    confidence: float, cosine: float, centroid: tuple[float, float]) -> None:
         names = self.queries.labels if self.queries is not None else (self.target_label,)
         label = names.index(self.target_label)
         det = Detections(mask[None], np.asarray(box, dtype=float)[None], np.array([confidence]),
@@ -263,6 +347,9 @@ class TargetPipeline:
         det.extras["cosine"] = np.array([cosine])
         out.target = det
         out.confidence = float(confidence)
+        out.centroid = centroid
+        out.visible_fraction = self.tracker.visible_fraction
+        out.size_px = self.tracker.size_px
 
     # -- prompts -----------------------------------------------------------------------
 

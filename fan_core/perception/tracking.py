@@ -13,61 +13,66 @@ falls below `min_confidence`; after `lost_after_frames` such frames the tracker 
 the target LOST instead of latching onto the tunnel or the ground (those cells match
 their own queries, or nothing, never the target's appearance).
 
-The motion model lives in image coordinates (pixels, pixels/s, timestamps of the
-frames): while the follower keeps the target centred it predicts little motion, which is
-why the gate is sized by the target and grows while the target is lost.
+Where the target should be comes, when the follower gives one, from its world-frame
+estimate projected into this frame (`TargetPrior`: a centre and a covariance in pixels,
+and known look-alikes to avoid): components are taken only inside that Mahalanobis gate,
+so neither a look-alike crossing nearby nor one waiting at a tunnel's exit takes the
+track. Without a prior (perception on its own) the motion model lives in image
+coordinates (pixels, pixels/s, timestamps of the frames) and the gate is sized in target
+sizes (the square root of its expected area), so it scales with the image and the
+altitude; it widens while the target is lost.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.base import DescriptorMap, F32Array, normalize
 from fan_core.perception.detection.base import cell_area_px, close_gaps, grid_components
 from fan_core.perception.detection.masks import FrameMask, frame_mask
 from fan_core.perception.linalg import rows_matmul
+from fan_core.perception.prior import TargetPrior
 from fan_core.perception.query import QuerySet
 from fan_core.types import BoolArray, FloatArray, ImageU8
+
+_Gate = Callable[[tuple[float, float] | FloatArray], bool]  # is a centroid the target's?
 
 
 @dataclass(frozen=True)
 class TrackerParams:
-    """alpha: cosine threshold of a target cell. min_area_px: smallest re-detection.
-    min_confidence / lost_after_frames: LOST after this many frames below that confidence.
-    gate_scale / gate_min_px: gate radius = gate_scale * sqrt(expected area) + gate_min_px.
-    appearance_rate / area_rate: EMA rates of the appearance model and the expected area.
-    max_coast_s: how long the prediction extrapolates the velocity while the target is lost.
-    search_growth_px_s: how fast the gate of the tracker's own re-detection widens.
-    refine: sharpen masks on the frame's pixels (detection/masks.py)."""
+    """The tracker's settings: the `[tracking]` section as it is (gates, confidence, LOST,
+    appearance rate; see fan_core/config.py) and what it takes from perception.
 
+    alpha: cosine threshold of a target cell. min_area_px: the detectors' noise floor.
+    refine: sharpen masks on the frame's pixels (detection/masks.py).
+    area_rate / velocity_smoothing: EMA rates of the expected area and the image-space
+    velocity (internals)."""
+
+    tracking: TrackingConfig = TrackingConfig()
     alpha: float = 0.6
     min_area_px: int = 20
-    min_confidence: float = 0.5
-    lost_after_frames: int = 3
-    gate_scale: float = 2.0
-    gate_min_px: float = 16.0
-    appearance_rate: float = 0.1
+    refine: bool = True
     area_rate: float = 0.2
     velocity_smoothing: float = 0.5
-    max_coast_s: float = 0.3
-    search_growth_px_s: float = 80.0
-    refine: bool = True
 
 
 @dataclass(frozen=True)
 class TrackResult:
     """One frame of tracking: the mask found (None: nothing), its mean cosine to the
-    appearance model, the confidence, the predicted centroid, and whether the tracker
-    now declares the target lost."""
+    appearance model, the confidence, the predicted centroid, whether the tracker now
+    declares the target lost, and how many jumps the motion gate refused."""
 
     found: FrameMask | None
     score: float
     confidence: float
     predicted: tuple[float, float]
     lost: bool
+    rejected: int = 0  # target-like components the motion gate refused (a jump not taken)
 
     @property
     def mask(self) -> BoolArray | None:
@@ -109,10 +114,13 @@ class MaskTracker:
         self._centroid = np.zeros(2)
         self._velocity = np.zeros(2)
         self._image_size = (1, 1)
-        self._expected_area = 0.0
+        self._expected_area = 0.0  # what confidence compares with (grows out of a tunnel)
+        self._full_area = 0.0  # the whole target's area: its size, and the visible fraction
         self._t_last = 0.0
         self._t_lost = 0.0
         self._weak_frames = 0
+        self._visible = 1.0
+        self._px_per_m: float | None = None  # ground scale when the area was learnt
 
     # -- state ------------------------------------------------------------------------
 
@@ -133,13 +141,16 @@ class MaskTracker:
         return float(self._velocity[0]), float(self._velocity[1])
 
     def start(self, mask: BoolArray, dmap: DescriptorMap, timestamp: float,
-              anchor: F32Array | None = None, appearance: F32Array | None = None) -> None:
+              anchor: F32Array | None = None, appearance: F32Array | None = None,
+              full_area: float | None = None, px_per_m: float | None = None) -> None:
         """Begin tracking `mask` (H, W).
 
         anchor: a fixed descriptor of the target (the query): cells like it always count
           as target, and the appearance model only learns observations similar to it.
         appearance: the initial appearance model (default: the mask's mean descriptor;
           give the memory's query when `mask` is a sliver, e.g. at a tunnel exit).
+        full_area: the target's whole area (pixels) when `mask` shows only part of it
+          (default: the mask's); px_per_m: the ground scale it was measured at.
         """
         if not mask.any():
             raise ValueError("MaskTracker.start: the mask is empty; start from a detection")
@@ -151,6 +162,9 @@ class MaskTracker:
         self._centroid = np.array([xs.mean() + 0.5, ys.mean() + 0.5])
         self._velocity = np.zeros(2)
         self._expected_area = float(len(xs))
+        self._full_area = float(max(len(xs), full_area or 0.0))
+        self._visible = min(1.0, len(xs) / self._full_area)
+        self._px_per_m = px_per_m
         self._t_last = timestamp
         self._weak_frames = 0
         self._active, self._lost = True, False
@@ -161,35 +175,49 @@ class MaskTracker:
         self.appearance = self._anchor = self._grid_mask = None
         self._weak_frames = 0
 
+    @property
+    def size_px(self) -> float:
+        """The target's apparent size: the square root of its whole area (pixels)."""
+        return float(np.sqrt(max(self._full_area, 1.0)))
+
+    @property
+    def full_area_px(self) -> float:
+        return self._full_area
+
     def predict(self, timestamp: float) -> tuple[float, float]:
-        """Centroid (u, v) extrapolated at constant velocity (at most max_coast_s ahead),
-        kept inside the frame: image motion includes the camera's own, so a long coast
-        can point far off; a target that left the view comes back at its edge."""
-        dt = float(np.clip(timestamp - self._t_last, 0.0, self.params.max_coast_s))
+        """Centroid (u, v) extrapolated at constant image velocity (at most
+        image_prediction_s ahead), kept inside the frame: image motion includes the
+        camera's own, so a long coast can point far off; a target that left the view
+        comes back at its edge."""
+        dt = float(np.clip(timestamp - self._t_last, 0.0,
+                           self.params.tracking.image_prediction_s))
         c = self._centroid + self._velocity * dt
         big_h, big_w = self._image_size
         return float(np.clip(c[0], 0.0, big_w - 1.0)), float(np.clip(c[1], 0.0, big_h - 1.0))
 
     def search_gate(self, timestamp: float) -> tuple[tuple[float, float], float]:
-        """Where to look for the target while it is lost: the coasted prediction and a
-        radius that widens at search_growth_px_s from the moment it was lost."""
-        radius = self._gate_radius() + self.params.search_growth_px_s * max(
+        """Without a world prior, where to look for the target while it is lost: the
+        image-space prediction and a radius that widens by `search_growth` target sizes
+        per second from the moment it was lost."""
+        radius = self._gate_radius() + self.params.tracking.search_growth * self.size_px * max(
             timestamp - self._t_lost, 0.0)
         return self.predict(timestamp), float(radius)
 
     # -- per frame -----------------------------------------------------------------
 
     def update(self, image: ImageU8, dmap: DescriptorMap, queries: QuerySet | None,
-               timestamp: float) -> TrackResult:
-        """Track into this frame (environment vectors of `queries` compete for cells)."""
+               timestamp: float, prior: TargetPrior | None = None) -> TrackResult:
+        """Track into this frame (environment vectors of `queries` compete for cells).
+
+        prior: the follower's prediction of where the target is in this frame; when it has
+        a position, it replaces the image-space motion model and its gate."""
         if not self._active:
             raise RuntimeError("MaskTracker.update: not tracking; call start() first")
-        pred = self.predict(timestamp)
-        radius = self._gate_radius()
+        pred, radius, gate = self._gate(timestamp, prior)
         comps = self._components(dmap, queries, pred, radius)
-        chosen = self._associate(comps, np.array(pred), radius, dmap)
+        chosen, rejected = self._associate(comps, np.array(pred), radius, gate, dmap)
         if not chosen:
-            return self._weak(None, 0.0, 0.0, pred, timestamp)
+            return self._weak(None, 0.0, 0.0, pred, timestamp, rejected)
         grid_mask = np.isin(chosen[0].labels, [c.index for c in chosen])
         score = sum(c.score * c.area_px for c in chosen) / sum(c.area_px for c in chosen)
         fm = frame_mask(grid_mask, dmap, image if self.params.refine else None,
@@ -199,30 +227,58 @@ class MaskTracker:
         # visible area says nothing about occlusion (nor its centroid about its motion).
         at_border = fm.area > 0 and _touches_border(fm.box, dmap.image_size)
         confidence = float(score * (1.0 if at_border else min(1.0, ratio)))
-        if fm.area == 0 or confidence < self.params.min_confidence:
-            return self._weak(fm if fm.area else None, score, confidence, pred, timestamp)
+        if fm.area == 0 or confidence < self.params.tracking.min_confidence:
+            return self._weak(fm if fm.area else None, score, confidence, pred, timestamp,
+                              rejected)
         self._confirm(fm, grid_mask, dmap, 0.0 if at_border else ratio, timestamp)
-        return TrackResult(fm, float(score), confidence, pred, False)
+        if prior is not None and prior.px_per_m is not None:
+            self._px_per_m = prior.px_per_m
+        return TrackResult(fm, float(score), confidence, pred, False, rejected)
+
+    @property
+    def visible_fraction(self) -> float:
+        """Area of the last confirmed mask over the expected area (1: all of it in view)."""
+        return self._visible
 
     def search(self, image: ImageU8, dmap: DescriptorMap, queries: QuerySet | None,
-               timestamp: float) -> TrackResult:
+               timestamp: float, prior: TargetPrior | None = None) -> TrackResult:
         """The tracker's own re-detection while lost: the best target-like component inside
-        a gate around the coasted prediction that widens with the time since the loss."""
+        the gate (the prior's, else a circle around the image-space prediction that widens
+        with the time since the loss), at least `redetect_min_area` of the target's size."""
         if self.appearance is None:
             raise RuntimeError("MaskTracker.search: never started; call start() first")
-        pred, radius = self.search_gate(timestamp)
-        gated = [c for c in self._components(dmap, queries, pred, radius)
-                 if c.area_px >= self.params.min_area_px
-                 and np.linalg.norm(c.centroid - np.array(pred)) <= radius]
+        gate: _Gate
+        if prior is not None and prior.positioned:
+            assert prior.center_px is not None
+            pred, radius, gate = prior.center_px, prior.radius_px, prior.accepts
+        elif prior is not None:  # no position: the whole frame, but never a look-alike
+            pred, radius = self.predict(timestamp), float(max(dmap.image_size))
+            gate = _not_avoided(prior)
+        else:
+            pred, radius = self.search_gate(timestamp)
+            gate = _within(pred, radius)
+        min_area = max(self.params.min_area_px,
+                       self.params.tracking.redetect_min_area * self._expected_area_for(prior))
+        comps = [c for c in self._components(dmap, queries, pred, radius)
+                 if c.area_px >= min_area]
+        gated = [c for c in comps if gate(c.centroid)]
+        rejected = int(bool(comps) and not gated)
         if not gated:
-            return TrackResult(None, 0.0, 0.0, pred, True)
+            return TrackResult(None, 0.0, 0.0, pred, True, rejected)
         best = max(gated, key=lambda c: c.score)
         fm = frame_mask(best.grid_mask, dmap, image if self.params.refine else None,
                         best.background)
         if fm.area == 0:
-            return TrackResult(None, 0.0, 0.0, pred, True)
-        self.start(fm.mask, dmap, timestamp, self._anchor, self.appearance)
-        return TrackResult(fm, best.score, best.score, pred, False)
+            return TrackResult(None, 0.0, 0.0, pred, True, rejected)
+        self.start(fm.mask, dmap, timestamp, self._anchor, self.appearance,
+                   full_area=self._expected_area_for(prior),
+                   px_per_m=prior.px_per_m if prior is not None else self._px_per_m)
+        return TrackResult(fm, best.score, best.score, pred, False, rejected)
+
+    def expected_area_for(self, prior: TargetPrior | None) -> float:
+        """The target's whole area (pixels) in a frame with this prior's ground scale
+        (the altitude may have changed since it was last seen)."""
+        return self._expected_area_for(prior)
 
     # -- internals --------------------------------------------------------------------
 
@@ -233,7 +289,7 @@ class MaskTracker:
         of the frame, and the region of interest makes tracking several times cheaper."""
         assert self.appearance is not None and self._anchor is not None
         (h, w), (big_h, big_w) = dmap.grid_size, dmap.image_size
-        reach = radius + 1.5 * np.sqrt(max(self._expected_area, 1.0))
+        reach = min(radius, 4.0 * max(big_h, big_w)) + 1.5 * self.size_px
         r0, r1 = _span(centre[1], reach, big_h, h)
         c0, c1 = _span(centre[0], reach, big_w, w)
         if r1 <= r0 or c1 <= c0:
@@ -272,32 +328,51 @@ class MaskTracker:
                 for k in range(n)]
 
     def _gate_radius(self) -> float:
-        p = self.params
-        return float(p.gate_scale * np.sqrt(max(self._expected_area, 1.0)) + p.gate_min_px)
+        return float(self.params.tracking.gate_scale * self.size_px)
+
+    def _gate(self, timestamp: float, prior: TargetPrior | None
+              ) -> tuple[tuple[float, float], float, _Gate]:
+        """Predicted centroid, the radius to look within, and the gate's test."""
+        if prior is not None and prior.positioned:
+            assert prior.center_px is not None
+            return prior.center_px, prior.radius_px, prior.accepts
+        pred, radius = self.predict(timestamp), self._gate_radius()
+        if prior is not None:
+            inside = _within(pred, radius)
+            return pred, radius, lambda c: inside(c) and not prior.avoided(c)
+        return pred, radius, _within(pred, radius)
+
+    def _expected_area_for(self, prior: TargetPrior | None) -> float:
+        if prior is None or prior.px_per_m is None or self._px_per_m is None:
+            return self._full_area
+        return self._full_area * (prior.px_per_m / self._px_per_m) ** 2
 
     def _associate(self, comps: list[_Component], pred: np.ndarray, radius: float,
-                   dmap: DescriptorMap) -> list[_Component]:
+                   gate: _Gate, dmap: DescriptorMap
+                   ) -> tuple[list[_Component], int]:
         """Components overlapping the previous mask moved to the prediction (one cell of
-        slack), else the best gated one by score, size and distance."""
+        slack), else the best gated one by score, size and distance. Also counts a jump
+        the gate refused: nothing inside it, a target-sized component outside."""
         if not comps:
-            return []
+            return [], 0
         assert self._grid_mask is not None
         moved = _shift(self._grid_mask, pred - self._centroid, dmap)
         moved = cv2.dilate(moved.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         hit = set(np.unique(comps[0].labels[moved]).tolist())
-        gated = [c for c in comps if np.linalg.norm(c.centroid - pred) <= radius]
+        gated = [c for c in comps if gate(c.centroid)]
         overlapping = [c for c in gated if c.index in hit]
         if overlapping:
-            return overlapping
-        if not gated:
-            return []
+            return overlapping, 0
         expected = max(self._expected_area, 1.0)
+        if not gated:
+            big = [c for c in comps if c.area_px >= 0.5 * expected]
+            return [], int(bool(big))
 
         def merit(c: _Component) -> float:
-            d = np.linalg.norm(c.centroid - pred) / radius
+            d = np.linalg.norm(c.centroid - pred) / max(radius, 1.0)
             return c.score * min(1.0, c.area_px / expected) * float(np.exp(-d * d))
 
-        return [max(gated, key=merit)]
+        return [max(gated, key=merit)], 0
 
     def _confirm(self, fm: FrameMask, grid_mask: BoolArray, dmap: DescriptorMap,
                  ratio: float, timestamp: float) -> None:
@@ -307,28 +382,48 @@ class MaskTracker:
         if ratio >= 0.95 and dt > 0:  # a partly hidden object's centroid is not its motion
             v = (centroid - self._centroid) / dt
             self._velocity = p.velocity_smoothing * self._velocity + (1 - p.velocity_smoothing) * v
-        if ratio >= 1.0:
+        if 1.0 <= ratio <= 1.25:
             self._expected_area = float(fm.area)
-        elif ratio >= 0.7:  # below that it is occlusion (or the border), not a change of size
-            self._expected_area += p.area_rate * (fm.area - self._expected_area)
+        elif ratio >= 0.7:
+            # Below 0.7 it is occlusion (or the border), not a change of size; far above 1
+            # it may be a look-alike touching the target: learn either slowly.
+            self._expected_area += p.area_rate * (min(fm.area, 1.5 * self._expected_area)
+                                                  - self._expected_area)
+        if ratio > 0.0:  # not cut by the border: the whole target's area may be learnt
+            full = fm.area / max(self._full_area, 1.0)
+            if 0.8 <= full <= 1.25:
+                self._full_area += p.area_rate * (fm.area - self._full_area)
+            elif full > 1.25:
+                self._full_area += p.area_rate * (min(fm.area, 1.5 * self._full_area)
+                                                  - self._full_area)
+        self._visible = min(1.0, fm.area / max(self._full_area, 1.0))
         observed = dmap.pool(grid_mask)
         assert self.appearance is not None and self._anchor is not None
+        rate = p.tracking.appearance_rate
         if float(observed @ self._anchor) >= p.alpha:
-            self.appearance = normalize((1 - p.appearance_rate) * self.appearance +
-                                        p.appearance_rate * observed)
+            self.appearance = normalize((1 - rate) * self.appearance + rate * observed)
         self._grid_mask = grid_mask
         self._centroid = centroid
         self._t_last = timestamp
         self._weak_frames = 0
 
     def _weak(self, fm: FrameMask | None, score: float, confidence: float,
-              pred: tuple[float, float], timestamp: float) -> TrackResult:
+              pred: tuple[float, float], timestamp: float, rejected: int = 0) -> TrackResult:
         """A frame without a confident match: count it; declare lost after enough of them."""
         self._weak_frames += 1
-        if self._weak_frames >= self.params.lost_after_frames and not self._lost:
+        if self._weak_frames >= self.params.tracking.lost_after_frames and not self._lost:
             self._lost = True
             self._t_lost = timestamp
-        return TrackResult(fm, float(score), float(confidence), pred, self._lost)
+        return TrackResult(fm, float(score), float(confidence), pred, self._lost, rejected)
+
+
+def _within(centre: tuple[float, float], radius: float) -> _Gate:
+    c = np.asarray(centre, dtype=float)
+    return lambda p: bool(np.linalg.norm(np.asarray(p) - c) <= radius)
+
+
+def _not_avoided(prior: TargetPrior) -> _Gate:
+    return lambda p: not prior.avoided(p)
 
 
 def _shift(grid_mask: BoolArray, delta_px: np.ndarray, dmap: DescriptorMap) -> BoolArray:

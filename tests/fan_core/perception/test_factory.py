@@ -45,7 +45,7 @@ def test_pipeline_from_follower_config(scene, click_specs, detector: str) -> Non
     pipe = build_pipeline(cfg, ref)
     assert pipe.queries is not None and pipe.queries.labels == ("target", "ground", "tunnel")
     assert pipe.tracking.redetection == "tracker" and pipe.memory.tau == 3
-    assert pipe.tracker.params.lost_after_frames == 4
+    assert pipe.tracker.params.tracking.lost_after_frames == 4
     out = pipe.process(as_frame(ref, 0))
     assert out.state is PerceptionState.TRACKING and len(out.target) == 1
 

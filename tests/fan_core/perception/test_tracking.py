@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.color import ColorDescriptor
 from fan_core.perception.detection import PixelDetector
 from fan_core.perception.query import encode_queries
@@ -78,7 +79,7 @@ def test_gating_ignores_a_look_alike_far_away(scene, backend, click_specs) -> No
 
 def test_tracker_level_search_reacquires_near_the_prediction(scene, backend, click_specs
                                                              ) -> None:
-    params = TrackerParams(alpha=0.5, lost_after_frames=2, search_growth_px_s=200.0)
+    params = TrackerParams(TrackingConfig(lost_after_frames=2, search_growth=11.0), alpha=0.5)
     tracker, queries = _start(scene, backend, click_specs, params=params)
     for i in range(1, 5):
         image, _ = scene(car_x=60.0 + 2 * i)
@@ -104,7 +105,7 @@ def test_tracker_level_search_reacquires_near_the_prediction(scene, backend, cli
 
 def test_tracker_level_search_ignores_objects_outside_the_gate(scene, backend, click_specs
                                                                ) -> None:
-    params = TrackerParams(alpha=0.5, lost_after_frames=1, search_growth_px_s=10.0)
+    params = TrackerParams(TrackingConfig(lost_after_frames=1, search_growth=0.6), alpha=0.5)
     tracker, queries = _start(scene, backend, click_specs, params=params)
     empty, _ = scene(car_x=None)
     tracker.update(empty, backend.describe(empty), queries, 1 / 30)

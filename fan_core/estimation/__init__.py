@@ -1,0 +1,1 @@
+"""World-frame state estimation of the followed target (Kalman filter, measurement model)."""

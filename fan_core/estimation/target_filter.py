@@ -1,0 +1,252 @@
+"""The target's ground position and velocity in the world frame: a Kalman filter.
+
+State per horizontal axis: position, velocity, acceleration (x and y independent, 6 in
+all). The motion model is Singer's: the acceleration is a first-order Markov process
+with time constant `accel_time_s` and stationary standard deviation `accel_std_mps2`.
+It tracks the acceleration of a turn or a brake (what a constant-velocity model lags
+behind), while the acceleration it predicts fades within `accel_time_s`, so a
+prediction over seconds (through a tunnel) does not run off quadratically.
+benchmarks/bench_target_filter.py compares it with constant-velocity and
+constant-acceleration models on fast, turning and stop-and-go tracks.
+
+The measurement is the target's ground position (x, y) with a 2x2 covariance
+(`GroundMeasurement`, from fan_core.estimation.measurement). `predict(t)` advances to a
+time, `update(m)` fuses one measurement, `gate(m)` is the squared Mahalanobis distance
+of a measurement from the prediction: what the identity and the search gates use.
+
+Speed is bounded: the target cannot go faster than `max_speed_mps`, so the velocity
+variance never grows beyond that speed's square (a long prediction then widens in
+position at that speed at most, as a search should).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fan_core.types import FloatArray
+
+_POS, _VEL, _ACC = (0, 1), (2, 3), (4, 5)
+
+
+@dataclass(frozen=True)
+class GroundMeasurement:
+    """The target's position on the ground (world xy, m) at `timestamp`, and its 2x2
+    covariance (m^2)."""
+
+    timestamp: float
+    position: FloatArray
+    covariance: FloatArray
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """The filter's state at `timestamp`: world xy position (m), velocity (m/s),
+    acceleration (m/s^2) and the 6x6 covariance (order x, y, vx, vy, ax, ay)."""
+
+    timestamp: float
+    position: FloatArray
+    velocity: FloatArray
+    acceleration: FloatArray
+    covariance: FloatArray
+
+    @property
+    def position_covariance(self) -> FloatArray:
+        return self.covariance[:2, :2]
+
+    @property
+    def velocity_covariance(self) -> FloatArray:
+        return self.covariance[2:4, 2:4]
+
+    @property
+    def position_std_m(self) -> float:
+        """The largest standard deviation of the position (m), along its worst axis."""
+        return math.sqrt(max(float(np.linalg.eigvalsh(self.position_covariance)[-1]), 0.0))
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """accel_std_mps2 / accel_time_s: Singer's manoeuvre model. hidden_accel_std_mps2:
+    the manoeuvres assumed while the target is hidden (a car in a tunnel drives on).
+    max_speed_mps: bound on the velocity's uncertainty. initial_speed_std_mps: velocity
+    uncertainty of a new track (it starts at rest)."""
+
+    accel_std_mps2: float = 2.0
+    accel_time_s: float = 0.5
+    hidden_accel_std_mps2: float = 0.5
+    max_speed_mps: float = 5.0
+    initial_speed_std_mps: float = 1.5
+
+
+class TargetFilter:
+    """Kalman filter of one target's ground motion (see the module docstring)."""
+
+    def __init__(self, params: FilterParams | None = None) -> None:
+        self.params = params or FilterParams()
+        if self.params.accel_time_s <= 0 or self.params.accel_std_mps2 < 0:
+            raise ValueError(f"TargetFilter: accel_time_s must be > 0 and accel_std_mps2 "
+                             f">= 0, got {self.params}")
+        self._x = np.zeros(6)
+        self._p = np.eye(6)
+        self._t = 0.0
+        self._initialized = False
+        self._hidden = False
+
+    @property
+    def hidden(self) -> bool:
+        """Predicting through an occlusion (since `hide()`, until the next update)."""
+        return self._hidden
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    @property
+    def timestamp(self) -> float:
+        return self._t
+
+    def reset(self) -> None:
+        """Forget the target: the next measurement starts a new track."""
+        self._initialized = False
+
+    def initialize(self, m: GroundMeasurement, velocity: FloatArray | None = None,
+                   velocity_std_mps: float | None = None) -> None:
+        """Start a track at measurement `m`, at rest unless `velocity` is given."""
+        p = self.params
+        self._x = np.zeros(6)
+        self._x[:2] = m.position
+        if velocity is not None:
+            self._x[2:4] = velocity
+        sv = p.initial_speed_std_mps if velocity_std_mps is None else velocity_std_mps
+        self._p = np.zeros((6, 6))
+        self._p[:2, :2] = m.covariance
+        self._p[2:4, 2:4] = sv * sv * np.eye(2)
+        self._p[4:, 4:] = p.accel_std_mps2 ** 2 * np.eye(2)
+        self._t = m.timestamp
+        self._initialized = True
+        self._hidden = False
+
+    def estimate(self) -> TargetEstimate:
+        """The state at the time of the last predict / update."""
+        return _estimate(self._t, self._x, self._p)
+
+    def peek(self, timestamp: float) -> TargetEstimate:
+        """The state predicted to `timestamp`, without changing the filter."""
+        x, p = self._predicted(timestamp)
+        return _estimate(max(timestamp, self._t), x, p)
+
+    def predict(self, timestamp: float) -> TargetEstimate:
+        """Advance the filter to `timestamp` (no-op for earlier times)."""
+        self._require()
+        self._x, self._p = self._predicted(timestamp)
+        self._t = max(timestamp, self._t)
+        return self.estimate()
+
+    def hide(self) -> None:
+        """The target is hidden from now on: predict it straight on. The acceleration is
+        set to zero (the manoeuvre seen last is often an artefact of the target
+        disappearing: its visible part slows down) and, until the next update, the
+        manoeuvres are `hidden_accel_std_mps2`."""
+        self._require()
+        self._hidden = True
+        self._x[4:] = 0.0
+        self._p[4:, :] = 0.0
+        self._p[:, 4:] = 0.0
+        self._p[4:, 4:] = self.params.hidden_accel_std_mps2 ** 2 * np.eye(2)
+
+    def gate(self, m: GroundMeasurement) -> float:
+        """Squared Mahalanobis distance of `m` from the prediction at its time (2 dof)."""
+        self._require()
+        x, p = self._predicted(m.timestamp)
+        nu = m.position - x[:2]
+        s = p[:2, :2] + m.covariance
+        return float(nu @ np.linalg.solve(s, nu))
+
+    def update(self, m: GroundMeasurement) -> float:
+        """Predict to the measurement's time and fuse it; returns its squared Mahalanobis
+        distance (before the update)."""
+        self._require()
+        self.predict(m.timestamp)
+        nu = m.position - self._x[:2]
+        s = self._p[:2, :2] + m.covariance
+        k = np.linalg.solve(s, self._p[:2, :]).T  # P H^T S^-1 (S symmetric)
+        d2 = float(nu @ np.linalg.solve(s, nu))
+        self._x = self._x + k @ nu
+        # Joseph form: stays symmetric and positive definite over thousands of updates.
+        i_kh = np.eye(6)
+        i_kh[:, :2] -= k
+        self._p = i_kh @ self._p @ i_kh.T + k @ m.covariance @ k.T
+        self._hidden = False
+        return d2
+
+    # -- internals ---------------------------------------------------------------------
+
+    def _require(self) -> None:
+        if not self._initialized:
+            raise RuntimeError("TargetFilter: no track yet; initialize() it from a "
+                               "measurement first")
+
+    def _predicted(self, timestamp: float) -> tuple[FloatArray, FloatArray]:
+        dt = timestamp - self._t
+        if dt <= 0.0:
+            return self._x.copy(), self._p.copy()
+        p = self.params
+        accel = p.hidden_accel_std_mps2 if self._hidden else p.accel_std_mps2
+        f, q = singer_matrices(dt, accel, p.accel_time_s)
+        return f @ self._x, _bound_velocity(f @ self._p @ f.T + q, p.max_speed_mps)
+
+
+def singer_matrices(dt: float, accel_std: float, tau: float) -> tuple[FloatArray, FloatArray]:
+    """Transition F and process noise Q (6x6, order x, y, vx, vy, ax, ay) of Singer's
+    model over dt: acceleration decaying as exp(-dt / tau), driven by white noise of
+    spectral density 2 accel_std^2 / tau (Singer 1970; Bar-Shalom, Li & Kirubarajan,
+    Estimation with Applications to Tracking and Navigation, sec. 8.2.3)."""
+    a = math.exp(-dt / tau)
+    f1 = np.array([[1.0, dt, tau * tau * (dt / tau - 1.0 + a)],
+                   [0.0, 1.0, tau * (1.0 - a)],
+                   [0.0, 0.0, a]])
+    q1 = _singer_q(dt, tau) * (2.0 * accel_std * accel_std / tau)
+    f = np.zeros((6, 6))
+    q = np.zeros((6, 6))
+    for axis in (0, 1):
+        idx = [_POS[axis], _VEL[axis], _ACC[axis]]
+        f[np.ix_(idx, idx)] = f1
+        q[np.ix_(idx, idx)] = q1
+    return f, q
+
+
+def _singer_q(dt: float, tau: float) -> FloatArray:
+    """The integral of e^{A s} b b^T e^{A^T s} over [0, dt] for Singer's A, unit noise:
+    closed form where dt / tau is not tiny, else the white-noise-jerk (CA) limit."""
+    b = 1.0 / tau
+    x = dt * b
+    if x < 1e-3:
+        return np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                         [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                         [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    e1, e2 = math.exp(-x), math.exp(-2 * x)
+    q11 = (1 - e2 + 2 * x + 2 * x ** 3 / 3 - 2 * x * x - 4 * x * e1) / (2 * b ** 5)
+    q12 = (e2 + 1 - 2 * e1 + 2 * x * e1 - 2 * x + x * x) / (2 * b ** 4)
+    q13 = (1 - e2 - 2 * x * e1) / (2 * b ** 3)
+    q22 = (4 * e1 - 3 - e2 + 2 * x) / (2 * b ** 3)
+    q23 = (e2 + 1 - 2 * e1) / (2 * b * b)
+    q33 = (1 - e2) / (2 * b)
+    return np.array([[q11, q12, q13], [q12, q22, q23], [q13, q23, q33]])
+
+
+def _bound_velocity(p: FloatArray, max_speed: float) -> FloatArray:
+    """Scale the velocity block (and its correlations) so that no axis's variance
+    exceeds max_speed^2: a bound on what the target can do, not a statistical claim."""
+    var = np.diag(p)[2:4]
+    limit = max_speed * max_speed
+    if var.max() <= limit:
+        return p
+    scale = np.ones(6)
+    scale[2:4] = np.sqrt(np.minimum(1.0, limit / np.maximum(var, 1e-12)))
+    return p * np.outer(scale, scale)
+
+
+def _estimate(t: float, x: FloatArray, p: FloatArray) -> TargetEstimate:
+    return TargetEstimate(t, x[:2].copy(), x[2:4].copy(), x[4:].copy(), p.copy())

@@ -1,0 +1,74 @@
+"""What the follower's world-frame estimate tells perception about the next frame.
+
+The follower predicts the target's ground position to the frame's time and projects it,
+with its covariance, through the camera: `TargetPrior` is that prediction in pixels. The
+tracker associates and the re-detection accepts only candidates inside its Mahalanobis
+gate (the identity check of motion), and never one in a known look-alike's place
+(`avoid_px`). Without a prior (perception used on its own, e.g. on a video) the tracker
+falls back to its image-space motion model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fan_core.types import FloatArray
+
+
+@dataclass(frozen=True)
+class Lookalike:
+    """An object like the target seen in a frame but not taken as the target: its mask
+    centroid (u, v) and area (pixels)."""
+
+    centroid: tuple[float, float]
+    area_px: float
+
+
+@dataclass(frozen=True)
+class TargetPrior:
+    """center_px: the predicted position (may lie outside the image); None: no position
+    (search the whole frame). covariance_px: its 2x2 covariance (pixels^2), including the
+    measurement's. gate_sigma: candidates farther than this many standard deviations are
+    not the target. px_per_m: ground scale at the target. avoid_px: (u, v, radius) of
+    known look-alikes: a candidate centred inside one is that look-alike, not the target."""
+
+    center_px: tuple[float, float] | None = None
+    covariance_px: FloatArray | None = None
+    gate_sigma: float = 4.0
+    px_per_m: float | None = None
+    avoid_px: tuple[tuple[float, float, float], ...] = ()
+
+    @property
+    def positioned(self) -> bool:
+        return self.center_px is not None and self.covariance_px is not None
+
+    @property
+    def radius_px(self) -> float:
+        """Radius of the gate along its widest axis (inf without a position)."""
+        if self.covariance_px is None or self.center_px is None:
+            return math.inf
+        return self.gate_sigma * math.sqrt(max(float(np.linalg.eigvalsh(self.covariance_px)[-1]),
+                                               0.0))
+
+    def distance(self, point: tuple[float, float] | FloatArray) -> float:
+        """Mahalanobis distance (standard deviations) of a pixel from the prediction;
+        0 without a position."""
+        if self.center_px is None or self.covariance_px is None:
+            return 0.0
+        d = np.asarray(point, dtype=float) - np.asarray(self.center_px)
+        return math.sqrt(max(float(d @ np.linalg.solve(self.covariance_px, d)), 0.0))
+
+    def contains(self, point: tuple[float, float] | FloatArray) -> bool:
+        return self.distance(point) <= self.gate_sigma
+
+    def avoided(self, point: tuple[float, float] | FloatArray) -> bool:
+        """True when the pixel lies on a known look-alike."""
+        u, v = float(point[0]), float(point[1])
+        return any(math.hypot(u - a, v - b) <= r for a, b, r in self.avoid_px)
+
+    def accepts(self, point: tuple[float, float] | FloatArray) -> bool:
+        """Inside the gate and not on a known look-alike."""
+        return self.contains(point) and not self.avoided(point)
