@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from fan_sim.expect import evaluate_expectations
 from fan_sim.runner import RunOptions, RunResult, run_scenario
 from fan_sim.scenario import load_scenario
 
@@ -56,6 +57,22 @@ def test_car_reacquired_after_tunnel(car_p: RunResult, car_pid: RunResult) -> No
             assert occlusion["end_s"] - occlusion["start_s"] > 1.0  # really hidden a while
             assert occlusion["reacquired_after_s"] is not None
             assert occlusion["reacquired_after_s"] <= 1.0
+
+
+# Measured values where the default scenario misses its [expect] bounds today (issue #10:
+# tracking error mean <= 0.15 m needs feedforward); strict, so it flips when it meets them.
+DEFAULT_NOT_YET: str | None = None
+
+
+@pytest.mark.xfail(DEFAULT_NOT_YET is not None, reason=DEFAULT_NOT_YET or "", strict=True)
+def test_default_scenario_meets_its_bounds_over_a_tunnel_pass(car_p: RunResult) -> None:
+    """rc_car's own [expect] section, on the shortened run (the controller is the
+    scenario's own, p)."""
+    sc = load_scenario("rc_car")
+    assert sc.servo.kind == "p" and sc.expectations
+    results = evaluate_expectations(sc.expectations, car_p.summary)
+    failed = [f"{r.metric} {r.bound}: {r.measured}" for r in results if not r.passed]
+    assert not failed, failed
 
 
 def test_pid_tracks_closer_than_p(car_p: RunResult, car_pid: RunResult) -> None:
@@ -115,7 +132,9 @@ def test_human_in_the_loop_redetection(tmp_path: Path) -> None:
     assert s["detection_fp"] == 0
 
 
-@pytest.mark.parametrize("name", ["rc_car", "drone", "brick", "distractors", "live_click"])
+# twin_crossing: two moving targets, a visibility-based occlusion log and the new metrics.
+@pytest.mark.parametrize("name", ["rc_car", "drone", "brick", "distractors", "live_click",
+                                  "twin_crossing"])
 def test_closed_loop_is_deterministic(tmp_path: Path, name: str) -> None:
     """The same scenario and seed give the same run: every metric, to the last bit."""
     runs = [run_scenario(load_scenario(name), tmp_path / str(k),
