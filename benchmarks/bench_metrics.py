@@ -1,6 +1,7 @@
 """Cost of the honest metrics (prints figures, asserts nothing).
 
-    python benchmarks/bench_metrics.py [--seconds 20] [--scenarios rc_car twin_parked ...]
+    python benchmarks/bench_metrics.py [--seconds 24] [--scenarios rc_car twin_parked ...]
+                                       [--frames 108000] [--soak 300]
 
 Figures, per scenario, on a world whose vehicle is put over the followed target every
 frame (so the target passes its tunnels and look-alikes as in a run):
@@ -10,7 +11,9 @@ frame (so the target passes its tunnels and look-alikes as in a run):
   segmentation pass (another object overlapping the target) or rays (target partly
   outside the image);
 - microseconds per frame of MetricsRecorder.on_frame on those frames;
-and, once, summary() time and memory after a synthetic 3600 s feed (108 000 frames).
+and, once, summary() time after a synthetic 3600 s feed (108 000 frames) and the
+memory the recorder keeps of its last tenth (tracemalloc); with --soak S, the RSS slope
+of an S-second closed-loop rc_car run without recording.
 """
 
 from __future__ import annotations
@@ -24,13 +27,14 @@ import time
 import tracemalloc
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from fan_core.follower import FollowerState, FollowerStep  # noqa: E402
+from fan_core.follower import FollowerState, FollowerStep, PerceptionStep  # noqa: E402
 from fan_core.perception.pipeline import PerceptionState  # noqa: E402
 from fan_core.types import Detections, Frame, Pose  # noqa: E402
 from fan_sim.metrics import MetricsRecorder  # noqa: E402
@@ -39,7 +43,7 @@ from fan_sim.world import SimFrame, TargetTruth, World  # noqa: E402
 
 
 @dataclass
-class _Perception:
+class _Perception:  # the part of a PerceptionStep that the metrics read
     target: Detections
     state: PerceptionState = PerceptionState.TRACKING
 
@@ -49,8 +53,8 @@ def _step(sim: SimFrame, name: str) -> FollowerStep:
     h, w = mask.shape
     target = Detections(mask[None], np.zeros((1, 4)), np.ones(1), np.zeros(1, np.int64)) \
         if mask.any() else Detections.empty(h, w)
-    return FollowerStep(sim.frame.timestamp, FollowerState.FOLLOW, _Perception(target),
-                        None, None, None)
+    return FollowerStep(sim.frame.timestamp, FollowerState.FOLLOW,
+                        cast(PerceptionStep, _Perception(target)), None, None, None)
 
 
 def scenario_costs(name: str, seconds: float) -> None:
@@ -108,8 +112,8 @@ def long_feed(frames: int) -> None:
     seg = np.zeros((h, w), np.int32)
     seg[4:10, 4:12] = 1
     mask = seg == 1
-    step = FollowerStep(0.0, FollowerState.FOLLOW, _Perception(Detections(
-        mask[None], np.zeros((1, 4)), np.ones(1), np.zeros(1, np.int64))), None, None, None)
+    step = FollowerStep(0.0, FollowerState.FOLLOW, cast(PerceptionStep, _Perception(Detections(
+        mask[None], np.zeros((1, 4)), np.ones(1), np.zeros(1, np.int64)))), None, None, None)
     from fan_core.types import CameraIntrinsics
 
     k = CameraIntrinsics.from_fovy(60.0, w, h)
@@ -119,22 +123,68 @@ def long_feed(frames: int) -> None:
     target = np.stack([3 * np.cos(t), 3 * np.sin(t)], 1)
     follower = np.stack([3.1 * np.cos(t - 0.4), 3.1 * np.sin(t - 0.4)], 1)
     rec = MetricsRecorder("car")
-    tracemalloc.start()
+    window = int(frames * 0.9)  # trace the last tenth: what the recorder keeps of it
+    held = 0
     started = time.perf_counter()
     for i in range(frames):
+        if i == window:
+            tracemalloc.start()
         truth = TargetTruth("car", "rc_car", 1, Pose(np.array([*target[i], 0.0]), quat),
                             (8.0, 7.0), True, False, 48)
         rec.on_frame(SimFrame(Frame(image, t[i], k, None), seg, (truth,), ("car",)), step,
                      Pose(np.array([*follower[i], 4.0]), quat))
-    fed = time.perf_counter() - started
-    held, peak = tracemalloc.get_traced_memory()
+    held, _ = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    fed = time.perf_counter() - started
     started = time.perf_counter()
     rec.summary()
-    print(f"synthetic feed of {frames} frames ({frames / 30:.0f} s): fed in {fed:.1f} s "
-          f"(traced), summary() {1e3 * (time.perf_counter() - started):.1f} ms; recorder "
-          f"holds {held / 1e3:.0f} KB (peak {peak / 1e3:.0f} KB); the per-sample recorder "
-          f"it replaces held about {frames * 0.25:.0f} KB")
+    print(f"synthetic feed of {frames} frames ({frames / 30:.0f} s): fed in {fed:.1f} s, "
+          f"summary() {1e3 * (time.perf_counter() - started):.1f} ms; of the last "
+          f"{frames - window} frames the recorder keeps {held} bytes (the per-sample "
+          f"recorder it replaces kept about 250 bytes a frame: "
+          f"{(frames - window) * 250 / 1e3:.0f} KB)")
+
+
+def _rss_kb() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def soak(name: str, seconds: float) -> None:
+    """RSS of a closed-loop run without recording, sampled every 10 simulated seconds;
+    the slope after the first minute (issue #9: it was about 24 KB per simulated second)."""
+    import tempfile
+
+    from fan_sim import runner
+
+    samples: list[tuple[float, int]] = []
+    original = runner.ClosedLoop._record  # noqa: SLF001 - sampling beside it is the point
+
+    def record(self, sim, truth, step):  # noqa: ANN001, ANN202
+        original(self, sim, truth, step)
+        t = sim.frame.timestamp
+        if not samples or t - samples[-1][0] >= 10.0:
+            samples.append((t, _rss_kb()))
+
+    runner.ClosedLoop._record = record  # type: ignore[method-assign]  # noqa: SLF001
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            runner.run_scenario(load_scenario(name), Path(out), runner.RunOptions(
+                duration_s=seconds, record=False, progress=False, land=False))
+    finally:
+        runner.ClosedLoop._record = original  # type: ignore[method-assign]  # noqa: SLF001
+    later = [(t, kb) for t, kb in samples if t >= samples[0][0] + 60.0]
+    if len(later) < 2:
+        print(f"soak {name}: too short for a slope ({len(samples)} samples)")
+        return
+    ts, kbs = np.array(later, dtype=float).T
+    slope = np.polyfit(ts, kbs, 1)[0]
+    print(f"soak {name} {seconds:.0f} s without recording: RSS {samples[0][1] / 1e3:.0f} MB at "
+          f"{samples[0][0]:.0f} s, {samples[-1][1] / 1e3:.0f} MB at {samples[-1][0]:.0f} s; "
+          f"slope after the first minute {slope:.2f} KB per simulated second")
 
 
 def main() -> None:
@@ -143,12 +193,16 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+",
                         default=["rc_car", "twin_parked", "distractors", "long_tunnel"])
     parser.add_argument("--frames", type=int, default=108_000, help="synthetic feed length")
+    parser.add_argument("--soak", type=float, default=0.0, metavar="S",
+                        help="also fly rc_car for S simulated seconds and report RSS growth")
     args = parser.parse_args()
     print(f"fan_sim metrics benchmark: {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f} (other processes on the cores slow every figure)")
     for name in args.scenarios:
         scenario_costs(name, args.seconds)
     long_feed(args.frames)
+    if args.soak:
+        soak("rc_car", args.soak)
     print(f"load average now {os.getloadavg()[0]:.1f}")
 
 

@@ -100,6 +100,9 @@ def test_other_targets_followed(tmp_path_factory: pytest.TempPathFactory, name: 
     assert s["detection_fp"] == 0
     assert s["following_error_mean_m"] <= 0.30
     assert s["target_in_view_fraction"] >= 0.9
+    # The scenario's own [expect] bounds (brick ships none), on the same run.
+    failed = [e for e in s["expectations"] if not e["passed"]]
+    assert s["passed"] and not failed, failed
 
 
 @pytest.mark.slow

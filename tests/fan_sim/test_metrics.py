@@ -273,11 +273,13 @@ def test_one_hour_of_frames_in_flat_memory_and_a_fast_summary() -> None:
     middle of the run (the old recorder kept every sample: about 2 MB per 5 minutes),
     and summary() at the end takes well under a second."""
     rec = MetricsRecorder("car")
-    base = _frame(0.0, (0.0, 0.0)).truth[0]
-    seg = _frame(0.0, (0.0, 0.0)).segmentation
+    first = _frame(0.0, (0.0, 0.0))
     dt, n, window = 1 / 30, 108_000, (54_000, 63_000)
     target, follower = _loop(np.arange(n) * dt), _loop(np.arange(n) * dt - 0.4) * 1.03
     report = _step(0.0, CAR_AT)
+    # One truth and one vehicle pose, moved in place frame by frame: the feed costs
+    # little beside the recorder itself.
+    truth, vehicle = first.truth[0], _pose((0.0, 0.0))
     grown = 0
     for k in range(n):
         if k == window[0]:
@@ -285,11 +287,11 @@ def test_one_hour_of_frames_in_flat_memory_and_a_fast_summary() -> None:
         elif k == window[1]:
             grown, _ = tracemalloc.get_traced_memory()  # still held of what was allocated
             tracemalloc.stop()
-        truth = TargetTruth(base.name, base.kind, base.label,
-                            Pose(np.array([target[k, 0], target[k, 1], 0.0]), QUAT),
-                            base.center_px, True, False, base.pixel_count)
-        sim = SimFrame(Frame(IMAGE, k * dt, INTRINSICS, None), seg, (truth,), OBJECTS)
-        rec.on_frame(sim, report, Pose(np.array([follower[k, 0], follower[k, 1], 4.0]), QUAT))
+        truth.pose.position[:2] = target[k]
+        vehicle.position[:2] = follower[k]
+        sim = SimFrame(Frame(IMAGE, k * dt, INTRINSICS, None), first.segmentation, (truth,),
+                       OBJECTS)
+        rec.on_frame(sim, report, vehicle)
     started = time.perf_counter()
     s = rec.summary()
     elapsed = time.perf_counter() - started
