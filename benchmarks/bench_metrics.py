@@ -190,9 +190,10 @@ def soak(name: str, seconds: float) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=24.0, help="simulated seconds each")
-    parser.add_argument("--scenarios", nargs="+",
+    parser.add_argument("--scenarios", nargs="*",
                         default=["rc_car", "twin_parked", "distractors", "long_tunnel"])
-    parser.add_argument("--frames", type=int, default=108_000, help="synthetic feed length")
+    parser.add_argument("--frames", type=int, default=108_000,
+                        help="synthetic feed length (0: none)")
     parser.add_argument("--soak", type=float, default=0.0, metavar="S",
                         help="also fly rc_car for S simulated seconds and report RSS growth")
     args = parser.parse_args()
@@ -200,7 +201,8 @@ def main() -> None:
           f"{os.getloadavg()[0]:.1f} (other processes on the cores slow every figure)")
     for name in args.scenarios:
         scenario_costs(name, args.seconds)
-    long_feed(args.frames)
+    if args.frames:
+        long_feed(args.frames)
     if args.soak:
         soak("rc_car", args.soak)
     print(f"load average now {os.getloadavg()[0]:.1f}")

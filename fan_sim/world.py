@@ -77,7 +77,9 @@ class TargetTruth:
     # the share of 9 rays from the camera to points on it that nothing blocks. So it is
     # known when the target is outside the image too (nothing hides it: 1.0).
     visible_fraction: float = 1.0
-    unoccluded_pixel_count: int | None = None  # in this image, with nothing in front
+    # Pixels it would cover in this image with nothing in front of it; None when not
+    # measured (no segmentation, or wholly in the image and none of it seen).
+    unoccluded_pixel_count: int | None = None
     hidden_by: str | None = None  # the object hiding most of what is hidden of it
 
     @property
@@ -534,14 +536,21 @@ class World:
         x0, y0, x1, y1, _, _ = boxes[k]
         w, h = self.intrinsics.width, self.intrinsics.height
         outside = x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h
-        if not self._may_be_hidden(k, boxes):  # nothing can be in front of it
+        in_front = self._may_hide(k, boxes)
+        if not len(in_front):  # nothing can be in front of it
             return 1.0, 0 if outside and pixels is not None else pixels, None
         if pixels is None or seg is None or outside:
             fraction, hider = self._ray_visibility(k)
             return fraction, None if pixels is None else 0, hider
+        partly_outside = x0 < 0 or y0 < 0 or x1 > w or y1 > h
+        if pixels == 0 and not partly_outside and (x1 - x0) * (y1 - y0) >= 4 * MIN_FRACTION_PIXELS:
+            # Wholly inside the image, big enough to show, and not a pixel of it seen
+            # (in a tunnel, say): hidden, without a second render to count what is hidden.
+            hider = self._ray_visibility(k)[1]
+            nearest = int(in_front[np.argmin(boxes[in_front, 4])]) + 1
+            return 0.0, None, hider if hider is not None else nearest
         alone = self._ensure_renderer().render_alone(self.data, k + 1) == k + 1
         unoccluded = int(np.count_nonzero(alone))
-        partly_outside = x0 < 0 or y0 < 0 or x1 > w or y1 > h
         if partly_outside or unoccluded < MIN_FRACTION_PIXELS:
             # The pixels in the image would speak for that part of it alone (its end
             # still under a tunnel's roof, say), or are too few: ask the rays.
@@ -553,13 +562,16 @@ class World:
         return min(pixels / unoccluded, 1.0), unoccluded, hider or None
 
     @staticmethod
-    def _may_be_hidden(k: int, boxes: FloatArray) -> bool:
-        """Some other object's image box (unclipped: also outside the image) overlaps
-        target k's and reaches nearer the camera than the far side of the target."""
+    def _may_hide(k: int, boxes: FloatArray) -> npt.NDArray[np.intp]:
+        """Indices of the objects whose image box (unclipped: also outside the image)
+        overlaps target k's and reaches nearer the camera than the far side of the
+        target: those that may hide some of it."""
         x0, y0, x1, y1, _, far = boxes[k]
-        others = np.delete(boxes, k, axis=0)
-        return bool(((others[:, 0] < x1) & (others[:, 2] > x0) & (others[:, 1] < y1)
-                     & (others[:, 3] > y0) & (others[:, 4] < far)).any())
+        b = boxes
+        hit = ((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0)
+               & (b[:, 4] < far))
+        hit[k] = False
+        return np.flatnonzero(hit)
 
     def _ray_visibility(self, k: int) -> tuple[float, int | None]:
         """Share of 9 rays from the camera to points on the top of target k's box that

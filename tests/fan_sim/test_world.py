@@ -199,9 +199,12 @@ def test_visible_fraction_of_a_target_behind_a_box(height: float, lo: float, hi:
         sim = world.render()
         car = sim.truth_of("car")
         assert lo <= car.visible_fraction <= hi
-        assert car.unoccluded_pixel_count > 1000  # what it would cover, post or not
-        assert car.pixel_count == pytest.approx(car.visible_fraction
-                                                * car.unoccluded_pixel_count, abs=1)
+        if car.pixel_count:  # what it would cover, post or not
+            assert car.unoccluded_pixel_count > 1000
+            assert car.pixel_count == pytest.approx(car.visible_fraction
+                                                    * car.unoccluded_pixel_count, abs=1)
+        else:  # wholly hidden: no second render needed to know it
+            assert car.unoccluded_pixel_count is None
         assert car.occluded is (car.visible_fraction < 0.5)
         assert car.hidden_by == (None if height <= 0.3 else "post")
         assert not car.in_tunnel  # no tunnel: the old test would call it unoccluded
@@ -237,19 +240,21 @@ def test_a_target_hides_another() -> None:
 
 def test_the_extra_render_only_when_another_object_may_hide_the_target(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """The default loop: the car alone in the image costs no second render; the car at
-    the tunnel does."""
+    """The default loop: the car alone in the image costs no second render, nor does
+    the car wholly inside the tunnel; the car half in it does."""
     with World(load_scenario("rc_car")) as world:
         renderer = world._ensure_renderer()  # noqa: SLF001 - counting its calls is the point
         calls = []
         original = renderer.render_alone
         monkeypatch.setattr(renderer, "render_alone",
                             lambda data, label: calls.append(label) or original(data, label))
-        for t, hidden in ((12.0, False), (25.2, False), (26.0, True)):
+        for t, hidden, renders in ((12.0, False, 0), (25.2, False, 1), (26.0, True, 0),
+                                   (27.0, False, 1)):
             world.step_until(t)
             x, y, _ = world.target_pose("car").position
             world.place_vehicle((x, y, 4.0), yaw=math.pi / 2)
             calls.clear()
             car = world.render().truth_of("car")
             assert car.occluded is hidden
-            assert len(calls) == (0 if t == 12.0 else 1)
+            assert len(calls) == renders
+            assert (car.hidden_by == "tunnel") is (t > 25.0)
