@@ -185,7 +185,7 @@ class ServoConfig(_Strict):
     filter_cutoff_hz: float = Field(5.0, gt=0.0, description="low-pass on the command")
     max_speed_mps: float = Field(3.0, gt=0.0, description="horizontal speed clamp")
     max_accel_mps2: float = Field(
-        6.0, gt=0.0, description="slew limit on the command: bounds the tilt that tips the "
+        15.0, gt=0.0, description="slew limit on the command: bounds the tilt that tips the "
         "rigidly mounted camera away from the target")
     keep_in_view: bool = Field(
         True, description="tilt budget: limit the acceleration (hence the tilt of the rigid "

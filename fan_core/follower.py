@@ -418,14 +418,19 @@ class Follower:
         elif track is not None and track.filter.initialized and self._may_coast(t):
             if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
                 self.state = FollowerState.LOST
-                track.filter.hide()  # from now on predicted straight on
+                if not self._left_view(frame.intrinsics, prior):
+                    track.filter.hide()  # hidden by something: predicted straight on
             est, predicted = track.filter.peek(t), True
         elif self.state is FollowerState.FOLLOW:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
         if est is not None:
-            error = est.position - vs.position[:2]
-            xy = self.servo.update(error, t, feedforward=est.velocity,
+            import os
+            lam = float(os.environ.get("FAN_AIM", "0"))
+            height = float(vs.position[2]) - self.servo_config.target_height_m
+            error = est.position + lam * height / 9.81 * est.acceleration - vs.position[:2]
+            ff = self._feedforward(est)
+            xy = self.servo.update(error, t, feedforward=ff,
                                    limit=self._view_limit(frame.intrinsics, vs, est))
         else:
             self.servo.pause(t)
@@ -434,6 +439,16 @@ class Follower:
         self.vehicle.send_velocity(command)
         return FollowerStep(t, self.state, result, pixel, error, command, est, predicted,
                             rejected, prior)
+
+    def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
+        """Was the target lost at (or beyond) the image's border rather than hidden? Then
+        its manoeuvre is real (it turned out of view) and is kept in the prediction."""
+        if prior.center_px is None:
+            return True
+        u, v = prior.center_px
+        pad = 0.5 * self._track.size_m * (prior.px_per_m or 0.0) if self._track else 0.0
+        return bool(u < pad or v < pad or u > intrinsics.width - pad
+                    or v > intrinsics.height - pad)
 
     def _may_coast(self, t: float) -> bool:
         """Within the coast bounds (time and distance since the last sighting)."""
@@ -445,6 +460,12 @@ class Follower:
             return False
         ahead = track.filter.peek(t).position - track.last_seen.position
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
+
+    def _feedforward(self, est: TargetEstimate) -> FloatArray:
+        """The target's velocity, led by the vehicle's velocity lag (its acceleration times
+        the velocity loop's time constant), so the vehicle's velocity meets the target's
+        in a turn rather than after it."""
+        return est.velocity + self.servo_config.velocity_time_constant_s * est.acceleration
 
     def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
                     est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:

@@ -11,11 +11,16 @@ the target's (predicted) position stays inside the image, less a margin.
 The check is the projection itself, not a small-angle formula: for a candidate
 acceleration, the body attitude that produces it (thrust along (a_x, a_y, g), heading
 kept), the camera pose from the `CameraMount`, and the target's pixel. Each horizontal
-axis of the heading frame is scaled back, by bisection, until the pixel stays inside.
+axis of the heading frame is scaled back (eleven scales from 0 to 1 are tried) to the
+largest acceleration that keeps the pixel inside, or, when none does, to the one that
+keeps it least far out.
 
-When the target is already outside the margin with the vehicle level, the budget only
-refuses what would push it further out, and when it is outside the image altogether it
-refuses nothing: there is nothing in view to keep, and catching up is what brings it back.
+The whole acceleration is budgeted, the feedforward's included: following a target's
+tight turn or hard start at once would tilt the camera away from it, and a follower that
+lags a little with the target in view does better than one that loses it (measured:
+docs/tracking.md). When the target is out of the image whatever the follower does, the
+budget refuses nothing: there is nothing in view to keep, and catching up is what brings
+it back.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from fan_core.control.servo import CameraMount
 from fan_core.types import CameraIntrinsics, FloatArray
 
 GRAVITY = 9.81
-_BISECTIONS = 8
+_SAMPLES = 11  # acceleration scales tried per axis
 
 
 def attitude_for_acceleration(accel_xy: FloatArray, yaw: float) -> FloatArray:
@@ -79,37 +84,40 @@ class ViewBudget:
         dv = (abs(v - hh) + self.pad_px) / hh - (1.0 - self.margin)
         return float(max(du, dv))
 
-    def _outside_image(self, violation: float) -> float:
-        k = self.intrinsics
-        return violation >= self.margin + self.pad_px / (0.5 * max(k.width, k.height))
-
     def limit(self, command_xy: FloatArray, velocity_xy: FloatArray, target_w: FloatArray,
               position: FloatArray, yaw: float) -> FloatArray:
         """The horizontal velocity command, scaled back along each heading axis so that
         the acceleration it causes keeps the target at `target_w` (world, 3-D) in view."""
-        level = self.violation(target_w, position, yaw, np.zeros(2))
-        if not math.isfinite(level) or self._outside_image(level):
-            return np.asarray(command_xy, dtype=float)  # out of the image: nothing to keep
-        allowed = max(level, 0.0) + 1e-9
+        v = np.asarray(velocity_xy, dtype=float)
+        command = np.asarray(command_xy, dtype=float)
         tau = self.time_constant_s
-        wanted = (np.asarray(command_xy, dtype=float) - np.asarray(velocity_xy, dtype=float)) / tau
+        target, pos = np.asarray(target_w, dtype=float), np.asarray(position, dtype=float)
+        wanted = (command - v) / tau
         axes = (np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)]))
         accel = np.zeros(2)
         for axis in axes:
             part = float(wanted @ axis) * axis
-            accel = accel + part * self._scale(target_w, position, yaw, accel, part, allowed)
-        return np.asarray(velocity_xy, dtype=float) + tau * accel
+            accel = accel + part * self._best_scale(target, pos, yaw, accel, part)
+        return v + tau * accel
 
-    def _scale(self, target_w: FloatArray, position: FloatArray, yaw: float, base: FloatArray,
-               part: FloatArray, allowed: float) -> float:
-        """The largest s in [0, 1] with violation(base + s part) <= allowed (bisection)."""
-        if not part.any() or self.violation(target_w, position, yaw, base + part) <= allowed:
+    def _best_scale(self, target: FloatArray, position: FloatArray, yaw: float,
+                    base: FloatArray, part: FloatArray) -> float:
+        """The largest s in [0, 1] keeping the target inside the margin box with the
+        acceleration base + s part; if none does, the s that keeps it least far out, and 1
+        when even that is out of the image (nothing to keep: catch up)."""
+        if not part.any():
             return 1.0
-        lo, hi = 0.0, 1.0
-        for _ in range(_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            if self.violation(target_w, position, yaw, base + mid * part) <= allowed:
-                lo = mid
-            else:
-                hi = mid
-        return lo
+        scales = np.linspace(0.0, 1.0, _SAMPLES)
+        worst = np.array([self.violation(target, position, yaw, base + s * part)
+                          for s in scales])
+        inside = np.flatnonzero(worst <= 0.0)
+        if len(inside):
+            return float(scales[inside[-1]])
+        k = int(np.argmin(worst))
+        if not math.isfinite(worst[k]) or self._outside_image(float(worst[k])):
+            return 1.0
+        return float(scales[k])
+
+    def _outside_image(self, violation: float) -> bool:
+        k = self.intrinsics
+        return violation >= self.margin + self.pad_px / (0.5 * max(k.width, k.height))

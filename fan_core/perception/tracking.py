@@ -51,7 +51,8 @@ class TrackerParams:
     alpha: cosine threshold of a target cell. min_area_px: the detectors' noise floor.
     refine: sharpen masks on the frame's pixels (detection/masks.py).
     area_rate / velocity_smoothing: EMA rates of the expected area and the image-space
-    velocity (internals)."""
+    velocity; partial_s: how long a smaller view of the target counts as partly hidden
+    (internals)."""
 
     tracking: TrackingConfig = TrackingConfig()
     alpha: float = 0.6
@@ -59,6 +60,7 @@ class TrackerParams:
     refine: bool = True
     area_rate: float = 0.2
     velocity_smoothing: float = 0.5
+    partial_s: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,7 @@ class MaskTracker:
         self._weak_frames = 0
         self._visible = 1.0
         self._px_per_m: float | None = None  # ground scale when the area was learnt
+        self._partial: tuple[float, float] | None = None  # since when, at what area
 
     # -- state ------------------------------------------------------------------------
 
@@ -165,6 +168,7 @@ class MaskTracker:
         self._full_area = float(max(len(xs), full_area or 0.0))
         self._visible = min(1.0, len(xs) / self._full_area)
         self._px_per_m = px_per_m
+        self._partial = None
         self._t_last = timestamp
         self._weak_frames = 0
         self._active, self._lost = True, False
@@ -390,12 +394,7 @@ class MaskTracker:
             self._expected_area += p.area_rate * (min(fm.area, 1.5 * self._expected_area)
                                                   - self._expected_area)
         if ratio > 0.0:  # not cut by the border: the whole target's area may be learnt
-            full = fm.area / max(self._full_area, 1.0)
-            if 0.8 <= full <= 1.25:
-                self._full_area += p.area_rate * (fm.area - self._full_area)
-            elif full > 1.25:
-                self._full_area += p.area_rate * (min(fm.area, 1.5 * self._full_area)
-                                                  - self._full_area)
+            self._learn_full_area(float(fm.area), timestamp, max(dt, 0.0))
         self._visible = min(1.0, fm.area / max(self._full_area, 1.0))
         observed = dmap.pool(grid_mask)
         assert self.appearance is not None and self._anchor is not None
@@ -406,6 +405,29 @@ class MaskTracker:
         self._centroid = centroid
         self._t_last = timestamp
         self._weak_frames = 0
+
+    def _learn_full_area(self, area: float, timestamp: float, dt: float) -> None:
+        """The whole target's area follows a larger area at once (up to 1.25x a frame: more
+        is a look-alike touching it, learnt at area_rate) and decays towards a smaller one
+        with the time constant partial_s; a smaller view that has stopped shrinking for
+        partial_s is the target's size now. An occlusion (the view shrinking as the target
+        slides under something) thus shows as a visible fraction below 1, while a change
+        of perspective (tilted, the camera sees a car's sides) is learnt."""
+        p = self.params
+        full = max(self._full_area, 1.0)
+        if area >= full:
+            self._full_area = area if area <= 1.25 * full else \
+                full + p.area_rate * (min(area, 1.5 * full) - full)
+            self._partial = None
+            return
+        if area >= 0.9 * full:
+            self._partial = None
+        elif self._partial is None or area < 0.9 * self._partial[1]:
+            self._partial = (timestamp, area)  # (still) shrinking: restart the clock
+        if self._partial is not None and timestamp - self._partial[0] > p.partial_s:
+            self._full_area, self._partial = area, None
+            return
+        self._full_area = full + (1.0 - float(np.exp(-dt / p.partial_s))) * (area - full)
 
     def _weak(self, fm: FrameMask | None, score: float, confidence: float,
               pred: tuple[float, float], timestamp: float, rejected: int = 0) -> TrackResult:
