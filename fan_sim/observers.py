@@ -25,8 +25,9 @@ from fan_sim.world import SimFrame, World
 
 
 class SimObserver(Protocol):
-    def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> None:
-        """One frame of following; vehicle_pose is the ground truth (World.vehicle_pose)."""
+    def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> object:
+        """One frame of following; vehicle_pose is the ground truth (World.vehicle_pose).
+        What it returns is ignored (MetricsRecorder returns the frame's score)."""
         ...
 
 
