@@ -12,10 +12,10 @@ defines every key; in short (times are frames x the mean frame interval):
 - following_error_mean_m: the paper's metric. For each follower xy sample, the distance
   to the closest point of the target's xy trajectory (all target samples of the run);
   the mean over follower samples. Both are kept on grids (see `PolylineDistance`):
-  within 2.1 cm of the exact value. A follower hovering on the target's track scores
+  within 2.0 cm of the exact value. A follower hovering on the target's track scores
   low here even when it lost the target: read it with the honest metrics below.
 - tracking_error_mean_m / _p95_m: time-aligned xy distance follower-target (p95 from a
-  log histogram: within 1 %).
+  log histogram: within 0.5 %).
 - visible_time_s: time the target could be seen (not occluded: `TargetTruth.occluded`,
   less than half of it hidden by other objects), in the image or not.
 - target_in_view_fraction: over the visible time, the share in which at least one of its
@@ -130,7 +130,7 @@ class PolylineDistance:
     `line_cell_m` grid cells they pass through; the points are kept as counts per
     `point_cell_m` cell. `mean()` measures from each point cell's centre to the nearest
     line cell's centre (a KD tree): each point's distance is off by at most
-    point_cell / sqrt(2) + line_cell * (1/2 + 1/sqrt(2)), 2.1 cm with the defaults
+    point_cell / sqrt(2) + line_cell * (1/2 + 1/sqrt(2)), 2.0 cm with the defaults
     (2 cm and 5 mm cells; errors mostly cancel in the mean).
     """
 
