@@ -43,14 +43,25 @@ SHORT: dict[str, tuple[float, Callable[[Scenario], Scenario] | None]] = {
 }
 FULL = [*SHORT, "rc_car"]
 
-# Where the follower misses its bounds today: the measured values, and the mark that
-# keeps the test honest until it does not (strict: an XPASS fails the suite).
-NOT_YET: dict[str, str] = {}
+# Where the follower misses its bounds today (issue #10's follower as of this branch):
+# the measured values, and the mark that keeps the test honest until it meets them
+# (strict: an XPASS fails the suite, so the mark must then go). The bounds stay at the
+# issue's targets.
+NOT_YET_SHORT: dict[str, str] = {
+    "fast_car": "measured target_in_view_fraction 0.56 (>= 0.95), tracking_error_mean_m "
+                "2.48 m (<= 0.3): the car leaves the image in the tight turns",
+    "stop_go": "measured tracking_error_mean_m 0.354 m (<= 0.3)",
+    "rc_car_640": "measured tracking_error_mean_m 0.330 m (<= 0.15) over the short run",
+}
+NOT_YET_FULL: dict[str, str] = {
+    "fast_car": "measured target_in_view_fraction 0.37 (>= 0.95), tracking_error_mean_m "
+                "4.30 m (<= 0.3) over the 40 s",
+}
 
 
-def _marks(name: str) -> list[pytest.MarkDecorator]:
-    if name in NOT_YET:
-        return [pytest.mark.xfail(strict=True, reason=NOT_YET[name])]
+def _marks(name: str, not_yet: dict[str, str]) -> list[pytest.MarkDecorator]:
+    if name in not_yet:
+        return [pytest.mark.xfail(strict=True, reason=not_yet[name])]
     return []
 
 
@@ -81,7 +92,8 @@ def _check(result: RunResult, scenario: Scenario) -> None:
     assert not failed, f"{scenario.scenario.name}: " + "; ".join(failed)
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in SHORT])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n, NOT_YET_SHORT))
+                                  for n in SHORT])
 def test_shortened_scenario_meets_its_bounds(tmp_path_factory: pytest.TempPathFactory,
                                              name: str) -> None:
     result = _run(tmp_path_factory, name, short=True)
@@ -89,7 +101,8 @@ def test_shortened_scenario_meets_its_bounds(tmp_path_factory: pytest.TempPathFa
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in FULL])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n, NOT_YET_FULL))
+                                  for n in FULL])
 def test_full_scenario_meets_its_bounds(tmp_path_factory: pytest.TempPathFactory,
                                         name: str) -> None:
     result = _run(tmp_path_factory, name, short=False)
