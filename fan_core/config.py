@@ -192,7 +192,7 @@ class ServoConfig(_Strict):
         "camera) so that the target's predicted position stays inside the image margin")
     view_margin: float = Field(
         0.05, ge=0.0, lt=1.0, description="tilt budget: the margin, as a fraction of the "
-        "image's half width / height kept free at each edge, beyond half the target's size")
+        "image's half width / height kept free at each edge")
     velocity_time_constant_s: float = Field(
         0.4, gt=0.0, description="tilt budget: how fast the vehicle reaches a commanded "
         "velocity (its velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC)")

@@ -472,13 +472,8 @@ class Follower:
         cfg = self.servo_config
         if not cfg.keep_in_view:
             return None
-        track = self._track
-        ppm = pixels_per_metre(est.position, intrinsics,
-                               self.mount.camera_pose(vs.position, vs.quaternion),
-                               cfg.target_height_m)
-        pad = 0.5 * track.size_m * ppm if track is not None and ppm is not None else 0.0
         budget = ViewBudget(intrinsics, self.mount, cfg.view_margin,
-                            cfg.velocity_time_constant_s, pad)
+                            cfg.velocity_time_constant_s)
         target = np.array([est.position[0], est.position[1], cfg.target_height_m])
         velocity, position, yaw = vs.velocity[:2].copy(), vs.position.copy(), vs.yaw
         return lambda command: budget.limit(command, velocity, target, position, yaw)

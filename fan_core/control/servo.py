@@ -116,8 +116,9 @@ class Servo:
     (the tilt budget, fan_core.control.view).
 
     The derivative acts on the measured error (no kick when the target is reacquired
-    far away); the integral is clamped (anti-windup) and frozen while the target is
-    lost, so the learned target velocity is there again on reacquisition.
+    far away); the integral is clamped (anti-windup), frozen while a limit (speed, slew,
+    tilt budget) holds the command back, and frozen while the target is lost, so the
+    learned target velocity is there again on reacquisition.
     """
 
     def __init__(self, config: ServoConfig) -> None:
@@ -158,6 +159,7 @@ class Servo:
         command = cfg.kp * error
         if cfg.feedforward and feedforward is not None:
             command = command + np.asarray(feedforward, dtype=float)
+        before = self._integral
         if cfg.kind == "pid":
             dt = 0.0 if self._last_time is None else max(timestamp - self._last_time, 0.0)
             if dt > 0 and self._last_error is not None:
@@ -165,10 +167,15 @@ class Servo:
                 command = command + cfg.kd * (error - self._last_error) / dt
             command = command + cfg.ki * self._integral
         self._last_error, self._last_time = error, timestamp
-        command = _clamp_norm(self._filter.update(command, timestamp), cfg.max_speed_mps)
+        wanted = self._filter.update(command, timestamp)
+        command = _clamp_norm(wanted, cfg.max_speed_mps)
         command = self._slew(command, timestamp)
         if limit is not None:
             command = limit(command)
+        if float(np.linalg.norm(command - wanted)) > _SATURATED_MPS:
+            # Anti-windup by clamping: while a limit holds the command back, the error
+            # is the limit's doing, not a steady offset for the integral to learn.
+            self._integral = before
         self._output, self._output_time = command, timestamp
         return command
 
@@ -179,6 +186,9 @@ class Servo:
         dt = max(timestamp - self._output_time, 0.0)
         step = _clamp_norm(command - self._output, self.config.max_accel_mps2 * dt)
         return self._output + step
+
+
+_SATURATED_MPS = 0.05  # command held back by more than this: a limit is active
 
 
 def _clamp_norm(v: FloatArray, limit: float) -> FloatArray:

@@ -56,14 +56,13 @@ def attitude_for_acceleration(accel_xy: FloatArray, yaw: float) -> FloatArray:
 @dataclass(frozen=True)
 class ViewBudget:
     """intrinsics / mount: the camera. margin: fraction of the half width / height kept
-    free at each edge, and pad_px more (the target's half size, so its mask is not cut).
-    time_constant_s: the vehicle's velocity response."""
+    free at each edge (the target's centre stays inside). time_constant_s: the vehicle's
+    velocity response."""
 
     intrinsics: CameraIntrinsics
     mount: CameraMount
     margin: float = 0.05
     time_constant_s: float = 0.4
-    pad_px: float = 0.0
 
     def violation(self, target_w: FloatArray, position: FloatArray, yaw: float,
                   accel_xy: FloatArray) -> float:
@@ -78,10 +77,10 @@ class ViewBudget:
         u = k.fx * p_cam[0] / p_cam[2] + k.cx
         v = k.fy * p_cam[1] / p_cam[2] + k.cy
         hw, hh = 0.5 * k.width, 0.5 * k.height
-        # Distance beyond each edge of the box shrunk by the margin and the pad, as a
-        # fraction of the half-size: 0 on the box's edge, (margin + pad) on the image's.
-        du = (abs(u - hw) + self.pad_px) / hw - (1.0 - self.margin)
-        dv = (abs(v - hh) + self.pad_px) / hh - (1.0 - self.margin)
+        # Distance beyond each edge of the box shrunk by the margin, as a fraction of the
+        # half-size: 0 on the box's edge, margin on the image's.
+        du = abs(u - hw) / hw - (1.0 - self.margin)
+        dv = abs(v - hh) / hh - (1.0 - self.margin)
         return float(max(du, dv))
 
     def limit(self, command_xy: FloatArray, velocity_xy: FloatArray, target_w: FloatArray,
@@ -119,5 +118,4 @@ class ViewBudget:
         return float(scales[k])
 
     def _outside_image(self, violation: float) -> bool:
-        k = self.intrinsics
-        return violation >= self.margin + self.pad_px / (0.5 * max(k.width, k.height))
+        return violation >= self.margin
