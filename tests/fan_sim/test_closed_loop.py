@@ -62,7 +62,7 @@ def test_car_reacquired_after_tunnel(car_p: RunResult, car_pid: RunResult) -> No
 # Measured values where the default scenario misses its [expect] bounds today (issue #10:
 # tracking error mean <= 0.15 m needs feedforward); strict, so it flips when it meets them.
 DEFAULT_NOT_YET: str | None = ("measured tracking_error_mean_m 0.152 m (<= 0.15) over the "
-                               "24 s run (0.069 m over the full 72 s)")
+                               "24 s run (0.085 m over the full 72 s)")
 
 
 @pytest.mark.xfail(DEFAULT_NOT_YET is not None, reason=DEFAULT_NOT_YET or "", strict=True)

@@ -49,7 +49,7 @@ FULL = [*SHORT, "rc_car"]
 # issue's targets.
 NOT_YET_SHORT: dict[str, str] = {
     "fast_car": "measured target_in_view_fraction 0.56 (>= 0.95), tracking_error_mean_m "
-                "2.48 m (<= 0.3): the car leaves the image in the tight turns",
+                "2.48 m (<= 0.3) over the short run",
     "stop_go": "measured tracking_error_mean_m 0.354 m (<= 0.3)",
     "rc_car_640": "measured tracking_error_mean_m 0.330 m (<= 0.15) over the short run",
 }
