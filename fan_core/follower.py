@@ -123,11 +123,16 @@ class FollowerStep:
 
 @dataclass
 class _Lookalike:
-    """A tracked object like the target that is not it."""
+    """A tracked object like the target that is not it. sure: seen while the target was
+    tracked elsewhere in the same frame. Otherwise it was seen outside the target's motion
+    gate while the target was hidden: it is not the target as long as that gate can be
+    trusted (within the coast bounds) - a target that reappears far from its prediction
+    would be taken for one too, so beyond the bounds only sure ones are refused."""
 
     filter: TargetFilter
     size_m: float
     last_seen: float
+    sure: bool
 
 
 @dataclass
@@ -342,9 +347,11 @@ class Follower:
     # -- look-alikes -------------------------------------------------------------------
     def _observe_lookalikes(self, result: PerceptionStep, intrinsics: CameraIntrinsics,
                             pose: Pose, t: float) -> None:
-        """Track what perception reports as like the target but not it. A new look-alike is
-        only taken while the target is tracked elsewhere in the same frame (then it
-        surely is not the target); known ones are updated whenever seen."""
+        """Track what perception reports as like the target but not it: seen while the
+        target is tracked elsewhere in the same frame, it surely is not the target; seen
+        outside the motion gate while the target is hidden, it is not the target then,
+        nor later while tracked on as the same object (a twin that drives or waits where
+        the target will come out). Known ones are updated whenever seen."""
         cfg = self.tracking
         h = self.servo_config.target_height_m
         sure = result.state is PerceptionState.TRACKING and len(result.target) > 0
@@ -360,10 +367,11 @@ class Follower:
                 known.filter.update(m)
                 known.last_seen = t
                 known.size_m = size_m or known.size_m
-            elif sure and len(self._lookalikes) < _MAX_LOOKALIKES:
+                known.sure = known.sure or sure
+            elif len(self._lookalikes) < _MAX_LOOKALIKES:
                 f = self._new_filter()
                 f.initialize(m, velocity_std_mps=0.5 * cfg.max_speed_mps)
-                self._lookalikes.append(_Lookalike(f, size_m, t))
+                self._lookalikes.append(_Lookalike(f, size_m, t, sure))
         self._lookalikes = [k for k in self._lookalikes
                             if t - k.last_seen <= cfg.lookalike_memory_s]
 
@@ -389,10 +397,15 @@ class Follower:
     def _avoid_zones(self, intrinsics: CameraIntrinsics, pose: Pose, t: float
                      ) -> tuple[tuple[float, float, float], ...]:
         """Known look-alikes projected into the frame: (u, v, radius), the radius half
-        their size plus their uncertainty, at most their size."""
+        their size plus their uncertainty, at most their size. Beyond the coast bounds
+        (the prediction no longer trusted) only the sure ones."""
         h = self.servo_config.target_height_m
+        trusted = self._track is None or self._track.filter.hidden is False or \
+            self._may_coast(t)
         zones = []
         for k in self._lookalikes:
+            if not (k.sure or trusted):
+                continue
             est = k.filter.peek(t)
             ppm = pixels_per_metre(est.position, intrinsics, pose, h)
             got = project_covariance(est.position, est.position_covariance, intrinsics, pose, h)
