@@ -140,8 +140,9 @@ class TrackingConfig(_Strict):
         "fraction of the target's size (the square root of its area); a partly hidden target "
         "adds its hidden part's offset")
     min_visible_fraction: float = Field(
-        0.8, ge=0.0, le=1.0, description="a target less visible than this (hidden, not cut "
-        "by the image's border) is followed on the prediction: its centroid is not its centre")
+        0.8, ge=0.0, le=1.0, description="when the target disappears behind something, the "
+        "estimate falls back to its last view at least this complete: sliding under a tunnel, "
+        "its visible part's centroid slows down and lags")
     # -- gates (identity of motion) --------------------------------------------------
     gate_sigma: float = Field(
         4.0, gt=0.0, description="a track update or re-detection is the target only within "

@@ -68,6 +68,7 @@ from fan_core.vehicle.base import Vehicle
 
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
+_CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
 
 
 class FollowerState(str, Enum):
@@ -149,6 +150,7 @@ class _Track:
     last_seen: _Sighting | None = None
     size_m: float = 0.0
     noise: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
+    clean: TargetFilter | None = None  # the estimate after the last complete view
 
 
 class Follower:
@@ -250,7 +252,7 @@ class Follower:
         pixel = _centroid(result)
         rejected = int(getattr(result, "rejected", 0))
         accepted = False
-        if pixel is not None and self._usable(result, frame.intrinsics):
+        if pixel is not None:
             m = self._measure(result, pixel, frame.intrinsics, pose, t)
             if m is not None:
                 ppm = pixels_per_metre(m.position, frame.intrinsics, pose,
@@ -269,17 +271,6 @@ class Follower:
                                          accel_time_s=cfg.accel_time_s,
                                          hidden_accel_std_mps2=cfg.hidden_accel_std_mps2,
                                          max_speed_mps=cfg.max_speed_mps))
-
-    def _usable(self, result: PerceptionStep, intrinsics: CameraIntrinsics) -> bool:
-        """Is the centroid a measurement of the target's centre? Not when the target is
-        mostly hidden (entering a tunnel its centroid slows down, leaving it lags): then
-        the prediction is better. Cut by the image's border it is still used."""
-        visible = float(getattr(result, "visible_fraction", 1.0))
-        if visible >= self.tracking.min_visible_fraction:
-            return True
-        x0, y0, x1, y1 = result.target.boxes[0]
-        return bool(x0 <= 1 or y0 <= 1 or x1 >= intrinsics.width - 1
-                    or y1 >= intrinsics.height - 1)
 
     def _measure(self, result: PerceptionStep, pixel: tuple[float, float],
                  intrinsics: CameraIntrinsics, pose: Pose, t: float
@@ -315,6 +306,8 @@ class Follower:
             track.size_m = size_px / ppm
         track.noise = m.covariance
         track.last_seen = _Sighting(m.timestamp, m.position.copy())
+        if float(getattr(result, "visible_fraction", 1.0)) >= cfg.min_visible_fraction:
+            track.clean = track.filter.copy()
         self._forget_lookalikes_at(m.position, track.size_m)
         return True
 
@@ -432,7 +425,7 @@ class Follower:
             if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
                 self.state = FollowerState.LOST
                 if not self._left_view(frame.intrinsics, prior):
-                    track.filter.hide()  # hidden by something: predicted straight on
+                    self._hide(track)
             est, predicted = track.filter.peek(t), True
         elif self.state is FollowerState.FOLLOW:
             self.state = FollowerState.LOST
@@ -452,6 +445,17 @@ class Follower:
         self.vehicle.send_velocity(command)
         return FollowerStep(t, self.state, result, pixel, error, command, est, predicted,
                             rejected, prior)
+
+    def _hide(self, track: _Track) -> None:
+        """The target went behind something: predict it straight on from its last complete
+        view. Sliding under a tunnel, its visible part's centroid slowed down and lagged;
+        those measurements are undone (a target that only looked smaller, seen from
+        another angle, never disappears and keeps them)."""
+        clean = track.clean
+        if clean is not None and track.last_seen is not None and \
+                track.last_seen.timestamp - clean.timestamp <= _CLEAN_WITHIN_S:
+            track.filter = clean.copy()
+        track.filter.hide()
 
     def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
         """Was the target lost at (or beyond) the image's border rather than hidden? Then

@@ -107,6 +107,13 @@ class TargetFilter:
     def timestamp(self) -> float:
         return self._t
 
+    def copy(self) -> TargetFilter:
+        """An independent copy of the filter and its state."""
+        other = TargetFilter(self.params)
+        other._x, other._p, other._t = self._x.copy(), self._p.copy(), self._t
+        other._initialized, other._hidden = self._initialized, self._hidden
+        return other
+
     def reset(self) -> None:
         """Forget the target: the next measurement starts a new track."""
         self._initialized = False
