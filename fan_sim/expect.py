@@ -37,6 +37,8 @@ METRICS: dict[str, str] = {
     "detection_fp": "frames with the reported mask mostly elsewhere",
     "false_lock_frames": "frames with the reported mask on another object",
     "mask_iou_mean": "0..1, IoU of reported and true masks over tp frames",
+    "predicted_frames": "frames commanded from the estimator's prediction, not a measurement",
+    "rejected_reports": "target reports refused by the motion gate or look-alike memory",
     "frames": "frames scored",
     "follow_duration_s": "s, simulated time spent following",
     "real_time_factor": "simulated over wall time",

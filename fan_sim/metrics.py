@@ -29,6 +29,10 @@ defines every key; in short (times are frames x the mean frame interval):
   least half of the reported mask lies on one other object (a twin, a distractor, a
   tunnel), the object most of them were on, and the count per object.
 - mask_iou_mean: mean IoU of reported and true masks over the tp frames.
+- predicted_frames / rejected_reports: frames whose command followed the target
+  estimator's prediction rather than a measurement (coasting, a missed frame), and the
+  target reports the follower refused (motion gate, look-alike memory): FollowerStep's
+  `predicted` and `rejected`.
 - occlusions: each interval the target is occluded (by anything), with the time from its
   end (visible again) to the first tp frame, null when it was never reacquired;
   occlusion_stats aggregates them (a never-reacquired one counts with the time it was
@@ -282,6 +286,8 @@ class MetricsRecorder:
         self._lost = 0
         self._lost_run = 0
         self._lost_longest = 0
+        self._predicted = 0
+        self._rejected = 0
         self._occlusions = _OcclusionLog()
 
     def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> FrameScore:
@@ -324,6 +330,8 @@ class MetricsRecorder:
             self._visible_in_view += (truth.pixel_count or 0) > 0
             self._tp_visible += score.true_positive
             self._lost += lost
+        self._predicted += step.predicted
+        self._rejected += step.rejected
         self._lost_run = self._lost_run + 1 if lost else 0
         self._lost_longest = max(self._lost_longest, self._lost_run)
         self._occlusions.update(t, visible, score.true_positive, truth.hidden_by)
@@ -355,6 +363,8 @@ class MetricsRecorder:
             "false_lock_object": lock_object,
             "false_lock_objects": dict(self._locks),
             "mask_iou_mean": self._iou_sum / self._tp if self._tp else 0.0,
+            "predicted_frames": self._predicted,
+            "rejected_reports": self._rejected,
             "occlusions": [o.as_dict() for o in self._occlusions.listed],
             "occlusion_stats": self._occlusions.stats(self._t_last + dt),
             "frames": self.frames,

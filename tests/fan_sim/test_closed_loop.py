@@ -59,26 +59,40 @@ def test_car_reacquired_after_tunnel(car_p: RunResult, car_pid: RunResult) -> No
             assert occlusion["reacquired_after_s"] <= 1.0
 
 
-# Measured values where the default scenario misses its [expect] bounds today (issue #10:
-# tracking error mean <= 0.15 m needs feedforward); strict, so it flips when it meets them.
-DEFAULT_NOT_YET: str | None = ("measured tracking_error_mean_m 0.152 m (<= 0.15) over the "
-                               "24 s run (0.085 m over the full 72 s)")
-
-
-@pytest.mark.xfail(DEFAULT_NOT_YET is not None, reason=DEFAULT_NOT_YET or "", strict=True)
 def test_default_scenario_meets_its_bounds_over_a_tunnel_pass(car_p: RunResult) -> None:
-    """rc_car's own [expect] section, on the shortened run (the controller is the
-    scenario's own, p)."""
+    """rc_car's own [expect] section (issue #10: with feedforward, tracking error mean
+    <= 0.15 m), on the shortened run; the controller is the scenario's own, p."""
     sc = load_scenario("rc_car")
-    assert sc.servo.kind == "p" and sc.expectations
+    assert sc.servo.kind == "p" and sc.servo.feedforward and sc.expectations
     results = evaluate_expectations(sc.expectations, car_p.summary)
     failed = [f"{r.metric} {r.bound}: {r.measured}" for r in results if not r.passed]
     assert not failed, failed
 
 
-def test_pid_tracks_closer_than_p(car_p: RunResult, car_pid: RunResult) -> None:
-    assert car_pid.summary["detection_fp"] == 0
-    assert car_pid.summary["tracking_error_mean_m"] < car_p.summary["tracking_error_mean_m"]
+def test_p_and_pid_with_feedforward_both_meet_the_bound(car_p: RunResult,
+                                                        car_pid: RunResult) -> None:
+    """With feedforward (the default) the target's velocity is in the command, so the
+    integral has little left to do: both controllers track within the default
+    scenario's 0.15 m (PID is compared with P without feedforward, -m slow)."""
+    for result in (car_p, car_pid):
+        assert result.summary["detection_fp"] == 0
+        assert result.summary["tracking_error_mean_m"] <= 0.15
+
+
+@pytest.mark.slow
+def test_pid_tracks_closer_than_p_without_feedforward(tmp_path: Path) -> None:
+    """Without feedforward the P controller lags by v / kp; PID's integral removes most
+    of that lag."""
+    errors = {}
+    for kind in ("p", "pid"):
+        sc = load_scenario("rc_car")
+        sc = sc.model_copy(update={"servo": sc.servo.model_copy(
+            update={"kind": kind, "feedforward": False})})
+        result = run_scenario(sc, tmp_path / kind, RunOptions(
+            duration_s=TUNNEL_PASS_S, progress=False, record=False))
+        assert result.summary["detection_fp"] == 0
+        errors[kind] = result.summary["tracking_error_mean_m"]
+    assert errors["pid"] < errors["p"]
 
 
 def test_summary_has_the_documented_keys(car_p: RunResult) -> None:

@@ -7,6 +7,7 @@ call the runner makes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import tracemalloc
@@ -212,6 +213,17 @@ def test_a_hovering_follower_that_lost_the_target_is_exposed() -> None:
     assert s["lost_time_s"] == pytest.approx(18.0)
     assert s["tracked_fraction"] == pytest.approx(0.1)
     assert s["target_in_view_fraction"] == pytest.approx(0.175)
+
+
+def test_predicted_frames_and_rejected_reports_are_counted() -> None:
+    """The follower's own account: commands from the prediction, reports it refused."""
+    rec = MetricsRecorder("car")
+    for k in range(10):
+        step = dataclasses.replace(_step(k * 0.1, CAR_AT if k < 6 else None),
+                                   predicted=k >= 6, rejected=2 if k in (7, 8, 9) else 0)
+        rec.on_frame(_frame(k * 0.1, (0.0, 0.0)), step, _pose((0.0, 0.0)))
+    s = rec.summary()
+    assert s["predicted_frames"] == 4 and s["rejected_reports"] == 6
 
 
 def test_timestamps_give_the_frame_interval() -> None:
