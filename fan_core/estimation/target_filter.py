@@ -29,6 +29,8 @@ import numpy as np
 from fan_core.types import FloatArray
 
 _POS, _VEL, _ACC = (0, 1), (2, 3), (4, 5)
+_MAX_STEP_S = 0.1  # prediction step (frames are shorter; coasting and searching are not)
+_MAX_STEPS = 50
 
 
 @dataclass(frozen=True)
@@ -196,13 +198,20 @@ class TargetFilter:
                                "measurement first")
 
     def _predicted(self, timestamp: float) -> tuple[FloatArray, FloatArray]:
+        """The state at `timestamp`, in steps of at most _MAX_STEP_S (more for very long
+        gaps) so the speed bound holds along the way, not only at the end."""
         dt = timestamp - self._t
+        x, cov = self._x.copy(), self._p.copy()
         if dt <= 0.0:
-            return self._x.copy(), self._p.copy()
+            return x, cov
         p = self.params
         accel = p.hidden_accel_std_mps2 if self._hidden else p.accel_std_mps2
-        f, q = singer_matrices(dt, accel, p.accel_time_s)
-        return f @ self._x, _bound_velocity(f @ self._p @ f.T + q, p.max_speed_mps)
+        steps = min(math.ceil(dt / _MAX_STEP_S), _MAX_STEPS)
+        f, q = singer_matrices(dt / steps, accel, p.accel_time_s)
+        for _ in range(steps):
+            x = f @ x
+            cov = _bound_velocity(f @ cov @ f.T + q, p.max_speed_mps)
+        return x, cov
 
 
 def singer_matrices(dt: float, accel_std: float, tau: float) -> tuple[FloatArray, FloatArray]:
@@ -225,14 +234,18 @@ def singer_matrices(dt: float, accel_std: float, tau: float) -> tuple[FloatArray
 
 
 def _singer_q(dt: float, tau: float) -> FloatArray:
-    """The integral of e^{A s} b b^T e^{A^T s} over [0, dt] for Singer's A, unit noise:
-    closed form where dt / tau is not tiny, else the white-noise-jerk (CA) limit."""
+    """The integral over [0, dt] of phi(s) phi(s)^T, phi(s) = e^{A s} b the response of
+    (position, velocity, acceleration) to a unit impulse of the acceleration's noise.
+    The closed form cancels catastrophically for dt << tau, so there 8-point Gauss-Legendre
+    quadrature of the (entire) integrand, written with expm1, is used instead."""
     b = 1.0 / tau
     x = dt * b
-    if x < 1e-3:
-        return np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
-                         [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
-                         [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    if x < 0.5:
+        nodes, weights = np.polynomial.legendre.leggauss(8)
+        s = 0.5 * dt * (nodes + 1.0)
+        e = np.expm1(-s * b)  # e^{-s/tau} - 1
+        phi = np.stack([tau * tau * (s * b + e), -tau * e, e + 1.0])  # (3, 8)
+        return np.asarray((phi * (0.5 * dt * weights)) @ phi.T)
     e1, e2 = math.exp(-x), math.exp(-2 * x)
     q11 = (1 - e2 + 2 * x + 2 * x ** 3 / 3 - 2 * x * x - 4 * x * e1) / (2 * b ** 5)
     q12 = (e2 + 1 - 2 * e1 + 2 * x * e1 - 2 * x + x * x) / (2 * b ** 4)

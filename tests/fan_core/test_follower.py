@@ -11,7 +11,8 @@ from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.servo import CameraMount
 from fan_core.follower import Follower, FollowerState
 from fan_core.perception.pipeline import PerceptionState
-from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame
+from fan_core.perception.prior import Lookalike
+from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame, Pose
 from fan_core.vehicle.kinematic import KinematicVehicle
 
 K = CameraIntrinsics.from_fovy(60.0, 160, 120)
@@ -29,49 +30,67 @@ class FakeResult:
 
 
 class ProjectingPerception:
-    """Reports the true target as a small square mask, unless `hidden` says otherwise."""
+    """Reports the true target as a small square mask, unless `hidden` says otherwise.
 
-    def __init__(self, vehicle: KinematicVehicle) -> None:
+    report_at: report the target at this world point instead (a look-alike the tracker
+    jumped onto). lookalikes: world points reported as objects like the target. Keeps
+    the priors it was given and counts drop() calls."""
+
+    def __init__(self, vehicle: KinematicVehicle, k: CameraIntrinsics = K) -> None:
         self.vehicle = vehicle
+        self.k = k
         self.target = np.zeros(3)
         self.hidden = False
+        self.report_at: np.ndarray | None = None
+        self.lookalikes: list[np.ndarray] = []
+        self.priors: list = []
+        self.drops = 0
 
     def drop(self) -> None:
-        pass
+        self.drops += 1
+
+    def _pixel(self, point: np.ndarray) -> tuple[float, float]:
+        pose = CameraMount.downward().camera_pose(self.vehicle.position, np.array([1.0, 0, 0, 0]))
+        u, v = self.k.project((pose.rotation().T @ (point - pose.position))[None])[0]
+        return float(u), float(v)
 
     def process(self, frame: Frame, prior=None) -> FakeResult:
-        empty = Detections.empty(K.height, K.width, ("target",))
-        pose = CameraMount.downward().camera_pose(self.vehicle.position, np.array([1.0, 0, 0, 0]))
-        p_cam = pose.rotation().T @ (self.target - pose.position)
-        u, v = K.project(p_cam[None])[0]
-        if self.hidden or not (2 <= u < K.width - 2 and 2 <= v < K.height - 2):
-            return FakeResult(empty, PerceptionState.LOST)
-        mask = np.zeros((1, K.height, K.width), bool)
-        mask[0, int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3] = True
+        self.priors.append(prior)
+        k = self.k
+        empty = Detections.empty(k.height, k.width, ("target",))
+        looks = tuple(Lookalike(self._pixel(p), 25.0) for p in self.lookalikes)
+        u, v = self._pixel(self.target if self.report_at is None else self.report_at)
+        half = max(2, int(round(2 * k.width / 160)))  # the same object at any resolution
+        if self.hidden or not (half <= u < k.width - half and half <= v < k.height - half):
+            return FakeResult(empty, PerceptionState.LOST, lookalikes=looks)
+        mask = np.zeros((1, k.height, k.width), bool)
+        mask[0, int(v) - half:int(v) + half + 1, int(u) - half:int(u) + half + 1] = True
         # Sub-pixel, as a real mask's centroid over many pixels is.
         return FakeResult(Detections.from_masks(mask, np.array([0.9]), np.array([0]),
-                                                ("target",)), centroid=(u, v), size_px=5.0)
+                                                ("target",)), centroid=(u, v),
+                          size_px=2.0 * half + 1.0, lookalikes=looks)
 
 
 def _run(follower: Follower, vehicle: KinematicVehicle, perception: ProjectingPerception,
          duration: float, target_velocity=(0.0, 0.0), hidden=lambda t: False, dt=0.01,
-         frame_every=3):
+         frame_every=3, camera_pose=None):
     frame_index, states = 0, []
-    image = np.zeros((K.height, K.width, 3), np.uint8)
-    for k in range(int(duration / dt)):
+    k = perception.k
+    image = np.zeros((k.height, k.width, 3), np.uint8)
+    for i in range(int(duration / dt)):
         vehicle.step(dt)
         perception.target[:2] += np.asarray(target_velocity) * dt
-        if k % frame_every == 0:
+        if i % frame_every == 0:
             perception.hidden = hidden(vehicle.time)
-            step = follower.on_frame(Frame(image, vehicle.time, K, None, frame_index))
+            step = follower.on_frame(Frame(image, vehicle.time, k, camera_pose, frame_index))
             frame_index += 1
             states.append((vehicle.time, step.state))
     return states
 
 
-def _make(kind="p", feedforward=True, **tracking):
+def _make(kind="p", feedforward=True, k=K, **tracking):
     vehicle = KinematicVehicle()
-    perception = ProjectingPerception(vehicle)
+    perception = ProjectingPerception(vehicle, k)
     servo = ServoConfig(kind=kind, kp=1.2, ki=0.4 if kind == "pid" else 0.0, integral_limit=4.0,
                         filter_cutoff_hz=3.0, max_speed_mps=3.0, feedforward=feedforward)
     return vehicle, perception, Follower(vehicle, perception, servo, altitude_m=4.0,
@@ -183,3 +202,93 @@ def test_missed_frame_while_tracking_follows_the_prediction():
     assert step.state is FollowerState.FOLLOW and step.predicted
     np.testing.assert_allclose(step.command.velocity[:2], before[:2], atol=0.05)
     perception.process = original  # type: ignore[method-assign]
+
+
+def test_a_jump_the_motion_gate_refuses_is_reported_not_followed():
+    """The tracker jumps onto a look-alike 1.5 m away: the follower counts it, tells
+    perception to drop that track, and flies on along the prediction."""
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 2.0, target_velocity=(0.8, 0.0))
+    perception.report_at = perception.target + np.array([0.0, 1.5, 0.0])
+    steps = []
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    for _ in range(10):
+        vehicle.step(1 / 30)
+        perception.target[0] += 0.8 / 30
+        perception.report_at[0] += 0.8 / 30
+        steps.append(follower.on_frame(Frame(image, vehicle.time, K)))
+    assert all(s.rejected == 1 and s.predicted for s in steps)
+    assert follower.rejected_jumps == 10 and perception.drops == 10
+    assert all(abs(s.command.velocity[1]) < 0.05 for s in steps)  # not towards the twin
+    assert abs(follower.estimate.position[1] - perception.target[1]) < 0.05
+
+
+def test_the_camera_pose_comes_from_the_vehicle_state_and_the_mount():
+    """A frame's own camera_pose (a simulator's exact pose) is never used: hardware has
+    none. A wrong one changes nothing."""
+    runs = []
+    for pose in (None, Pose(np.array([5.0, 5.0, 1.0]), np.array([0.0, 1.0, 0.0, 0.0]))):
+        vehicle, perception, follower = _make()
+        perception.target[:] = [0.6, -0.4, 0.0]
+        follower.start()
+        _run(follower, vehicle, perception, 8.0, camera_pose=pose)
+        runs.append(vehicle.position.copy())
+    np.testing.assert_allclose(runs[0], runs[1], atol=1e-12)
+    np.testing.assert_allclose(runs[0][:2], [0.6, -0.4], atol=0.02)
+
+
+def test_prior_projects_the_estimate_into_the_frame():
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 2.0, target_velocity=(0.5, 0.3))
+    prior = perception.priors[-1]
+    assert prior.positioned and prior.px_per_m == pytest.approx(K.fx / 4.0, rel=0.02)
+    np.testing.assert_allclose(prior.center_px, perception._pixel(perception.target), atol=1.0)
+    # The gate is at least gate_min_m (0.3 m) wide on the ground.
+    assert 0.3 * prior.px_per_m <= prior.radius_px <= 1.0 * prior.px_per_m
+
+
+@pytest.mark.parametrize("width,height", [(320, 240), (640, 480), (1280, 720)])
+def test_the_same_follower_at_any_resolution(width, height):
+    """Settings are in metres and target sizes: a camera with 4 or 8 times the pixels
+    follows the same way (the reference is 160 x 120)."""
+    tracks = []
+    for k in (K, CameraIntrinsics.from_fovy(60.0, width, height)):
+        vehicle, perception, follower = _make(k=k)
+        follower.start()
+        _run(follower, vehicle, perception, 6.0)
+        _run(follower, vehicle, perception, 3.0, target_velocity=(1.0, 0.5),
+             hidden=lambda t: 7.5 < t < 8.2)
+        tracks.append((vehicle.position[:2].copy(), perception.priors[-1].radius_px / k.fx))
+    np.testing.assert_allclose(tracks[0][0], tracks[1][0], atol=0.03)
+    assert tracks[1][1] == pytest.approx(tracks[0][1], rel=0.1)
+
+
+def test_coasting_stops_after_coast_m():
+    vehicle, perception, follower = _make(coast_s=10.0, coast_m=1.0)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 2.0, target_velocity=(1.0, 0.0))
+    lost_at = vehicle.position[0]
+    _run(follower, vehicle, perception, 3.0, target_velocity=(1.0, 0.0), hidden=lambda t: True)
+    # Flew on about 1 m (plus braking), then hovered.
+    assert 0.9 < vehicle.position[0] - lost_at < 1.6
+    assert np.allclose(vehicle.commands[-1].velocity[:2], 0.0)
+
+
+def test_look_alikes_seen_while_tracking_are_avoided_later():
+    vehicle, perception, follower = _make()
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    twin = np.array([1.0, 0.6, 0.0])
+    perception.lookalikes = [twin]
+    _run(follower, vehicle, perception, 0.5)
+    prior = perception.priors[-1]
+    assert len(prior.avoid_px) == 1
+    u, v, r = prior.avoid_px[0]
+    np.testing.assert_allclose((u, v), perception._pixel(twin), atol=1.0)
+    assert prior.avoided(perception._pixel(twin)) and not prior.avoided(
+        perception._pixel(perception.target))

@@ -146,3 +146,32 @@ def test_slew_limit_bounds_acceleration():
     steps = np.diff([0.0, *outputs])
     assert np.all(steps <= 2.0 * 0.1 + 1e-9)
     assert outputs[9] == pytest.approx(2.0) and outputs[-1] == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("kind", ["p", "pid"])
+@pytest.mark.parametrize("feedforward", [True, False])
+def test_feedforward_adds_the_target_velocity_for_both_controllers(kind, feedforward):
+    cfg = ServoConfig(kind=kind, kp=1.5, ki=0.5, feedforward=feedforward,
+                      filter_cutoff_hz=1e6, max_accel_mps2=1e6)
+    servo = Servo(cfg)
+    v = servo.update(np.array([0.2, 0.0]), 0.0, feedforward=np.array([1.0, -0.4]))
+    base = 1.5 * 0.2  # the P term (no integral yet on the first call)
+    expected = [base + 1.0, -0.4] if feedforward else [base, 0.0]
+    np.testing.assert_allclose(v, expected, atol=1e-9)
+
+
+def test_integral_is_frozen_while_a_limit_holds_the_command_back():
+    cfg = ServoConfig(kind="pid", kp=1.0, ki=1.0, integral_limit=5.0, filter_cutoff_hz=1e6,
+                      max_speed_mps=10.0, max_accel_mps2=1e6)
+    servo = Servo(cfg)
+
+    def capped(command):
+        return np.minimum(command, 0.5)  # e.g. the tilt budget refusing to go faster
+
+    for k in range(40):
+        v = servo.update(np.array([2.0, 0.0]), 0.05 * k, limit=capped)
+    assert v[0] == pytest.approx(0.5)
+    assert np.linalg.norm(servo.integral) == pytest.approx(0.0)
+    for k in range(40, 80):  # unlimited: the integral learns again
+        servo.update(np.array([0.2, 0.0]), 0.05 * k)
+    assert servo.integral[0] == pytest.approx(0.2 * 0.05 * 40, rel=1e-6)

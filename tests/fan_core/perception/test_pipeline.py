@@ -9,6 +9,7 @@ import pytest
 from fan_core.config import FollowerConfig, PerceptionConfig, QuerySpec, TrackingConfig
 from fan_core.perception.factory import build_pipeline
 from fan_core.perception.pipeline import PerceptionState, TargetPipeline
+from fan_core.perception.prior import TargetPrior
 from fan_core.perception.synthetic import Blob, as_frame
 from fan_core.types import mask_iou
 
@@ -162,3 +163,105 @@ def test_seeded_pipeline_tracks_the_clicked_object_not_a_better_match(scene, cli
             assert len(out.candidates) == 1  # tracked from the seed, no detection ran
         else:
             assert len(out.candidates) == 2  # detected: both are candidates
+
+
+# -- the follower's prior: motion gate, look-alikes (issue #10) -------------------------
+
+TWIN_RGB = (200, 40, 40)  # the car's own colour
+
+
+def _gate(u: float, v: float, sigma_px: float = 8.0) -> TargetPrior:
+    return TargetPrior((u, v), np.eye(2) * sigma_px ** 2, gate_sigma=4.0, px_per_m=52.0)
+
+
+def _lose(pipe: TargetPipeline, scene, start: int, x: float = 80.0) -> int:
+    """Track the car at x for a few frames, then hide it until the pipeline searches."""
+    i = start
+    for k in range(4):
+        pipe.process(as_frame(scene(car_x=x + k, tunnel=False)[0], i))
+        i += 1
+    while pipe.state is not R:
+        pipe.process(as_frame(scene(car_x=None, tunnel=False)[0], i))
+        i += 1
+    return i
+
+
+def test_redetection_refuses_a_look_alike_outside_the_motion_gate(scene, click_specs) -> None:
+    twin = Blob("twin", TWIN_RGB, (250.0, 190.0), (24.0, 12.0), 0.0)
+    pipe = _pipeline(scene, click_specs, seed=True)
+    i = _lose(pipe, scene, 0)
+    # Only the twin in view, far from where the car is expected (x = 130): refused and
+    # reported, frame after frame, however long the car stays away.
+    for k in range(10):
+        image, masks = scene(car_x=None, tunnel=False, extra=(twin,))
+        out = pipe.process(as_frame(image, i + k), prior=_gate(130.0, 120.0))
+        assert out.state is R and len(out.target) == 0
+        assert out.rejected == 1
+        assert len(out.lookalikes) == 1
+        np.testing.assert_allclose(out.lookalikes[0].centroid, (250.0, 190.0), atol=2.0)
+    # The car comes back where it is expected: taken, the twin is not.
+    image, masks = scene(car_x=128.0, tunnel=False, extra=(twin,))
+    out = pipe.process(as_frame(image, i + 10), prior=_gate(130.0, 120.0))
+    assert out.state is T and mask_iou(out.target.masks[0], masks["car"]) >= 0.8
+    np.testing.assert_allclose(out.centroid, (128.0, 120.0), atol=1.5)
+
+
+def test_redetection_refuses_a_known_look_alike_inside_the_gate(scene, click_specs) -> None:
+    """A twin parked where the car will come out: inside the gate, but the follower knows
+    it (avoid_px) and the pipeline waits for the car."""
+    twin = Blob("twin", TWIN_RGB, (140.0, 140.0), (24.0, 12.0), 0.0)
+    pipe = _pipeline(scene, click_specs, seed=True)
+    i = _lose(pipe, scene, 0)
+    wide = TargetPrior((130.0, 125.0), np.eye(2) * 15.0 ** 2, 4.0, 52.0,
+                       avoid_px=((140.0, 140.0, 8.0),))
+    out = pipe.process(as_frame(scene(car_x=None, tunnel=False, extra=(twin,))[0], i),
+                       prior=wide)
+    assert out.state is R and out.rejected == 1 and len(out.target) == 0
+    image, masks = scene(car_x=118.0, car_y=112.0, tunnel=False, extra=(twin,))
+    out = pipe.process(as_frame(image, i + 1), prior=wide)
+    assert out.state is T and mask_iou(out.target.masks[0], masks["car"]) >= 0.8
+
+
+def test_tracking_refuses_a_jump_the_prior_does_not_allow(scene, click_specs) -> None:
+    """The car vanishes and a twin shows 40 px away, within the tracker's own gate (3 car
+    sizes): without a prior the track jumps onto it, with the follower's prior it does not."""
+    twin = Blob("twin", TWIN_RGB, (140.0, 120.0), (24.0, 12.0), 0.0)
+    for with_prior in (False, True):
+        pipe = _pipeline(scene, click_specs, seed=True)
+        for k in range(4):
+            pipe.process(as_frame(scene(car_x=100.0, tunnel=False)[0], k),
+                         prior=_gate(100.0, 120.0) if with_prior else None)
+        image, masks = scene(car_x=None, tunnel=False, extra=(twin,))
+        out = pipe.process(as_frame(image, 4), prior=_gate(100.0, 120.0) if with_prior else None)
+        if with_prior:
+            assert len(out.target) == 0 and out.rejected == 1
+        else:
+            assert mask_iou(out.target.masks[0], masks["twin"]) >= 0.8
+
+
+def test_look_alikes_are_reported_while_tracking(scene, click_specs) -> None:
+    twin = Blob("twin", TWIN_RGB, (250.0, 60.0), (24.0, 12.0), 0.0)
+    pipe = _pipeline(scene, click_specs, seed=True, lookalike_check_s=0.2)
+    seen = []
+    for k in range(13):
+        image, masks = scene(car_x=60.0 + k, extra=(twin,))
+        out = pipe.process(as_frame(image, k), prior=_gate(60.0 + k, 120.0))
+        assert mask_iou(out.target.masks[0], masks["car"]) >= 0.8
+        if out.lookalikes:
+            seen.append(k)
+            np.testing.assert_allclose(out.lookalikes[0].centroid, (250.0, 60.0), atol=2.0)
+    assert seen == [0, 6, 12]  # on the first tracked frame, then every 0.2 s (6 frames)
+
+
+def test_visible_fraction_falls_as_the_car_slides_under_the_tunnel(scene, click_specs
+                                                                   ) -> None:
+    pipe = _pipeline(scene, click_specs)
+    fractions = []
+    for k in range(16):  # the car's front reaches the tunnel (x = 160) at x = 148
+        image, masks = scene(car_x=130.0 + 2.0 * k)
+        out = pipe.process(as_frame(image, k))
+        if len(out.target):
+            fractions.append((masks["car"].sum() / 312.0, out.visible_fraction))
+    assert fractions[0][1] == pytest.approx(1.0, abs=0.05)
+    partly = [(truth, got) for truth, got in fractions if truth < 0.8]
+    assert partly and all(abs(got - truth) < 0.15 for truth, got in partly)

@@ -1,0 +1,166 @@
+"""The target estimator: Singer's model against its closed form, consistency on noisy
+tracks, fast stops and turns, prediction through an occlusion, the speed bound."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from fan_core.estimation.target_filter import (
+    FilterParams,
+    GroundMeasurement,
+    TargetFilter,
+    singer_matrices,
+)
+
+SIGMA = 0.02  # m, measurement noise of the tests (a mask centroid at 4 m)
+RATE = 30.0
+
+
+def _van_loan(dt: float, accel_std: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """F and Q of one axis by Van Loan's matrix exponential: an independent reference."""
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0 / tau]])
+    g = np.array([[0.0], [0.0], [1.0]])
+    m = np.zeros((6, 6))
+    m[:3, :3], m[:3, 3:], m[3:, 3:] = -a, g @ g.T * (2 * accel_std ** 2 / tau), a.T
+    e = expm(m * dt)
+    f = e[3:, 3:].T
+    return f, f @ e[:3, 3:]
+
+
+@pytest.mark.parametrize("dt,accel_std,tau", [
+    (1 / 30, 2.0, 0.5), (0.1, 2.0, 0.5), (1.0, 0.5, 0.5), (0.01, 3.0, 2.0), (2e-4, 2.0, 0.5),
+    (0.24, 2.0, 0.5), (0.26, 2.0, 0.5), (3.0, 2.0, 0.5),
+])
+def test_singer_matrices_match_the_matrix_exponential(dt, accel_std, tau):
+    f, q = singer_matrices(dt, accel_std, tau)
+    f_ref, q_ref = _van_loan(dt, accel_std, tau)
+    for axis in (0, 1):
+        idx = [axis, axis + 2, axis + 4]
+        np.testing.assert_allclose(f[np.ix_(idx, idx)], f_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(q[np.ix_(idx, idx)], q_ref, rtol=1e-6, atol=1e-18)
+    assert np.allclose(q[np.ix_([0, 2, 4], [1, 3, 5])], 0.0)  # axes independent
+
+
+def _track(path, t0: float, t1: float, seed: int = 0, params: FilterParams | None = None):
+    """Filter a path p(t) sampled at RATE with SIGMA noise; returns (times, truth,
+    estimates, squared Mahalanobis distances of the innovations)."""
+    rng = np.random.default_rng(seed)
+    f = TargetFilter(params)
+    ts = np.arange(t0, t1, 1.0 / RATE)
+    truth, est, d2 = [], [], []
+    for t in ts:
+        p = np.asarray(path(t), dtype=float)
+        m = GroundMeasurement(float(t), p + rng.normal(0.0, SIGMA, 2), SIGMA ** 2 * np.eye(2))
+        if not f.initialized:
+            f.initialize(m)
+        else:
+            d2.append(f.update(m))
+        truth.append(p)
+        est.append(f.estimate())
+    return ts, np.array(truth), est, np.array(d2)
+
+
+def test_constant_velocity_is_learnt_and_the_gate_is_consistent():
+    ts, truth, est, d2 = _track(lambda t: (1.5 * t, 0.3 - 0.5 * t), 0.0, 10.0)
+    late = [e for t, e in zip(ts, est, strict=True) if t > 3.0]
+    v = np.array([e.velocity for e in late])
+    # Singer's manoeuvre noise (2 m/s^2) keeps the velocity lively: 0.1-0.2 m/s of noise
+    # at 2 cm, 30 Hz (benchmarks/bench_target_filter.py compares the models).
+    assert np.abs(v - [1.5, -0.5]).max() < 0.5
+    assert np.sqrt(np.mean(np.sum((v - [1.5, -0.5]) ** 2, axis=1))) < 0.2
+    # Innovations are chi-square with 2 dof: about 0.3% beyond 3.4 sigma, none near 5.
+    assert np.mean(d2 > 3.4 ** 2) < 0.01
+    assert d2.max() < 25.0
+
+
+def test_a_hard_stop_is_followed_within_half_a_second():
+    """3 m/s braking at 6 m/s^2 to a standstill (a stop-and-go car)."""
+    def path(t):
+        if t < 2.0:
+            return (3.0 * t, 0.0)
+        s = min(t - 2.0, 0.5)
+        return (6.0 + 3.0 * s - 3.0 * s * s, 0.0)
+
+    ts, truth, est, d2 = _track(path, 0.0, 4.0)
+    after = [e for t, e in zip(ts, est, strict=True) if t > 3.0]  # 0.5 s after the stop
+    assert max(abs(e.velocity[0]) for e in after) < 0.45
+    assert np.mean([abs(e.velocity[0]) for e in after]) < 0.2
+    assert max(abs(e.position[0] - 6.75) for e in after) < 0.05
+    # The manoeuvre never looks like a jump to the 4-sigma gate.
+    assert d2.max() < 4.0 ** 2
+
+
+def test_a_tight_turn_is_tracked_with_a_small_lag():
+    """3 m/s on a 1.5 m radius circle: 6 m/s^2 of centripetal acceleration."""
+    r, w = 1.5, 2.0
+
+    def path(t):
+        return (r * math.cos(w * t), r * math.sin(w * t))
+
+    ts, truth, est, d2 = _track(path, 0.0, 6.0)
+    late = [(t, e) for t, e in zip(ts, est, strict=True) if t > 2.0]
+    v_err = [np.linalg.norm(e.velocity - r * w * np.array([-math.sin(w * t), math.cos(w * t)]))
+             for t, e in late]
+    assert np.mean(v_err) < 0.35  # of 3 m/s
+    assert np.mean(d2 > 4.0 ** 2) < 0.01 and d2.max() < 5.0 ** 2
+
+
+def test_hidden_target_is_predicted_straight_on_with_a_slowly_widening_gate():
+    ts, truth, est, _ = _track(lambda t: (1.2 * t, 0.0), 0.0, 3.0)
+    f_hidden = TargetFilter()
+    f_seen = TargetFilter()
+    rng = np.random.default_rng(1)
+    for t in ts:
+        m = GroundMeasurement(float(t), np.array([1.2 * t, 0.0]) + rng.normal(0, SIGMA, 2),
+                              SIGMA ** 2 * np.eye(2))
+        for f in (f_hidden, f_seen):
+            f.initialize(m) if not f.initialized else f.update(m)
+    f_hidden.hide()
+    assert f_hidden.hidden and not f_seen.hidden
+    t_end = float(ts[-1]) + 1.5  # 1.5 s in the tunnel
+    hidden, seen = f_hidden.peek(t_end), f_seen.peek(t_end)
+    assert abs(hidden.position[0] - 1.2 * t_end) < 0.1
+    assert abs(hidden.position[1]) < 0.1
+    # The hidden target's manoeuvres are assumed small: a tighter gate than the seen one's.
+    assert hidden.position_std_m < 0.6 * seen.position_std_m
+    assert 0.05 < hidden.position_std_m < 0.5
+    # The next update ends the hidden prediction.
+    f_hidden.update(GroundMeasurement(t_end, np.array([1.2 * t_end, 0.0]),
+                                      SIGMA ** 2 * np.eye(2)))
+    assert not f_hidden.hidden
+
+
+def test_velocity_uncertainty_is_bounded_by_the_top_speed():
+    f = TargetFilter(FilterParams(max_speed_mps=2.0))
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), SIGMA ** 2 * np.eye(2)))
+    for t in (1.0, 5.0, 30.0):
+        est = f.peek(t)
+        assert np.diag(est.velocity_covariance).max() <= 4.0 + 1e-9
+        assert np.all(np.linalg.eigvalsh(est.covariance) > -1e-9)  # still a covariance
+    # Position then widens at about the top speed at most.
+    assert f.peek(30.0).position_std_m < 2.0 * 30.0
+
+
+def test_gate_is_the_squared_mahalanobis_distance():
+    f = TargetFilter()
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), 0.01 * np.eye(2)))
+    p = f.estimate().position_covariance
+    sd = math.sqrt(p[0, 0] + 0.01)
+    m = GroundMeasurement(0.0, np.array([5.0 * sd, 0.0]), 0.01 * np.eye(2))
+    assert f.gate(m) == pytest.approx(25.0, rel=1e-6)
+
+
+def test_copy_is_independent_and_use_before_a_track_is_an_error():
+    f = TargetFilter()
+    with pytest.raises(RuntimeError, match="initialize"):
+        f.predict(1.0)
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), 0.01 * np.eye(2)))
+    g = f.copy()
+    f.update(GroundMeasurement(0.1, np.array([1.0, 0.0]), 0.01 * np.eye(2)))
+    assert g.estimate().position[0] == 0.0 and f.estimate().position[0] > 0.5
+    with pytest.raises(ValueError, match="accel_time_s"):
+        TargetFilter(FilterParams(accel_time_s=0.0))
