@@ -181,13 +181,14 @@ class ServoConfig(_Strict):
     kd: float = Field(0.0, ge=0.0, description="s (unitless gain on m/s), pid only")
     integral_limit: float = Field(1.0, ge=0.0, description="m*s, anti-windup clamp")
     feedforward: bool = Field(
-        True, description="add the estimated target velocity to the P / PID command: a "
-        "target at constant speed is followed without lag")
+        True, description="add the estimated target velocity (led by the vehicle's velocity "
+        "lag, velocity_time_constant_s) to the P / PID command: a target at constant speed "
+        "is followed without lag")
     filter_cutoff_hz: float = Field(5.0, gt=0.0, description="low-pass on the command")
     max_speed_mps: float = Field(3.0, gt=0.0, description="horizontal speed clamp")
     max_accel_mps2: float = Field(
-        15.0, gt=0.0, description="slew limit on the command: bounds the tilt that tips the "
-        "rigidly mounted camera away from the target")
+        10.0, gt=0.0, description="slew limit on the command (m/s^2); keeping the target in "
+        "view is the tilt budget's job (keep_in_view)")
     keep_in_view: bool = Field(
         True, description="tilt budget: limit the acceleration (hence the tilt of the rigid "
         "camera) so that the target's predicted position stays inside the image margin")
@@ -195,8 +196,9 @@ class ServoConfig(_Strict):
         0.05, ge=0.0, lt=1.0, description="tilt budget: the margin, as a fraction of the "
         "image's half width / height kept free at each edge")
     velocity_time_constant_s: float = Field(
-        0.4, gt=0.0, description="tilt budget: how fast the vehicle reaches a commanded "
-        "velocity (its velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC)")
+        0.4, gt=0.0, description="how fast the vehicle reaches a commanded velocity (its "
+        "velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC): the feedforward's "
+        "lead and the tilt budget's model of the vehicle")
     target_height_m: float = Field(0.0, ge=0.0, description="target height above ground")
 
 
