@@ -134,6 +134,13 @@ class PerceptionConfig(StrictModel):
 
 
 class TrackingConfig(StrictModel):
+    """Tracking, re-detection, the world-frame target estimator, coasting and identity.
+
+    Sizes are on the ground (metres), in standard deviations of the estimator, or
+    relative to the target's own apparent size: none is in pixels, so a 320x240 and a
+    1280x720 camera, at 4 m or at 8 m, behave alike (docs/tracking.md).
+    """
+
     redetection: RedetectionName = Field(
         "auto", description="when lost: auto (stored descriptors), tracker (its own gated "
         "search) or human (wait for provide_click / provide_box)")
@@ -146,43 +153,107 @@ class TrackingConfig(StrictModel):
     min_confidence: StrictFloat = Field(
         0.5, ge=0.0, le=1.0,
         description="confidence = cosine to the target x visible fraction of its expected area")
-    gate_scale: StrictFloat = Field(
-        2.0, gt=0.0, le=100.0, description="gate radius in target sizes")
-    gate_min_px: StrictFloat = Field(
-        16.0, ge=0.0, le=MAX_PIXEL, description="gate radius added to the above")
-    appearance_rate: StrictFloat = Field(
-        0.1, ge=0.0, le=1.0, description="appearance model EMA rate")
-    max_coast_s: StrictFloat = Field(
-        0.3, ge=0.0, le=60.0,
-        description="motion-model extrapolation when lost: image motion mixes the "
-        "target's with the camera's, so beyond a few frames the gate's growth does better")
-    search_growth_px_s: StrictFloat = Field(
-        80.0, ge=0.0, le=MAX_PIXEL,
-        description="growth of the re-detection gate while lost (pixels/s)")
+    appearance_rate: StrictFloat = Field(0.1, ge=0.0, le=1.0,
+        description="appearance model EMA rate")
     auto_search: Literal["gated", "frame"] = Field(
-        "gated", description="auto re-detection: accept candidates only inside the gate "
-        "around where the target was lost, widening at search_growth_px_s (a look-alike "
-        "elsewhere is not taken while the target is away), or anywhere in the frame (the "
-        "paper's)")
+        "gated", description="auto re-detection: accept candidates only inside the motion "
+        "gate (the estimator's prediction, widening while the target is away; a look-alike "
+        "elsewhere is not taken), or anywhere in the frame (the paper's)")
+    redetect_min_area: StrictFloat = Field(
+        0.15, ge=0.0, le=1.0, description="a re-detected candidate must show at least this "
+        "fraction of the target's expected area (a sliver at a tunnel's exit is enough)")
+    # -- the world-frame estimator (fan_core/estimation) -----------------------------
+    accel_std_mps2: StrictFloat = Field(
+        2.0, gt=0.0, le=50.0, description="estimator: how hard the target manoeuvres, the standard "
+        "deviation of its acceleration (m/s^2; Singer model)")
+    accel_time_s: StrictFloat = Field(
+        0.5, gt=0.0, le=60.0,
+        description="estimator: how long a manoeuvre lasts, the time constant "
+        "of the target's acceleration (s)")
+    hidden_accel_std_mps2: StrictFloat = Field(
+        0.5, gt=0.0, le=50.0,
+        description="estimator: the same while the target is hidden (a car in a "
+        "tunnel drives on): how fast the prediction's uncertainty, hence the search gate, "
+        "widens")
+    max_speed_mps: StrictFloat = Field(
+        5.0, gt=0.0, le=30.0, description="estimator: the target's top speed; bounds the velocity "
+        "uncertainty, so a long search widens at this speed at most")
+    centroid_noise: StrictFloat = Field(
+        0.05, gt=0.0, le=1.0,
+        description="estimator: standard deviation of the mask centroid, as a "
+        "fraction of the target's size (the square root of its area); a partly hidden target "
+        "adds its hidden part's offset")
+    min_visible_fraction: StrictFloat = Field(
+        0.8, ge=0.0, le=1.0, description="when the target disappears behind something, the "
+        "estimate falls back to its last view at least this complete: sliding under a tunnel, "
+        "its visible part's centroid slows down and lags")
+    # -- gates (identity of motion) --------------------------------------------------
+    gate_sigma: StrictFloat = Field(
+        4.0, gt=0.0, le=100.0,
+        description="a track update or re-detection is the target only within "
+        "this many standard deviations of the estimator's prediction (Mahalanobis gate)")
+    gate_min_m: StrictFloat = Field(
+        0.3, ge=0.0, le=100.0, description="smallest radius of the motion gate on the ground (m)")
+    gate_scale: StrictFloat = Field(
+        3.0, gt=0.0, le=100.0,
+        description="without a world prior (perception on its own): gate radius "
+        "in target sizes around the image-space prediction")
+    search_growth: StrictFloat = Field(
+        5.0, ge=0.0, le=1000.0,
+        description="without a world prior: growth of the re-detection gate "
+        "while lost, in target sizes per second")
+    image_prediction_s: StrictFloat = Field(
+        0.3, ge=0.0, le=60.0,
+        description="without a world prior: how far ahead the image-space motion "
+        "model extrapolates; image motion mixes the target's with the camera's")
+    # -- through occlusion -----------------------------------------------------------
+    coast_s: StrictFloat = Field(
+        3.0, ge=0.0, le=600.0,
+        description="while lost, fly along the predicted track for at most this "
+        "long (s) after the last sighting; then hover and search the whole frame")
+    coast_m: StrictFloat = Field(
+        6.0, ge=0.0, le=1000.0, description="... and at most this far (m) from the last sighting")
+    # -- identity of appearance (look-alikes) ----------------------------------------
+    lookalike_check_s: StrictFloat = Field(
+        0.5, ge=0.0, le=600.0,
+        description="while tracking, look over the whole frame this often (s) for "
+        "objects like the target; a re-detection in a known look-alike's place is refused "
+        "(0: never look)")
+    lookalike_memory_s: StrictFloat = Field(
+        30.0, ge=0.0, le=3600.0, description="a look-alike not seen for this long (s) is forgotten")
 
 
 class ServoConfig(StrictModel):
     kind: ServoKind = Field(
         "p", description="p uses kp alone; pid adds ki and kd (so a file can hold both)")
-    kp: StrictFloat = Field(
-        1.0, ge=0.0, le=20.0, description="1/s: m/s of command per metre of offset")
+    kp: StrictFloat = Field(1.0, ge=0.0, le=20.0,
+        description="1/s: m/s of command per metre of offset")
     ki: StrictFloat = Field(0.0, ge=0.0, le=20.0, description="1/s^2, pid only")
     kd: StrictFloat = Field(0.0, ge=0.0, le=10.0, description="s (unitless gain on m/s), pid only")
     integral_limit: StrictFloat = Field(1.0, ge=0.0, le=100.0, description="m*s, anti-windup clamp")
-    filter_cutoff_hz: StrictFloat = Field(
-        5.0, gt=0.0, le=1e6, description="low-pass on the command")
+    feedforward: StrictBool = Field(
+        True, description="add the estimated target velocity (led by the vehicle's velocity "
+        "lag, velocity_time_constant_s) to the P / PID command: a target at constant speed "
+        "is followed without lag")
+    filter_cutoff_hz: StrictFloat = Field(5.0, gt=0.0, le=1e6,
+        description="low-pass on the command")
     max_speed_mps: StrictFloat = Field(3.0, gt=0.0, le=30.0, description="horizontal speed clamp")
     max_accel_mps2: StrictFloat = Field(
-        6.0, gt=0.0, le=1e6,
-        description="slew limit on the command: bounds the tilt that tips the "
-        "rigidly mounted camera away from the target")
-    target_height_m: StrictFloat = Field(
-        0.0, ge=0.0, le=100.0, description="target height above ground")
+        10.0, gt=0.0, le=1e6,
+        description="slew limit on the command (m/s^2); keeping the target in "
+        "view is the tilt budget's job (keep_in_view)")
+    keep_in_view: StrictBool = Field(
+        True, description="tilt budget: limit the acceleration (hence the tilt of the rigid "
+        "camera) so that the target's predicted position stays inside the image margin")
+    view_margin: StrictFloat = Field(
+        0.05, ge=0.0, lt=1.0, description="tilt budget: the margin, as a fraction of the "
+        "image's half width / height kept free at each edge")
+    velocity_time_constant_s: StrictFloat = Field(
+        0.4, gt=0.0, le=10.0, description="how fast the vehicle reaches a commanded velocity (its "
+        "velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC): the feedforward's "
+        "lead and the tilt budget's model of the vehicle")
+    target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
+        description="target height above ground")
 
 
 class FollowerConfig(StrictModel):

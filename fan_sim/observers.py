@@ -26,8 +26,9 @@ from fan_sim.world import SimFrame, World
 
 
 class SimObserver(Protocol):
-    def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> None:
-        """One frame of following; vehicle_pose is the ground truth (World.vehicle_pose)."""
+    def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> object:
+        """One frame of following; vehicle_pose is the ground truth (World.vehicle_pose).
+        What it returns is ignored (MetricsRecorder returns the frame's score)."""
         ...
 
 
@@ -79,10 +80,13 @@ class RecordingObserver:
             if target is not None and predicted is not None else np.nan,
             "target_occluded": float(truth.occluded),
         }
-        t, score = sim.frame.timestamp, score_frame(predicted, truth_mask)
+        t, segmentation = sim.frame.timestamp, sim.segmentation
+        assert segmentation is not None  # sim.mask() above has checked it
+        score = score_frame(predicted, segmentation, truth.label, sim.object_names,
+                            not truth.occluded, truth.pixel_count)
         lanes, events = self.timeline.update(t, step.state.value, truth.occluded,
                                              bool(truth_mask.any()), score.reported,
-                                             score.true_positive)
+                                             score.true_positive, score.false_lock)
         for kind, text in events:
             self.recorder.log_event(t, kind, text)
         self.recorder.log_step(sim.frame, vehicle_pose, {tr.name: tr.pose for tr in sim.truth},

@@ -32,6 +32,7 @@ from fan_core.config import (
     TrackingConfig,
 )
 from fan_core.control.mount import Gimbal
+from fan_sim.expect import Expectation, parse_expect
 from fan_sim.paths import scenarios_dir
 from fan_sim.realism.ground import GroundSection, LightSection
 from fan_sim.realism.wind import WindSection
@@ -420,6 +421,14 @@ class DistractorSpec(StrictModel):
         return self
 
 
+def _check_expect(value: dict[str, Any]) -> dict[str, Any]:
+    parse_expect(value)  # raises ValueError naming the metric and the known ones
+    return value
+
+
+ExpectSection = Annotated[dict[str, Any], AfterValidator(_check_expect)]
+
+
 class Scenario(StrictModel):
     scenario: ScenarioSection
     world: WorldSection = WorldSection()
@@ -432,6 +441,8 @@ class Scenario(StrictModel):
     perception: PerceptionConfig = PerceptionConfig()
     tracking: TrackingConfig = TrackingConfig()
     servo: ServoConfig = ServoConfig()
+    expect: ExpectSection = Field(
+        default_factory=dict, description="pass/fail bounds on summary metrics (fan_sim.expect)")
     source: Path | None = Field(None, exclude=True, description="file it was loaded from")
 
     @model_validator(mode="before")
@@ -508,6 +519,11 @@ class Scenario(StrictModel):
             if t.name == name:
                 return t
         raise KeyError(f"no target {name!r}; targets are {[t.name for t in self.targets]}")
+
+    @property
+    def expectations(self) -> tuple[Expectation, ...]:
+        """The `[expect]` bounds, parsed (empty when the section is absent)."""
+        return parse_expect(self.expect)
 
     def follower_config(self) -> FollowerConfig:
         return FollowerConfig(perception=self.perception, tracking=self.tracking,

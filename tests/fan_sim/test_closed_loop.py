@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from fan_sim.expect import evaluate_expectations
 from fan_sim.runner import RunOptions, RunResult, run_scenario
 from fan_sim.scenario import load_scenario
 
@@ -58,9 +59,40 @@ def test_car_reacquired_after_tunnel(car_p: RunResult, car_pid: RunResult) -> No
             assert occlusion["reacquired_after_s"] <= 1.0
 
 
-def test_pid_tracks_closer_than_p(car_p: RunResult, car_pid: RunResult) -> None:
-    assert car_pid.summary["detection_fp"] == 0
-    assert car_pid.summary["tracking_error_mean_m"] < car_p.summary["tracking_error_mean_m"]
+def test_default_scenario_meets_its_bounds_over_a_tunnel_pass(car_p: RunResult) -> None:
+    """rc_car's own [expect] section (issue #10: with feedforward, tracking error mean
+    <= 0.15 m), on the shortened run; the controller is the scenario's own, p."""
+    sc = load_scenario("rc_car")
+    assert sc.servo.kind == "p" and sc.servo.feedforward and sc.expectations
+    results = evaluate_expectations(sc.expectations, car_p.summary)
+    failed = [f"{r.metric} {r.bound}: {r.measured}" for r in results if not r.passed]
+    assert not failed, failed
+
+
+def test_p_and_pid_with_feedforward_both_meet_the_bound(car_p: RunResult,
+                                                        car_pid: RunResult) -> None:
+    """With feedforward (the default) the target's velocity is in the command, so the
+    integral has little left to do: both controllers track within the default
+    scenario's 0.15 m (PID is compared with P without feedforward, -m slow)."""
+    for result in (car_p, car_pid):
+        assert result.summary["detection_fp"] == 0
+        assert result.summary["tracking_error_mean_m"] <= 0.15
+
+
+@pytest.mark.slow
+def test_pid_tracks_closer_than_p_without_feedforward(tmp_path: Path) -> None:
+    """Without feedforward the P controller lags by v / kp; PID's integral removes most
+    of that lag."""
+    errors = {}
+    for kind in ("p", "pid"):
+        sc = load_scenario("rc_car")
+        sc = sc.model_copy(update={"servo": sc.servo.model_copy(
+            update={"kind": kind, "feedforward": False})})
+        result = run_scenario(sc, tmp_path / kind, RunOptions(
+            duration_s=TUNNEL_PASS_S, progress=False, record=False))
+        assert result.summary["detection_fp"] == 0
+        errors[kind] = result.summary["tracking_error_mean_m"]
+    assert errors["pid"] < errors["p"]
 
 
 def test_summary_has_the_documented_keys(car_p: RunResult) -> None:
@@ -83,6 +115,9 @@ def test_other_targets_followed(tmp_path_factory: pytest.TempPathFactory, name: 
     assert s["detection_fp"] == 0
     assert s["following_error_mean_m"] <= 0.30
     assert s["target_in_view_fraction"] >= 0.9
+    # The scenario's own [expect] bounds (brick ships none), on the same run.
+    failed = [e for e in s["expectations"] if not e["passed"]]
+    assert s["passed"] and not failed, failed
 
 
 @pytest.mark.slow
@@ -115,7 +150,9 @@ def test_human_in_the_loop_redetection(tmp_path: Path) -> None:
     assert s["detection_fp"] == 0
 
 
-@pytest.mark.parametrize("name", ["rc_car", "drone", "brick", "distractors", "live_click"])
+# twin_crossing: two moving targets, a visibility-based occlusion log and the new metrics.
+@pytest.mark.parametrize("name", ["rc_car", "drone", "brick", "distractors", "live_click",
+                                  "twin_crossing"])
 def test_closed_loop_is_deterministic(tmp_path: Path, name: str) -> None:
     """The same scenario and seed give the same run: every metric, to the last bit."""
     runs = [run_scenario(load_scenario(name), tmp_path / str(k),
