@@ -33,7 +33,8 @@ def test_every_section_has_a_table_with_every_field() -> None:
         assert rows == [f for f, info in model.model_fields.items() if not info.exclude]
         assert all(model.model_fields[f].description for f in rows), name
     assert set(Scenario.model_fields) - {"source"} == {
-        "scenario", "world", "camera", "vehicle", "targets", "tunnels", "distractors", "occluders", "expect",
+        "scenario", "world", "camera", "vehicle", "targets", "tunnels", "distractors",
+        "occluders", "expect",
         "perception", "tracking", "servo"}
 
 

@@ -96,6 +96,8 @@ def test_random_input_never_stops_the_stream_or_changes_the_state(fly, examples:
     try:
         t0 = peer.sim_time()
         probe()
+        # A fast machine fuzzes in under a second: measure the rate over at least one.
+        assert wait_for(lambda: peer.sim_time() - t0 > 1.2, 5.0)
         t1 = peer.sim_time()
         assert wait_for(lambda: vehicle.stats.from_others >= sent["other"], 2.0)
     finally:

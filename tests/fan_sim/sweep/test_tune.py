@@ -3,6 +3,7 @@ variant with an unknown field skipped, a study that resumes (slow)."""
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -58,7 +59,7 @@ def test_tune_writes_gains_and_a_report(spec_file: Callable[..., Path],
     report = run_tune(spec, out, LocalExecutor(workers=2, timeout_s=120.0), progress=False)
     text = report.read_text()
     assert "variant `p_gainless` was skipped: servo.no_such_gain" in text
-    assert "valid: filter_cutoff_hz" in text
+    assert re.search(r"valid: [^\n]*\bfilter_cutoff_hz\b[^\n]*\bkp\b", text), text
     study = optuna.load_study(study_name="tiny:p", storage=f"sqlite:///{out / 'study.db'}")
     assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]
     best = study.best_trial
