@@ -164,6 +164,10 @@ class TrackingConfig(_Strict):
         "long (s) after the last sighting; then hover and search the whole frame")
     coast_m: float = Field(
         6.0, ge=0.0, description="... and at most this far (m) from the last sighting")
+    coast_std_m: float = Field(
+        1.0, gt=0.0, description="... and, for a target that left the image (rather than one "
+        "hidden, predicted straight on), while its predicted position is better than this (m, "
+        "standard deviation): a target that turned out of view is soon anywhere")
     # -- identity of appearance (look-alikes) ----------------------------------------
     lookalike_check_s: float = Field(
         0.5, ge=0.0, description="while tracking, look over the whole frame this often (s) for "

@@ -250,7 +250,7 @@ class Follower:
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         pixel = _centroid(result)
-        rejected = int(getattr(result, "rejected", 0))
+        rejected = result.rejected
         accepted = False
         if pixel is not None:
             m = self._measure(result, pixel, frame.intrinsics, pose, t)
@@ -276,12 +276,11 @@ class Follower:
                  intrinsics: CameraIntrinsics, pose: Pose, t: float
                  ) -> GroundMeasurement | None:
         """The target's ground position, with a noise of `centroid_noise` target sizes
-        and, for a partly hidden target, the offset of its hidden part's centre (up to half
-        its length, about 0.7 sizes for a car seen from above, taken as one standard
-        deviation with room to spare: the offset is a bias, not noise)."""
-        size_px = float(getattr(result, "size_px", 0.0)) or _mask_size_px(result.target)
-        visible = float(getattr(result, "visible_fraction", 1.0))
-        hidden = 1.0 * (1.0 - min(max(visible, 0.0), 1.0))
+        and, for a partly hidden target, the offset of its hidden part's centre: the
+        hidden fraction of a size (a car's half length is 0.7 sizes, all hidden), as one
+        standard deviation, with room to spare since the offset is a bias, not noise."""
+        size_px = result.size_px or _mask_size_px(result.target)
+        hidden = 1.0 - min(max(result.visible_fraction, 0.0), 1.0)
         noise_px = size_px * math.hypot(self.tracking.centroid_noise, hidden)
         return ground_measurement(pixel, t, intrinsics, pose,
                                   self.servo_config.target_height_m, max(noise_px, 0.5))
@@ -297,16 +296,16 @@ class Follower:
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
             if track.filter.gate(padded) > cfg.gate_sigma ** 2:
-                if result.state is PerceptionState.TRACKING and hasattr(self.perception, "drop"):
-                    self.perception.drop()  # type: ignore[union-attr]
+                if result.state is PerceptionState.TRACKING and self.perception is not None:
+                    self.perception.drop()  # that track is not the target: search again
                 return False
             track.filter.update(m)
-        size_px = float(getattr(result, "size_px", 0.0)) or _mask_size_px(result.target)
+        size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
         track.noise = m.covariance
         track.last_seen = _Sighting(m.timestamp, m.position.copy())
-        if float(getattr(result, "visible_fraction", 1.0)) >= cfg.min_visible_fraction:
+        if result.visible_fraction >= cfg.min_visible_fraction:
             track.clean = track.filter.copy()
         self._forget_lookalikes_at(m.position, track.size_m)
         return True
@@ -348,7 +347,7 @@ class Follower:
         cfg = self.tracking
         h = self.servo_config.target_height_m
         sure = result.state is PerceptionState.TRACKING and len(result.target) > 0
-        for look in getattr(result, "lookalikes", ()):
+        for look in result.lookalikes:
             noise_px = max(cfg.centroid_noise * math.sqrt(look.area_px), 0.5)
             m = ground_measurement(look.centroid, t, intrinsics, pose, h, noise_px)
             if m is None:
@@ -431,10 +430,7 @@ class Follower:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
         if est is not None:
-            import os
-            lam = float(os.environ.get("FAN_AIM", "0"))
-            height = float(vs.position[2]) - self.servo_config.target_height_m
-            error = est.position + lam * height / 9.81 * est.acceleration - vs.position[:2]
+            error = est.position - vs.position[:2]
             ff = self._feedforward(est)
             xy = self.servo.update(error, t, feedforward=ff,
                                    limit=self._view_limit(frame.intrinsics, vs, est))
@@ -468,14 +464,18 @@ class Follower:
                     or v > intrinsics.height - pad)
 
     def _may_coast(self, t: float) -> bool:
-        """Within the coast bounds (time and distance since the last sighting)."""
+        """Within the coast bounds: time and distance since the last sighting, and, for a
+        target that left the image rather than hid, the prediction's uncertainty."""
         track = self._track
         if track is None or track.last_seen is None:
             return False
         cfg = self.tracking
         if t - track.last_seen.timestamp > cfg.coast_s:
             return False
-        ahead = track.filter.peek(t).position - track.last_seen.position
+        est = track.filter.peek(t)
+        if not track.filter.hidden and est.position_std_m > cfg.coast_std_m:
+            return False  # it left the image manoeuvring: its prediction soon says little
+        ahead = est.position - track.last_seen.position
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
 
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
@@ -511,9 +511,8 @@ def _centroid(result: PerceptionStep) -> tuple[float, float] | None:
     """The target's mask centroid as perception computed it (from its mask otherwise)."""
     if not len(result.target):
         return None
-    given = getattr(result, "centroid", None)
-    if given is not None:
-        return (float(given[0]), float(given[1]))
+    if result.centroid is not None:
+        return (float(result.centroid[0]), float(result.centroid[1]))
     fm = describe_mask(result.target.masks[0])
     if fm.area:
         return fm.centroid
