@@ -213,6 +213,11 @@ class TrackingConfig(StrictModel):
         "long (s) after the last sighting; then hover and search the whole frame")
     coast_m: StrictFloat = Field(
         6.0, ge=0.0, le=1000.0, description="... and at most this far (m) from the last sighting")
+    coast_std_m: StrictFloat = Field(
+        1.0, gt=0.0, le=100.0,
+        description="... and, for a target that left the image (rather than one "
+        "hidden, predicted straight on), while its predicted position is better than this (m, "
+        "standard deviation): a target that turned out of view is soon anywhere")
     # -- identity of appearance (look-alikes) ----------------------------------------
     lookalike_check_s: StrictFloat = Field(
         0.5, ge=0.0, le=600.0,
