@@ -118,7 +118,8 @@ def test_random_input_never_stops_the_stream_or_changes_the_state(fly, examples:
     # the rate reads up to ~20 % low for reasons that are not the input (48-50 Hz idle);
     # the flood tests in test_mavlink_security.py hold the 10 % from another process.
     gaps = np.diff([r.t for r in setpoints])
-    assert gaps.max() < 0.25, f"a {gaps.max():.3f} s gap in the setpoint stream"
+    # Half of COM_OF_LOSS_T: twice the margin PX4 needs (it stayed in OFFBOARD, above).
+    assert gaps.max() < 0.5, f"a {gaps.max():.3f} s gap in the setpoint stream"
     assert 0.75 * 50.0 <= len(setpoints) / (t1 - t0) <= 1.1 * 50.0
     for r in setpoints:
         sp = r.msg
