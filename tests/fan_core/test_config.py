@@ -95,3 +95,10 @@ def test_unknown_fields_and_changes_are_refused() -> None:
     servo = ServoConfig()
     with pytest.raises(ValidationError, match="frozen"):
         servo.kp = 2.0  # type: ignore[misc]
+
+
+def test_tracking_settings_are_not_in_pixels() -> None:
+    """Issue #10: a camera change must not silently retune tracking (docs/tracking.md)."""
+    from fan_core.config import TrackingConfig
+
+    assert not [k for k in TrackingConfig.model_fields if k.endswith("_px") or "_px_" in k]
