@@ -89,15 +89,13 @@ def test_random_input_never_stops_the_stream_or_changes_the_state(fly, examples:
             else:
                 other.sendto(data, address)
             sent[sender] += 1
-        time.sleep(0.005)  # the real PX4 gets a word in
+        time.sleep(0.03)  # the real PX4 gets a word in; 40 examples span over a second
         assert vehicle.io_alive
         assert vehicle.state().mode is FlightMode.HOLD, vehicle.error
 
     try:
         t0 = peer.sim_time()
         probe()
-        # A fast machine fuzzes in under a second: measure the rate over at least one.
-        assert wait_for(lambda: peer.sim_time() - t0 > 1.2, 5.0)
         t1 = peer.sim_time()
         assert wait_for(lambda: vehicle.stats.from_others >= sent["other"], 2.0)
     finally:
