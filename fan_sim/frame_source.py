@@ -17,7 +17,7 @@ from dataclasses import replace
 import mujoco
 
 from fan_core.mission import MissionError
-from fan_core.types import CameraIntrinsics, Frame
+from fan_core.types import CameraIntrinsics, Frame, Pose
 from fan_sim.world import SimFrame, World
 
 
@@ -79,6 +79,11 @@ class SimFrameSource:
         self.last = self.world.advance_frame(segmentation=self.segmentation)
         _check_reached(self.world, t, "rendering the next frame")
         return _for_core(self.last)
+
+    def last_vehicle_pose(self) -> Pose:
+        """The vehicle's true pose when `last` was taken (the world is still there; a
+        source with latency, fan_sim.realism, keeps it from then)."""
+        return self.world.vehicle_pose()
 
 
 def _for_core(sim: SimFrame) -> Frame:

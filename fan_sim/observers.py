@@ -44,7 +44,7 @@ class SimObservers(MissionObserver):
     def on_step(self, frame: Frame, step: FollowerStep) -> None:
         sim = self.source.last
         assert sim is not None and sim.frame.index == frame.index, "frame source out of step"
-        pose = self.world.vehicle_pose()
+        pose = self.source.last_vehicle_pose()
         for o in self.observers:
             o.on_frame(sim, step, pose)
 

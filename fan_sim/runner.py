@@ -41,10 +41,11 @@ from fan_core.preflight import check_models, check_queries
 from fan_core.stop import Interrupted, StopRequest
 from fan_core.vehicle.base import Vehicle
 from fan_sim.expect import expectation_summary
-from fan_sim.frame_source import SimClock, SimFrameSource
 from fan_sim.metrics import MetricsRecorder
 from fan_sim.observers import ProgressBar, RecordingObserver, SimObserver, SimObservers
 from fan_sim.operator import SimulatedOperator, resolve_object_queries
+from fan_sim.realism.profiles import ProfileName
+from fan_sim.realism.rig import Rig, build_rig
 from fan_sim.recording import Recorder, scene_objects
 from fan_sim.scenario import Scenario, ScenarioError
 from fan_sim.trace import TRACE_FILE, TraceRecorder
@@ -87,6 +88,7 @@ class RunOptions:
     device: str | None = None
     dtype: Dtype | None = None
     redetection: RedetectionName | None = None
+    realism: ProfileName | None = None  # a [realism] profile under the scenario's fields
     record: bool = True
     image_every: int = 3
     progress: bool = True
@@ -117,6 +119,9 @@ _OVERRIDES: dict[str, tuple[str, str, str]] = {
 def apply_options(scenario: Scenario, options: RunOptions) -> Scenario:
     """The scenario with the command-line overrides applied (and validated again); a bad
     value raises ScenarioError naming the flag."""
+    if options.realism is not None:
+        scenario = scenario.model_copy(
+            update={"realism": scenario.realism.with_profile(options.realism)})
     data = scenario.model_dump()
     given = {key: getattr(options, key) for key in _OVERRIDES
              if getattr(options, key) is not None}
@@ -208,6 +213,7 @@ class _SimRun:
         self.world: World | None = None
         self.mission: Mission | None = None
         self.operator: SimulatedOperator | None = None
+        self.rig: Rig | None = None
         self.completed = False
         self.error: str | None = None
         self.stopped: str | None = None
@@ -230,12 +236,13 @@ class _SimRun:
                 sim_observers.append(RecordingObserver(recorder, sc.target_name))
             self.started = time.perf_counter()  # wall time counts from a built world
             vehicle = stack.enter_context(_vehicle_for(world, self.out_dir, options, factory))
-            source = SimFrameSource(world)
+            rig = self.rig = build_rig(sc, world, vehicle, px4=options.vehicle == "px4")
+            source = rig.source
             self.operator = SimulatedOperator(source, sc.target_name)
             progress = ProgressBar(sc.scenario.duration_s, sc.scenario.name, options.progress)
             stack.callback(progress.close)
             self.mission = Mission(
-                vehicle, source, SimClock(world), config, self._mission_options(world),
+                rig.vehicle, source, rig.clock, config, self._mission_options(world),
                 mount=world.mount,
                 observers=[SimObservers(world, source, sim_observers), self.operator,
                            progress],
@@ -288,6 +295,8 @@ class _SimRun:
         }
         if report is not None and report.frames:
             head.update(self.metrics.summary())
+        if self.rig is not None and self.rig.summary is not None:
+            head["realism"] = self.rig.summary()
         head.update(expectation_summary(sc.expectations, head))  # the [expect] verdict
         return head
 

@@ -36,6 +36,7 @@ from fan_sim.expect import Expectation, parse_expect
 from fan_sim.paths import scenarios_dir
 from fan_sim.realism.ground import GroundSection, LightSection
 from fan_sim.realism.wind import WindSection
+from fan_sim.realism.config import RealismSection
 
 DEFAULT_SCENARIO = "rc_car"
 
@@ -443,6 +444,9 @@ class Scenario(StrictModel):
     servo: ServoConfig = ServoConfig()
     expect: ExpectSection = Field(
         default_factory=dict, description="pass/fail bounds on summary metrics (fan_sim.expect)")
+    realism: RealismSection = Field(
+        RealismSection(), description="latency, camera faults, estimated pose "
+        "(docs/realism.md); default: none of them")
     source: Path | None = Field(None, exclude=True, description="file it was loaded from")
 
     @model_validator(mode="before")

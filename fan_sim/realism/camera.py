@@ -1,0 +1,256 @@
+"""Camera faults on the images the follower sees (never on the ground truth).
+
+The rendered image stands for the scene's light on the sensor; a frame goes through, in
+the order a camera applies them:
+
+1. motion blur: the camera moves during the exposure. The image-plane motion of the
+   image centre (the interaction matrix of a point at the ground's depth) over the
+   exposure is the length and direction of a line kernel, applied to the whole frame.
+   Approximation: one kernel per frame (no roll or zoom blur, the depth of the image
+   centre for every pixel); exact for a level camera translating and pitching/rolling.
+2. exposure: a gain 2^e, e in stops a mean-reverting random walk (Ornstein-Uhlenbeck,
+   sampled exactly per frame) plus sudden steps (a Poisson process), as auto-exposure
+   hunts and jumps.
+3. sensor noise: shot noise (Poisson, variance = signal / gain, its normal approximation)
+   and Gaussian read noise, in 8-bit levels. The noise fields are random shifts of a
+   seeded bank of pre-drawn normal fields (drawing a fresh field costs more than the
+   rest of the models together); each frame's pixels are independent.
+4. white balance: gains of red and blue against green, exp of a mean-reverting walk.
+5. 8-bit quantisation, then JPEG at a quality (OpenCV). H.264 at a bitrate is not
+   modelled: its inter-frame coding needs every camera frame encoded in order, i.e.
+   rendering the frames the latest-frame reader drops, which costs more than the loop.
+
+Every random draw is seeded from the scenario's seed: the processes advance once per
+camera frame (whether it is rendered or not), so a frame's exposure depends on its
+index alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from fan_core.types import CameraIntrinsics, FloatArray, ImageU8, quat_to_matrix
+from fan_sim.realism.config import CameraFaultsSection
+from fan_sim.world import World
+
+Float32Image = npt.NDArray[np.float32]
+
+# Noise bank: fields of normal draws this much larger than the frame, shifted per frame.
+NOISE_FIELDS = 4
+NOISE_MARGIN = 64
+MIN_BLUR_PX = 0.5  # below this the kernel is a single pixel: no blur
+
+
+@dataclass(frozen=True)
+class CameraMotion:
+    """The camera's velocity in its own frame (OpenCV axes) and the depth along its
+    optical axis of the ground at the image centre (inf when it looks above it)."""
+
+    linear: FloatArray  # m/s
+    angular: FloatArray  # rad/s
+    depth_m: float
+
+
+def camera_motion(world: World) -> CameraMotion:
+    """The camera's motion now, from the vehicle's velocity and body rates."""
+    body = world.vehicle_pose()
+    cam = world.camera_pose()
+    r_wb, r_wc = quat_to_matrix(body.quaternion), quat_to_matrix(cam.quaternion)
+    omega_w = r_wb @ world.imu().gyro  # MuJoCo's free joint: rates in the body frame
+    v_w = world.vehicle_velocity() + np.cross(omega_w, cam.position - body.position)
+    axis_z = float(r_wc[2, 2])  # world z of the optical axis
+    height = float(cam.position[2])  # the ground is the plane z = 0
+    depth = height / -axis_z if axis_z < -1e-6 and height > 0 else math.inf
+    return CameraMotion(r_wc.T @ v_w, r_wc.T @ omega_w, depth)
+
+
+def image_motion_px(motion: CameraMotion, intrinsics: CameraIntrinsics) -> FloatArray:
+    """Pixel velocity (u, v per second) of the scene point at the image centre:
+    x' = -vx / Z - wy, y' = -vy / Z + wx (normalised coordinates), times the focal
+    length."""
+    v, w, z = motion.linear, motion.angular, motion.depth_m
+    inv_z = 0.0 if not math.isfinite(z) else 1.0 / z
+    return np.array([intrinsics.fx * (-v[0] * inv_z - w[1]),
+                     intrinsics.fy * (-v[1] * inv_z + w[0])])
+
+
+def blur_kernel(displacement_px: FloatArray) -> Float32Image | None:
+    """A normalised line kernel along `displacement_px` (the image motion during the
+    exposure), anti-aliased by splatting points along the line bilinearly; None when the
+    motion is under half a pixel."""
+    length = float(np.hypot(*displacement_px))
+    if length < MIN_BLUR_PX:
+        return None
+    half = math.ceil(length / 2) + 1
+    size = 2 * half + 1
+    kernel = np.zeros((size, size), dtype=np.float32)
+    n = max(int(math.ceil(length * 4)), 2)
+    for s in np.linspace(-0.5, 0.5, n):
+        x, y = half + s * displacement_px[0], half + s * displacement_px[1]
+        x0, y0 = int(math.floor(x)), int(math.floor(y))
+        fx, fy = x - x0, y - y0
+        kernel[y0, x0] += (1 - fx) * (1 - fy)
+        kernel[y0, x0 + 1] += fx * (1 - fy)
+        kernel[y0 + 1, x0] += (1 - fx) * fy
+        kernel[y0 + 1, x0 + 1] += fx * fy
+    kernel /= kernel.sum()
+    return kernel
+
+
+class OrnsteinUhlenbeck:
+    """A mean-reverting random walk around 0 with stationary standard deviation `std`
+    and correlation time `tau_s`, sampled exactly every `dt_s` (x' = a x + b n with
+    a = exp(-dt / tau), b = std sqrt(1 - a^2)); starts in its stationary distribution."""
+
+    def __init__(self, std: float, tau_s: float, dt_s: float, rng: np.random.Generator,
+                 size: int = 1) -> None:
+        self.a = math.exp(-dt_s / tau_s)
+        self.b = std * math.sqrt(1.0 - self.a ** 2)
+        self._rng = rng
+        self.value = std * rng.standard_normal(size)
+
+    def step(self) -> FloatArray:
+        self.value = self.a * self.value + self.b * self._rng.standard_normal(len(self.value))
+        return self.value
+
+
+class PhotometricDrift:
+    """Exposure (stops) and white balance (log gains of red and blue) per camera frame."""
+
+    def __init__(self, cfg: CameraFaultsSection, period_s: float,
+                 rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self._exposure = OrnsteinUhlenbeck(cfg.exposure_std_ev, cfg.exposure_tau_s,
+                                           period_s, rng)
+        self._balance = OrnsteinUhlenbeck(cfg.white_balance_std, cfg.white_balance_tau_s,
+                                          period_s, rng, size=2)
+        self._step_p = 1.0 - math.exp(-cfg.exposure_step_rate_hz * period_s)
+        self._rng = rng
+        self._steps_ev = 0.0
+        self._frame = -1
+        self._gains = np.ones(3, dtype=np.float32)
+        self._exposure_gain = 1.0
+
+    def at(self, k: int) -> tuple[float, Float32Image]:
+        """(exposure gain, white-balance gains RGB) of camera frame k (k never goes back)."""
+        if self._frame < 0:
+            self._frame = k - 1
+        while self._frame < k:
+            self._frame += 1
+            ev = float(self._exposure.step()[0])
+            if self._step_p > 0.0 and self._rng.random() < self._step_p:
+                # Steps keep their own sum, pulled back like the drift: auto-exposure
+                # settles after a jump rather than wandering off.
+                self._steps_ev += self.cfg.exposure_step_ev * (1 if self._rng.random() < 0.5
+                                                               else -1)
+            self._steps_ev *= self._exposure.a
+            red, blue = np.exp(self._balance.step())
+            self._exposure_gain = 2.0 ** (ev + self._steps_ev)
+            self._gains = np.array([red, 1.0, blue], dtype=np.float32)
+        return self._exposure_gain, self._gains
+
+
+class SensorNoise:
+    """Shot and read noise in 8-bit levels: sigma^2 = read^2 + signal / gain."""
+
+    def __init__(self, read_dn: float, full_well_e: float | None, height: int, width: int,
+                 rng: np.random.Generator) -> None:
+        self.read_dn = read_dn
+        # Electrons per 8-bit level: a signal of x levels holds x * gain electrons, whose
+        # Poisson spread is sqrt(x * gain) electrons = sqrt(x / gain) levels.
+        self.gain_e_per_dn = None if full_well_e is None else full_well_e / 255.0
+        self._rng = rng
+        self._bank = rng.standard_normal(
+            (NOISE_FIELDS, height + NOISE_MARGIN, width + NOISE_MARGIN, 3), dtype=np.float32)
+        self._shape = (height, width)
+
+    @property
+    def on(self) -> bool:
+        return self.read_dn > 0.0 or self.gain_e_per_dn is not None
+
+    def field(self) -> Float32Image:
+        """A (H, W, 3) field of independent standard normal values."""
+        i, dy, dx = (int(v) for v in self._rng.integers(
+            (0, 0, 0), (NOISE_FIELDS, NOISE_MARGIN + 1, NOISE_MARGIN + 1)))
+        h, w = self._shape
+        return self._bank[i, dy:dy + h, dx:dx + w]
+
+    def add(self, signal: Float32Image) -> Float32Image:
+        """`signal` (float levels, modified in place) with its noise."""
+        if self.gain_e_per_dn is None:
+            signal += self.read_dn * self.field()
+            return signal
+        var = np.maximum(signal, 0.0) * np.float32(1.0 / self.gain_e_per_dn)
+        var += np.float32(self.read_dn ** 2)
+        signal += np.sqrt(var) * self.field()
+        return signal
+
+
+def jpeg(image: ImageU8, quality: int) -> ImageU8:
+    """`image` (RGB) after JPEG compression at `quality` (1-100) and decoding."""
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("OpenCV could not JPEG-encode the frame")
+    decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise RuntimeError("OpenCV could not decode the JPEG it encoded")
+    return np.ascontiguousarray(cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+
+
+class CameraFaults:
+    """Every fault of `[realism.camera]` on one frame (`apply`); None when all are off
+    (see `needed`)."""
+
+    def __init__(self, cfg: CameraFaultsSection, intrinsics: CameraIntrinsics,
+                 period_s: float, drift_rng: np.random.Generator,
+                 noise_rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.intrinsics = intrinsics
+        self.exposure_s = min(cfg.exposure_s, period_s)  # cannot outlast the frame
+        self.drift = PhotometricDrift(cfg, period_s, drift_rng) if self._drifts(cfg) else None
+        self.noise = SensorNoise(cfg.read_noise_dn, cfg.full_well_e, intrinsics.height,
+                                 intrinsics.width, noise_rng)
+        self.blurred = 0  # frames that got a blur kernel
+
+    @staticmethod
+    def _drifts(cfg: CameraFaultsSection) -> bool:
+        return (cfg.exposure_std_ev > 0 or cfg.white_balance_std > 0
+                or (cfg.exposure_step_ev > 0 and cfg.exposure_step_rate_hz > 0))
+
+    @staticmethod
+    def needed(cfg: CameraFaultsSection) -> bool:
+        return (cfg.exposure_s > 0 or CameraFaults._drifts(cfg) or cfg.read_noise_dn > 0
+                or cfg.full_well_e is not None or cfg.jpeg_quality is not None)
+
+    @property
+    def wants_motion(self) -> bool:
+        return self.exposure_s > 0.0
+
+    def apply(self, image: ImageU8, k: int, motion: CameraMotion | None) -> ImageU8:
+        """Camera frame k as the camera delivers it; `motion` for the blur."""
+        cfg = self.cfg
+        out = image.astype(np.float32)
+        if motion is not None and self.exposure_s > 0.0:
+            kernel = blur_kernel(image_motion_px(motion, self.intrinsics) * self.exposure_s)
+            if kernel is not None:
+                out = np.asarray(cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REFLECT),
+                                 dtype=np.float32)
+                self.blurred += 1
+        exposure, balance = self.drift.at(k) if self.drift is not None else (1.0, None)
+        if exposure != 1.0:
+            out *= np.float32(exposure)
+        if self.noise.on:
+            out = self.noise.add(out)
+        if balance is not None:
+            out *= balance
+        np.clip(out, 0.0, 255.0, out=out)
+        result = np.rint(out).astype(np.uint8)
+        if cfg.jpeg_quality is not None:
+            result = jpeg(result, cfg.jpeg_quality)
+        return result

@@ -1,0 +1,227 @@
+"""The `[realism]` section of a scenario file (docs/scenarios.md, docs/realism.md).
+
+    [realism]
+    profile = "paper_dino"       # a documented set of the settings below
+    [realism.latency]
+    perception = 0.15            # a field given here wins over the profile's
+
+Every model is off by default (profile "ideal"): a scenario without the section runs
+exactly as before the section existed. A profile is a table of settings
+(fan_sim.realism.profiles.PROFILES) laid under the file's own fields. New models add a
+sub-section (`[realism.wind]`, ...) as a field of `RealismSection` and their settings to
+the profiles.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Annotated, Any, Literal, get_args
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ModelWrapValidatorHandler,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    ValidatorFunctionWrapHandler,
+    field_validator,
+    model_validator,
+)
+
+from fan_sim.realism.profiles import PROFILES, BackendName, ProfileName, merged
+
+PoseSource = Literal["truth", "estimated"]
+LatencyMode = Literal["auto", "measured"]
+
+
+LatencySeconds = Annotated[StrictFloat, Field(ge=0.0, le=10.0)]
+FullWell = Annotated[StrictFloat, Field(ge=100.0, le=1e6)]
+
+
+class _Model(BaseModel):
+    # As strict as the rest of the scenario: unknown fields are errors, values finite.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class LatencySection(_Model):
+    """How long perception takes: the command computed from a frame taken at t is applied
+    at t + latency (plus transport), and frames that arrive meanwhile are dropped."""
+
+    perception: LatencySeconds | LatencyMode | BackendName = Field(
+        0.0, description="seconds per frame; or a pipeline of the paper (`dino_solo` "
+        "63.8 ms, `fastsam_dino`, `sam_dino` 1.66 s, `majority_dino`, `kmeans_dino`, at "
+        "the camera's size), `auto` (the one the scenario's detector stands for), or "
+        "`measured` (this machine's compute time of each frame x `measured_factor`, not "
+        "deterministic)")
+    jitter_s: StrictFloat = Field(
+        0.0, ge=0.0, le=5.0,
+        description="standard deviation of each frame's latency (lognormal around "
+        "the value above, seeded); not with `measured`")
+    measured_factor: StrictFloat = Field(
+        1.0, ge=0.01, le=1000.0,
+        description="`measured`: the compute time is scaled by this (a slower "
+        "target computer)")
+
+    @field_validator("perception", mode="wrap")
+    @classmethod
+    def _one_message(cls, value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        try:
+            return handler(value)
+        except ValidationError:
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                raise ValueError("seconds must be a finite number within 0..10") from None
+            names = ", ".join(f"{n!r}" for n in (*get_args(LatencyMode),
+                                                 *get_args(BackendName)))
+            raise ValueError(f"give seconds (0..10) or one of {names}") from None
+
+    @model_validator(mode="after")
+    def _check(self) -> LatencySection:
+        if self.perception == "measured" and self.jitter_s > 0.0:
+            raise ValueError("jitter_s is for a given latency; `measured` latencies vary "
+                             "by themselves: set jitter_s = 0")
+        return self
+
+
+class CameraFaultsSection(_Model):
+    """What the camera and its link do to the images the follower sees (never to the
+    ground truth that metrics use)."""
+
+    transport_latency_s: StrictFloat = Field(
+        0.0, ge=0.0, le=2.0,
+        description="each frame arrives this long after it was taken (its timestamp "
+        "stays the capture time)")
+    drop_rate: StrictFloat = Field(
+        0.0, ge=0.0, le=0.5,
+        description="long-run fraction of frames the link loses (Gilbert-Elliott)")
+    drop_burst_frames: StrictFloat = Field(
+        1.0, ge=1.0, le=50.0,
+        description="mean length of a run of lost frames; 1 = independent losses")
+    read_noise_dn: StrictFloat = Field(
+        0.0, ge=0.0, le=50.0,
+        description="Gaussian read noise, standard deviation in 8-bit levels")
+    full_well_e: FullWell | None = Field(
+        None, description="shot (Poisson) noise: electrons collected at full white "
+        "(255); fewer = noisier; none = no shot noise")
+    exposure_s: StrictFloat = Field(
+        0.0, ge=0.0, le=0.1,
+        description="exposure time: motion blur from the camera's motion during it "
+        "(at most the frame period); 0 = none")
+    exposure_std_ev: StrictFloat = Field(
+        0.0, ge=0.0, le=3.0,
+        description="auto-exposure drift: standard deviation of the image gain in "
+        "stops (EV), a mean-reverting random walk")
+    exposure_tau_s: StrictFloat = Field(
+        5.0, ge=0.1, le=3600.0,
+        description="correlation time of the exposure drift")
+    exposure_step_ev: StrictFloat = Field(
+        0.0, ge=0.0, le=3.0,
+        description="size of sudden exposure steps (stops, random sign)")
+    exposure_step_rate_hz: StrictFloat = Field(
+        0.0, ge=0.0, le=10.0,
+        description="how often exposure steps happen (Poisson, per second)")
+    white_balance_std: StrictFloat = Field(
+        0.0, ge=0.0, le=0.5,
+        description="white-balance drift: standard deviation of the log gains of "
+        "red and blue against green, mean-reverting")
+    white_balance_tau_s: StrictFloat = Field(
+        10.0, ge=0.1, le=3600.0,
+        description="correlation time of the white-balance drift")
+    jpeg_quality: Annotated[StrictInt, Field(ge=1, le=100)] | None = Field(
+        None, description="JPEG-compress each frame at this quality (OpenCV); none = no "
+        "compression")
+
+
+class EstimatorSection(_Model):
+    """The state estimate the follower reads with `pose = "estimated"` (in-process
+    vehicle; under PX4 it is EKF2's own output and these are not used)."""
+
+    rate_hz: StrictFloat = Field(
+        50.0, ge=1.0, le=1000.0,
+        description="telemetry rate: the estimate is a sample, held until the next")
+    lag_s: StrictFloat = Field(
+        0.0, ge=0.0, le=1.0,
+        description="age of the estimate when the follower reads it")
+    position_drift_m: StrictFloat = Field(
+        0.0, ge=0.0, le=10.0,
+        description="horizontal position error, each axis: standard deviation of a "
+        "slow mean-reverting drift (GPS-grade: 0.1-0.5 m)")
+    altitude_drift_m: StrictFloat = Field(
+        0.0, ge=0.0, le=10.0,
+        description="vertical position error (baro drift), the same way")
+    drift_tau_s: StrictFloat = Field(
+        30.0, ge=0.1, le=3600.0,
+        description="correlation time of the position drifts")
+    position_noise_m: StrictFloat = Field(
+        0.0, ge=0.0, le=5.0,
+        description="white noise on each position axis, per sample")
+    velocity_noise_mps: StrictFloat = Field(
+        0.0, ge=0.0, le=5.0,
+        description="white noise on each velocity axis, per sample")
+    attitude_drift_deg: StrictFloat = Field(
+        0.0, ge=0.0, le=20.0,
+        description="roll and pitch error: standard deviation of a mean-reverting "
+        "drift")
+    yaw_drift_deg: StrictFloat = Field(
+        0.0, ge=0.0, le=45.0,
+        description="heading error (magnetometer), the same way")
+    attitude_tau_s: StrictFloat = Field(
+        10.0, ge=0.1, le=3600.0,
+        description="correlation time of the attitude drifts")
+    attitude_noise_deg: StrictFloat = Field(
+        0.0, ge=0.0, le=10.0,
+        description="white noise on roll, pitch and yaw, per sample")
+
+
+class RealismSection(_Model):
+    """`[realism]`: every model between the simulator and the follower; off by default."""
+
+    profile: ProfileName = Field(
+        "ideal", description="a set of the settings below (docs/realism.md, *Profiles*); "
+        "fields given in the file win over it")
+    pose: PoseSource = Field(
+        "truth", description="the vehicle state the follower reads: MuJoCo's `truth`, or "
+        "`estimated` (estimator noise, drift and lag, `[realism.estimator]`; under PX4 "
+        "EKF2's own estimate either way)")
+    latency: LatencySection = Field(LatencySection(), description="`[realism.latency]`")
+    camera: CameraFaultsSection = Field(
+        CameraFaultsSection(), description="`[realism.camera]`")
+    estimator: EstimatorSection = Field(
+        EstimatorSection(), description="`[realism.estimator]`")
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _apply_profile(cls, data: Any, handler: ModelWrapValidatorHandler[RealismSection]
+                       ) -> RealismSection:
+        if not isinstance(data, dict):
+            return handler(data)  # an instance, or a mistake pydantic reports
+        name = data.get("profile", "ideal")
+        base = PROFILES.get(name) if isinstance(name, str) else None
+        return handler(merged(copy.deepcopy(base), data) if base else data)
+
+    @property
+    def active(self) -> bool:
+        """Any model on: otherwise the run takes the plain, ideal path."""
+        mine = self.model_dump(exclude={"profile"})
+        return mine != RealismSection().model_dump(exclude={"profile"})
+
+    def with_profile(self, name: str) -> RealismSection:
+        """This section with profile `name` under the settings in which it differs from
+        its own profile (what its file set itself)."""
+        own = RealismSection.model_validate({"profile": self.profile}).model_dump()
+        return RealismSection.model_validate(
+            {**_changes(own, self.model_dump()), "profile": name})
+
+
+def _changes(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """The entries of `new` that differ from `base`, table by table."""
+    out: dict[str, Any] = {}
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            sub = _changes(base[key], value)
+            if sub:
+                out[key] = sub
+        elif base.get(key) != value:
+            out[key] = value
+    return out

@@ -1,0 +1,133 @@
+"""The estimated pose: what the follower reads of the vehicle's state on hardware.
+
+A real follower gets the autopilot's state estimate over telemetry: sampled at the
+stream's rate, some tens of milliseconds old, and off the truth by the estimator's
+error, which wanders slowly (GPS and baro drift, heading from the magnetometer) under
+some white noise. `EstimatedPose` is the follower's Vehicle in the in-process
+simulation: it samples the true state on the timeline at `rate_hz`, adds the errors, and
+answers `state()` with the newest sample at least `lag_s` old. The SimVehicle's own
+controller still flies on the truth (as PX4's does on its own estimate), and commands
+pass through. Under PX4 SITL the follower already reads EKF2's output, so this is not
+used there.
+
+Errors (all seeded):
+- position: per axis, a mean-reverting drift (Ornstein-Uhlenbeck, std
+  `position_drift_m` horizontally, `altitude_drift_m` vertically, correlation time
+  `drift_tau_s`) plus white noise `position_noise_m`;
+- velocity: white noise `velocity_noise_mps` (the drift's own rate, at most
+  std / tau, is below it for GPS-grade values);
+- attitude: a small rotation in the body frame from roll, pitch and yaw errors, each a
+  drift (`attitude_drift_deg`, `yaw_drift_deg`, `attitude_tau_s`) plus white noise
+  `attitude_noise_deg`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import replace
+
+import numpy as np
+
+from fan_core.types import FloatArray, VehicleState, VelocityCommand
+from fan_core.vehicle.base import Vehicle
+from fan_sim.realism.camera import OrnsteinUhlenbeck
+from fan_sim.realism.config import EstimatorSection
+from fan_sim.realism.timeline import TIME_EPS, CostMeter, Timeline
+
+
+def small_rotation(angles: FloatArray) -> FloatArray:
+    """Quaternion (w, x, y, z) of the rotation vector `angles` (rad)."""
+    theta = float(np.linalg.norm(angles))
+    if theta < 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    axis = angles / theta
+    return np.concatenate([[math.cos(theta / 2)], math.sin(theta / 2) * axis])
+
+
+def quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+class StateErrors:
+    """The estimator's errors, one draw per sample at `rate_hz`."""
+
+    def __init__(self, cfg: EstimatorSection, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        dt = 1.0 / cfg.rate_hz
+        self._rng = rng
+        self._horizontal = OrnsteinUhlenbeck(cfg.position_drift_m, cfg.drift_tau_s, dt, rng, 2)
+        self._vertical = OrnsteinUhlenbeck(cfg.altitude_drift_m, cfg.drift_tau_s, dt, rng, 1)
+        self._tilt = OrnsteinUhlenbeck(math.radians(cfg.attitude_drift_deg), cfg.attitude_tau_s,
+                                       dt, rng, 2)
+        self._yaw = OrnsteinUhlenbeck(math.radians(cfg.yaw_drift_deg), cfg.attitude_tau_s, dt,
+                                      rng, 1)
+
+    def apply(self, truth: VehicleState) -> VehicleState:
+        cfg, rng = self.cfg, self._rng
+        drift = np.concatenate([self._horizontal.step(), self._vertical.step()])
+        position = truth.position + drift + cfg.position_noise_m * rng.standard_normal(3)
+        velocity = truth.velocity + cfg.velocity_noise_mps * rng.standard_normal(3)
+        angles = np.concatenate([self._tilt.step(), self._yaw.step()])
+        angles = angles + math.radians(cfg.attitude_noise_deg) * rng.standard_normal(3)
+        quaternion = quat_multiply(truth.quaternion, small_rotation(angles))
+        return replace(truth, position=position, velocity=velocity,
+                       quaternion=quaternion / np.linalg.norm(quaternion))
+
+
+class EstimatedPose(Vehicle):
+    """The in-process vehicle as telemetry shows it: sampled, late and in error."""
+
+    def __init__(self, inner: Vehicle, timeline: Timeline, cfg: EstimatorSection,
+                 rng: np.random.Generator, meter: CostMeter | None = None) -> None:
+        self.inner = inner
+        self.timeline = timeline
+        self.cfg = cfg
+        self.errors = StateErrors(cfg, rng)
+        self.meter = meter or CostMeter()
+        self._period = 1.0 / cfg.rate_hz
+        self._samples: deque[VehicleState] = deque()
+        self._next = 0
+        self._start = timeline.now
+        self._sample()
+
+    def _sample(self) -> None:
+        with self.meter.measure("estimator"):
+            sample = self.errors.apply(self.inner.state())
+            self._samples.append(sample)
+            # Keep what a read `lag_s` from now may still need.
+            keep_after = self.timeline.now - self.cfg.lag_s - 2 * self._period
+            while len(self._samples) > 1 and self._samples[1].timestamp <= keep_after:
+                self._samples.popleft()
+            self._next += 1
+            self.timeline.schedule(self._start + self._next * self._period, self._sample)
+
+    def state(self) -> VehicleState:
+        """The newest sample at least `lag_s` old (the oldest one, early on)."""
+        wanted = self.timeline.now - self.cfg.lag_s + TIME_EPS
+        chosen = self._samples[0]
+        for sample in self._samples:
+            if sample.timestamp > wanted:
+                break
+            chosen = sample
+        return chosen
+
+    def takeoff(self, altitude_m: float) -> None:
+        self.inner.takeoff(altitude_m)
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        self.inner.send_velocity(command)
+
+    def hold(self) -> None:
+        self.inner.hold()
+
+    def land(self) -> None:
+        self.inner.land()
+
+    def close(self) -> None:
+        """The inner vehicle belongs to whoever made it: nothing to release here."""

@@ -1,0 +1,169 @@
+"""Perception latency in simulated time.
+
+On the drone a frame taken at t is processed while time goes on; its command reaches the
+autopilot at t + latency, and the camera's frames of the meantime wait in the
+latest-frame reader's buffer of one (fan_core.io.video.LatestFrameReader), where each new
+one replaces the last. In the simulator perception takes no simulated time at all, so
+these models put the time back:
+
+- `PerceptionLatency` says how long each frame takes: a fixed value, a lognormal draw
+  around it (seeded), the paper's figure for a pipeline (fan_sim.realism.profiles), or
+  this machine's measured compute time scaled by a factor (not deterministic);
+- `PerceptionTimer` holds when perception started on the current frame and when it is
+  free again (the frame source hands out the next frame then, see source.py);
+- `DelayedCommands` is the Vehicle the follower talks to: it holds each velocity command
+  until perception's result would exist, then passes it on at that simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from fan_core.types import VehicleState, VelocityCommand
+from fan_core.vehicle.base import Vehicle
+from fan_sim.realism.config import LatencySection
+from fan_sim.realism.profiles import AUTO_BACKEND, BACKENDS
+from fan_sim.realism.timeline import TIME_EPS, Event, Timeline
+
+
+class PerceptionLatency:
+    """How long perception takes per frame. `mean_s` None: measured (wall time x factor)."""
+
+    def __init__(self, mean_s: float | None, jitter_s: float = 0.0,
+                 rng: np.random.Generator | None = None, factor: float = 1.0) -> None:
+        self.mean_s = mean_s
+        self.jitter_s = jitter_s
+        self.factor = factor
+        self._rng = rng or np.random.default_rng(0)
+        if mean_s is not None and mean_s > 0.0 and jitter_s > 0.0:
+            # Lognormal with this mean and standard deviation: always positive, skewed
+            # towards the slow frames as compute times are.
+            self._sigma = math.sqrt(math.log1p((jitter_s / mean_s) ** 2))
+            self._mu = math.log(mean_s) - 0.5 * self._sigma ** 2
+        else:
+            self._sigma = 0.0
+
+    @classmethod
+    def from_config(cls, cfg: LatencySection, detector: str, width: int, height: int,
+                    rng: np.random.Generator) -> PerceptionLatency:
+        value = cfg.perception
+        if value == "measured":
+            return cls(None, factor=cfg.measured_factor)
+        if isinstance(value, str):
+            name = AUTO_BACKEND[detector] if value == "auto" else value
+            value = BACKENDS[name].latency_s(width, height)
+        return cls(float(value), cfg.jitter_s, rng)
+
+    @property
+    def measured(self) -> bool:
+        return self.mean_s is None
+
+    @property
+    def zero(self) -> bool:
+        return self.mean_s == 0.0
+
+    def draw(self) -> float:
+        """The next frame's latency (not for `measured`)."""
+        if self.mean_s is None:
+            raise ValueError("PerceptionLatency.draw: a measured latency is known only "
+                             "after the frame was processed; use measure()")
+        if self._sigma == 0.0:
+            return self.mean_s
+        return float(self._rng.lognormal(self._mu, self._sigma))
+
+    def measure(self, wall_s: float) -> float:
+        return self.factor * max(wall_s, 0.0)
+
+
+class PerceptionTimer:
+    """Perception's current frame: when it started (simulated time) and how long it
+    takes. A measured latency is taken when first asked for (the follower's command),
+    from the wall time since `start`."""
+
+    def __init__(self, latency: PerceptionLatency,
+                 wall: Callable[[], float] = time.perf_counter) -> None:
+        self.latency = latency
+        self._wall = wall
+        self.started: float | None = None
+        self._wall_start = 0.0
+        self._latency: float | None = None
+        self.total_s = 0.0  # sum of the latencies of the frames so far
+        self.frames = 0
+
+    def start(self, t: float, latency_s: float | None) -> None:
+        """Perception takes a frame at simulated time `t`; `latency_s` None: measure."""
+        self._finish()
+        self.started = t
+        self._latency = latency_s
+        self._wall_start = self._wall()
+
+    def latency_s(self) -> float:
+        if self._latency is None:
+            self._latency = self.latency.measure(self._wall() - self._wall_start)
+        return self._latency
+
+    def busy_until(self) -> float:
+        """When perception is free for the next frame (its result for this one exists)."""
+        if self.started is None:
+            return -math.inf
+        return self.started + self.latency_s()
+
+    def _finish(self) -> None:
+        if self.started is not None:
+            self.total_s += self.latency_s()
+            self.frames += 1
+
+
+class DelayedCommands(Vehicle):
+    """The follower's vehicle with perception latency: a velocity command reaches the
+    vehicle when perception's result for the frame would exist (`PerceptionTimer`).
+    Take-off, hold and land are not perception's: they pass at once, and drop a command
+    still on its way (it must not override a landing)."""
+
+    def __init__(self, inner: Vehicle, timeline: Timeline, timer: PerceptionTimer) -> None:
+        self.inner = inner
+        self.timeline = timeline
+        self.timer = timer
+        self._pending: list[Event] = []
+        self.delivered = 0
+
+    def state(self) -> VehicleState:
+        return self.inner.state()
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        due = self.timer.busy_until()
+        if due <= self.timeline.now + TIME_EPS:
+            self._deliver(command)
+            return
+        now = self.timeline.now
+        self._pending = [e for e in self._pending if e.time > now + TIME_EPS]  # not fired
+        self._pending.append(self.timeline.schedule(due, lambda: self._deliver(command)))
+
+    def _deliver(self, command: VelocityCommand) -> None:
+        self.inner.send_velocity(command)
+        self.delivered += 1
+
+    def _drop_pending(self) -> None:
+        for event in self._pending:
+            event.cancel()
+        self._pending = []
+
+    def takeoff(self, altitude_m: float) -> None:
+        self._drop_pending()
+        self.inner.takeoff(altitude_m)
+
+    def hold(self) -> None:
+        self._drop_pending()
+        self.inner.hold()
+
+    def land(self) -> None:
+        self._drop_pending()
+        self.inner.land()
+
+    def close(self) -> None:
+        """The inner vehicle belongs to whoever made it: nothing to release here."""
+        self._drop_pending()
