@@ -39,6 +39,7 @@ from fan_core.preflight import PreflightError
 from fan_core.stop import Interrupted, StopRequest, stop_on_signals
 from fan_sim.expect import evaluate_expectations, format_expectations
 from fan_sim.outdir import OutDirError, check_out_dir
+from fan_sim.realism.profiles import ProfileName
 from fan_sim.runner import (
     RunOptions,
     VehicleKind,
@@ -139,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="precision of dino/clip/sam")
     run.add_argument("--redetection", choices=choices(RedetectionName), default=None,
                      help="re-detection after a loss (default: the scenario's)")
+    run.add_argument("--realism", choices=choices(ProfileName), default=None,
+                     help="a [realism] profile (docs/realism.md) under the scenario's own "
+                          "[realism] fields (default: the scenario's)")
     run.add_argument("--watchdog", type=_number(minimum=0, exclusive=True),
                      default=None, metavar="S",
                      help="wall-clock seconds after which the run is stopped as hung "
@@ -210,6 +214,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UsageError("--vehicle mavlink needs --connect URL and --camera SOURCE")
     if not live and (args.connect or args.camera):
         raise UsageError("--connect and --camera are for --vehicle mavlink")
+    if live and args.realism:
+        raise UsageError("--realism is for the simulator; a live vehicle and camera are "
+                         "real already")
     stop = StopRequest()
     options = RunOptions(
         controller=args.controller, duration_s=args.duration, seed=args.seed,
@@ -217,8 +224,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         descriptor=args.descriptor, detector=args.detector, checkpoint=args.checkpoint,
         segmenter=args.segmenter, segmenter_checkpoint=args.segmenter_checkpoint,
         device=args.device, dtype=args.dtype, redetection=args.redetection,
-        record=not args.no_record, image_every=args.image_every, progress=not args.quiet,
-        watchdog_s=args.watchdog, stop=stop)
+        realism=args.realism, record=not args.no_record, image_every=args.image_every,
+        progress=not args.quiet, watchdog_s=args.watchdog, stop=stop)
     # Every input is checked before anything flies or is written: the overrides and
     # --out here, the queries, models and vehicle by the runner (run_scenario, run_live).
     updated = apply_options(scenario, options)

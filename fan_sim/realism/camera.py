@@ -90,7 +90,7 @@ def blur_kernel(displacement_px: FloatArray) -> Float32Image | None:
     size = 2 * half + 1
     kernel = np.zeros((size, size), dtype=np.float32)
     n = max(int(math.ceil(length * 4)), 2)
-    for s in np.linspace(-0.5, 0.5, n):
+    for s in (np.arange(n) + 0.5) / n - 0.5:  # midpoints of n equal pieces of the line
         x, y = half + s * displacement_px[0], half + s * displacement_px[1]
         x0, y0 = int(math.floor(x)), int(math.floor(y))
         fx, fy = x - x0, y - y0
@@ -114,8 +114,11 @@ class OrnsteinUhlenbeck:
         self._rng = rng
         self.value = std * rng.standard_normal(size)
 
-    def step(self) -> FloatArray:
-        self.value = self.a * self.value + self.b * self._rng.standard_normal(len(self.value))
+    def step(self, normal: FloatArray | None = None) -> FloatArray:
+        """The next sample; `normal`: the standard normal draws to use (one per value)."""
+        if normal is None:
+            normal = self._rng.standard_normal(len(self.value))
+        self.value = self.a * self.value + self.b * normal
         return self.value
 
 

@@ -30,7 +30,7 @@ from pydantic import (
     model_validator,
 )
 
-from fan_sim.realism.profiles import PROFILES, BackendName, ProfileName, merged
+from fan_sim.realism.profiles import PROFILES, BackendName, ProfileName, flat_settings, merged
 
 PoseSource = Literal["truth", "estimated"]
 LatencyMode = Literal["auto", "measured"]
@@ -97,7 +97,8 @@ class CameraFaultsSection(_Model):
         description="long-run fraction of frames the link loses (Gilbert-Elliott)")
     drop_burst_frames: StrictFloat = Field(
         1.0, ge=1.0, le=50.0,
-        description="mean length of a run of lost frames; 1 = independent losses")
+        description="mean length of a run of lost frames: 1 = never two in a row, "
+        "1 / (1 - drop_rate) = independent losses, more = bursts")
     read_noise_dn: StrictFloat = Field(
         0.0, ge=0.0, le=50.0,
         description="Gaussian read noise, standard deviation in 8-bit levels")
@@ -225,3 +226,27 @@ def _changes(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
         elif base.get(key) != value:
             out[key] = value
     return out
+
+
+def profile_table() -> str:
+    """The profiles as a markdown table (docs/realism.md): one row per setting a profile
+    changes, its default, and each profile's value (`-`: the default)."""
+    defaults = flat_settings(RealismSection().model_dump())
+    settings = {name: flat_settings(p) for name, p in PROFILES.items()}
+    keys = sorted({k for s in settings.values() for k in s},
+                  key=lambda k: (k.count("."), k.split(".")[0], k))
+    names = list(PROFILES)
+    lines = ["| setting | default | " + " | ".join(f"`{n}`" for n in names) + " |",
+             "|---|---|" + "---|" * len(names)]
+    for key in keys:
+        cells = [_cell(settings[n][key]) if key in settings[n] else "-" for n in names]
+        lines.append(f"| `{key}` | {_cell(defaults[key])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, str):
+        return f'`"{value}"`'
+    return f"`{value:g}`" if isinstance(value, float) else f"`{value}`"

@@ -67,15 +67,17 @@ class StateErrors:
                                        dt, rng, 2)
         self._yaw = OrnsteinUhlenbeck(math.radians(cfg.yaw_drift_deg), cfg.attitude_tau_s, dt,
                                       rng, 1)
+        self._noise = (cfg.position_noise_m, cfg.velocity_noise_mps,
+                       math.radians(cfg.attitude_noise_deg))
 
     def apply(self, truth: VehicleState) -> VehicleState:
-        cfg, rng = self.cfg, self._rng
-        drift = np.concatenate([self._horizontal.step(), self._vertical.step()])
-        position = truth.position + drift + cfg.position_noise_m * rng.standard_normal(3)
-        velocity = truth.velocity + cfg.velocity_noise_mps * rng.standard_normal(3)
-        angles = np.concatenate([self._tilt.step(), self._yaw.step()])
-        angles = angles + math.radians(cfg.attitude_noise_deg) * rng.standard_normal(3)
-        quaternion = quat_multiply(truth.quaternion, small_rotation(angles))
+        n = self._rng.standard_normal(15)  # one draw for all: drifts 6, white noise 9
+        drift = np.concatenate([self._horizontal.step(n[0:2]), self._vertical.step(n[2:3])])
+        position = truth.position + drift + self._noise[0] * n[6:9]
+        velocity = truth.velocity + self._noise[1] * n[9:12]
+        angles = np.concatenate([self._tilt.step(n[3:5]), self._yaw.step(n[5:6])])
+        quaternion = quat_multiply(truth.quaternion,
+                                   small_rotation(angles + self._noise[2] * n[12:15]))
         return replace(truth, position=position, velocity=velocity,
                        quaternion=quaternion / np.linalg.norm(quaternion))
 

@@ -31,12 +31,14 @@ class GilbertElliott:
         self._rng = rng
         # Start in the long-run state distribution, so the rate holds from the first frame.
         self.bad = bool(rng.random() < p / (p + r))
+        self._uniforms = np.empty(0)  # drawn in blocks: one call per frame costs more
+        self._next = 0
 
     @classmethod
     def from_rate(cls, rate: float, mean_burst: float, rng: np.random.Generator
                   ) -> GilbertElliott:
         """Gilbert's model with long-run loss `rate` (< 1) and mean run length `mean_burst`
-        (>= 1 frames; 1 = independent losses)."""
+        (>= 1 frames: 1 = never two in a row, 1 / (1 - rate) = independent losses)."""
         if not 0.0 <= rate < 1.0:
             raise ValueError(f"drop rate must be in [0, 1), got {rate}")
         if mean_burst < 1.0:
@@ -51,7 +53,10 @@ class GilbertElliott:
 
     def lost(self) -> bool:
         """One frame through the channel: lost or not; then the state moves on."""
-        u_loss, u_move = self._rng.random(2)
+        if self._next + 2 > len(self._uniforms):
+            self._uniforms, self._next = self._rng.random(2048), 0
+        u_loss, u_move = self._uniforms[self._next], self._uniforms[self._next + 1]
+        self._next += 2
         lost = bool(u_loss < (self.h if self.bad else self.k))
         self.bad = bool(u_move >= self.r) if self.bad else bool(u_move < self.p)
         return lost

@@ -2,7 +2,7 @@
 
 A profile is a table of settings of the `[realism]` section (fan_sim.realism.config):
 `profile = "paper_dino"` puts them under whatever the scenario file sets itself (the
-file's fields win). docs/realism.md shows the table (`profile_table()`, kept current by
+file's fields win). docs/realism.md shows the table (config.profile_table(), kept current by
 tests/fan_sim/realism/test_config.py). New realism models add their settings here, under
 their own key (e.g. "wind"), and their fields to the section.
 
@@ -127,26 +127,3 @@ def flat_settings(profile: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[f"{prefix}{key}"] = value
     return out
-
-
-def profile_table() -> str:
-    """The profiles as a markdown table: one row per setting a profile changes, one
-    column per profile; `-` is the section's default (off)."""
-    settings = {name: flat_settings(p) for name, p in PROFILES.items()}
-    keys = sorted({k for s in settings.values() for k in s},
-                  key=lambda k: (k.count("."), k.split(".")[0], k))
-    names = list(PROFILES)
-    lines = ["| setting | " + " | ".join(f"`{n}`" for n in names) + " |",
-             "|---|" + "---|" * len(names)]
-    for key in keys:
-        cells = [_cell(settings[n].get(key)) for n in names]
-        lines.append(f"| `{key}` | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def _cell(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, str):
-        return f'`"{value}"`'
-    return f"`{value:g}`" if isinstance(value, float) else f"`{value}`"

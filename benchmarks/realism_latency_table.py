@@ -1,0 +1,76 @@
+"""Following metrics of P and PID against perception latency on the default scenario:
+the table in docs/realism.md (*Latency against following*).
+
+    python benchmarks/realism_latency_table.py [--duration S] [--jobs N]
+
+Each row is one closed-loop run of `rc_car` (seed 0) with `[realism.latency] perception`
+set to the latency and every other model off, so the latency's effect stands alone; the
+last rows repeat the slowest latency with the vehicle's command timeout raised above it.
+Runs are deterministic: the table is the same on any machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from tempfile import TemporaryDirectory
+from typing import Any
+
+from fan_sim.realism.config import RealismSection
+from fan_sim.runner import RunOptions, run_scenario
+from fan_sim.scenario import load_scenario
+
+LATENCIES_S = (0.0, 0.05, 0.15, 0.5, 1.7)
+SLOW_TIMEOUT_S = 2.0  # > 1.7 s: the vehicle keeps the last command between results
+
+
+def run(point: tuple[str, float, float | None, float | None]) -> dict[str, Any]:
+    controller, latency, timeout, duration = point
+    sc = load_scenario("rc_car")
+    update: dict[str, Any] = {"realism": RealismSection(latency={"perception": latency})}
+    if timeout is not None:
+        update["vehicle"] = sc.vehicle.model_copy(update={"command_timeout_s": timeout})
+    sc = sc.model_copy(update=update)
+    with TemporaryDirectory() as out:
+        result = run_scenario(sc, Path(out), RunOptions(
+            controller=controller, duration_s=duration, record=False, progress=False))  # type: ignore[arg-type]
+    s = result.summary
+    passes = [o for o in s.get("occlusions", []) if o["end_s"] is not None]
+    return {"controller": controller, "latency": latency, "timeout": timeout,
+            "completed": result.completed, "following": s.get("following_error_mean_m"),
+            "tracking": s.get("tracking_error_mean_m"), "p95": s.get("tracking_error_p95_m"),
+            "in_view": s.get("target_in_view_fraction"), "frames": s.get("frames"),
+            "reacquired": [o["reacquired_after_s"] for o in passes]}
+
+
+def _row(r: dict[str, Any]) -> str:
+    latency = f"{r['latency'] * 1000:.0f} ms" if r["latency"] < 1 else f"{r['latency']:.1f} s"
+    if r["timeout"] is not None:
+        latency += f" (timeout {r['timeout']:g} s)"
+    re = ", ".join("never" if x is None else f"{x:.2f}" for x in r["reacquired"]) or "-"
+    return (f"| {r['controller'].upper()} | {latency} | {r['following']:.3f} | "
+            f"{r['tracking']:.3f} | {r['p95']:.3f} | {r['in_view']:.3f} | {r['frames']} | "
+            f"{re} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=None,
+                        help="seconds of following (default: the scenario's 72 s)")
+    parser.add_argument("--jobs", type=int, default=1)
+    args = parser.parse_args()
+    points = [(c, lat, None, args.duration) for c in ("p", "pid") for lat in LATENCIES_S]
+    points += [(c, LATENCIES_S[-1], SLOW_TIMEOUT_S, args.duration) for c in ("p", "pid")]
+    with ProcessPoolExecutor(args.jobs) as pool:
+        rows = list(pool.map(run, points))
+    print("| servo | latency | following error (m) | tracking error mean (m) | "
+          "p95 (m) | in view | frames | reacquired after tunnel (s) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in sorted(rows, key=lambda r: (r["controller"], r["timeout"] is not None,
+                                         r["latency"])):
+        print(_row(r))
+
+
+if __name__ == "__main__":
+    main()
