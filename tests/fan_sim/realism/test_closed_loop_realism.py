@@ -5,14 +5,18 @@ second frame), 2 % of frames lost in bursts of 2, sensor noise, motion blur, exp
 and white-balance drift and the estimated pose. The run is shortened to the first
 tunnel pass (following starts at about 6 s; the car is in the tunnel at 25.4-26.9 s).
 
-Bounds, from runs of seeds 0-3 on this machine (P: following error 0.09-0.12 m, tracking
-error 0.82-0.86 m, in view 0.94-0.95; ideal profile, seed 0: 0.08 m, 0.77 m, 0.97):
+Bounds, from runs of seeds 0-3 (P: following error 0.11-0.12 m, tracking error
+0.83-0.87 m, in view 0.94-0.95, 82-84 % of the frames on the car; the ideal profile:
+0.08 m, 0.77 m, 0.97):
 - following error <= 0.30 m, the ideal runs' own bound (test_closed_loop.py);
 - tracking error <= 1.0 m: a P servo at kp = 1.5 1/s trails a 1 m/s car by
   v / kp = 0.67 m on the straights, the latency adds v x 64 ms, the corners the rest
-  (ideal: 0.77 m); 1.0 m leaves 0.15 m over the worst seed;
+  (ideal: 0.77 m); 1.0 m leaves 0.13 m over the worst seed;
 - in view >= 0.9 (worst seed 0.94), no false positive, reacquired within 1 s of the
-  tunnel's end, and > 75 % of the frames perception took on the car (worst 80 %).
+  tunnel's end, and > 75 % of the frames perception took on the car (worst 82 %).
+
+The full 72 s are not flown here: with P the car is lost for a while after the second
+tunnel pass under this latency (docs/realism.md, *Latency against following*).
 """
 
 from __future__ import annotations
