@@ -2,6 +2,7 @@
 the table in docs/realism.md (*Latency against following*).
 
     python benchmarks/realism_latency_table.py [--duration S] [--jobs N]
+                                               [--latencies 0,0.05,0.15,0.5,1.7]
 
 Each row is one closed-loop run of `rc_car` (seed 0) with `[realism.latency] perception`
 set to the latency and every other model off, so the latency's effect stands alone; the
@@ -59,9 +60,12 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=None,
                         help="seconds of following (default: the scenario's 72 s)")
     parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--latencies", default=",".join(f"{v:g}" for v in LATENCIES_S),
+                        help="comma-separated seconds (default: %(default)s)")
     args = parser.parse_args()
-    points = [(c, lat, None, args.duration) for c in ("p", "pid") for lat in LATENCIES_S]
-    points += [(c, LATENCIES_S[-1], SLOW_TIMEOUT_S, args.duration) for c in ("p", "pid")]
+    latencies = [float(v) for v in args.latencies.split(",")]
+    points = [(c, lat, None, args.duration) for c in ("p", "pid") for lat in latencies]
+    points += [(c, max(latencies), SLOW_TIMEOUT_S, args.duration) for c in ("p", "pid")]
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(run, points))
     print("| servo | latency | following error (m) | tracking error mean (m) | "

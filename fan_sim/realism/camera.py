@@ -1,7 +1,6 @@
 """Camera faults on the images the follower sees (never on the ground truth).
 
-The rendered image stands for the scene's light on the sensor; a frame goes through, in
-the order a camera applies them:
+The rendered image stands for the scene's light on the sensor; a frame goes through:
 
 1. motion blur: the camera moves during the exposure. The image-plane motion of the
    image centre (the interaction matrix of a point at the ground's depth) over the
@@ -16,8 +15,11 @@ the order a camera applies them:
    seeded bank of pre-drawn normal fields (drawing a fresh field costs more than the
    rest of the models together); each frame's pixels are independent.
 4. white balance: gains of red and blue against green, exp of a mean-reverting walk.
-5. 8-bit quantisation, then JPEG at a quality (OpenCV). H.264 at a bitrate is not
-   modelled: its inter-frame coding needs every camera frame encoded in order, i.e.
+   Applied with the exposure gain, before the noise (a camera applies it after; the
+   noise's scaling by a few per cent of colour gain is neglected). The gains and the blur
+   commute (a per-channel scale and a spatial filter), so the code scales first.
+5. 8-bit quantisation (rounding, saturating), then JPEG at a quality (OpenCV). H.264 at
+   a bitrate is not modelled: its inter-frame coding needs every camera frame encoded in order, i.e.
    rendering the frames the latest-frame reader drops, which costs more than the loop.
 
 Every random draw is seeded from the scenario's seed: the processes advance once per
@@ -86,7 +88,7 @@ def blur_kernel(displacement_px: FloatArray) -> Float32Image | None:
     length = float(np.hypot(*displacement_px))
     if length < MIN_BLUR_PX:
         return None
-    half = math.ceil(length / 2) + 1
+    half = math.ceil((length + 1) / 2)  # the splat of the line's ends stays inside
     size = 2 * half + 1
     kernel = np.zeros((size, size), dtype=np.float32)
     n = max(int(math.ceil(length * 4)), 2)
@@ -183,15 +185,20 @@ class SensorNoise:
         h, w = self._shape
         return self._bank[i, dy:dy + h, dx:dx + w]
 
-    def add(self, signal: Float32Image) -> Float32Image:
-        """`signal` (float levels, modified in place) with its noise."""
+    def add(self, signal: Float32Image) -> ImageU8:
+        """`signal` (float levels, >= 0) with its noise, rounded to 8 bits. OpenCV's
+        arithmetic: one pass per step, the last one rounding and saturating."""
+        field = self.field()
         if self.gain_e_per_dn is None:
-            signal += self.read_dn * self.field()
-            return signal
-        var = np.maximum(signal, 0.0) * np.float32(1.0 / self.gain_e_per_dn)
-        var += np.float32(self.read_dn ** 2)
-        signal += np.sqrt(var) * self.field()
-        return signal
+            return np.asarray(cv2.addWeighted(field, self.read_dn, signal, 1.0, 0.0,
+                                              dtype=cv2.CV_8U), dtype=np.uint8)
+        # Shot variance signal / gain plus read variance; the signal is >= 0 (levels of a
+        # uint8 image, blurred by a non-negative kernel, scaled by positive gains).
+        sigma = cv2.addWeighted(signal, 1.0 / self.gain_e_per_dn, signal, 0.0,
+                                self.read_dn ** 2)
+        cv2.sqrt(sigma, sigma)
+        cv2.multiply(sigma, field, dst=sigma)
+        return np.asarray(cv2.add(signal, sigma, dtype=cv2.CV_8U), dtype=np.uint8)
 
 
 def jpeg(image: ImageU8, quality: int) -> ImageU8:
@@ -237,23 +244,22 @@ class CameraFaults:
 
     def apply(self, image: ImageU8, k: int, motion: CameraMotion | None) -> ImageU8:
         """Camera frame k as the camera delivers it; `motion` for the blur."""
-        cfg = self.cfg
+        exposure, balance = self.drift.at(k) if self.drift is not None else (1.0, None)
+        gains = exposure * (balance if balance is not None else np.ones(3, np.float32))
         out = image.astype(np.float32)
+        if not np.all(gains == 1.0):  # (OpenCV's float-by-scalar is 20x numpy's broadcast)
+            cv2.multiply(out, (*(float(g) for g in gains), 0.0), dst=out)
         if motion is not None and self.exposure_s > 0.0:
+            # After the gains: per-channel gains and a spatial filter commute.
             kernel = blur_kernel(image_motion_px(motion, self.intrinsics) * self.exposure_s)
             if kernel is not None:
                 out = np.asarray(cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REFLECT),
                                  dtype=np.float32)
                 self.blurred += 1
-        exposure, balance = self.drift.at(k) if self.drift is not None else (1.0, None)
-        if exposure != 1.0:
-            out *= np.float32(exposure)
         if self.noise.on:
-            out = self.noise.add(out)
-        if balance is not None:
-            out *= balance
-        np.clip(out, 0.0, 255.0, out=out)
-        result = np.rint(out).astype(np.uint8)
-        if cfg.jpeg_quality is not None:
-            result = jpeg(result, cfg.jpeg_quality)
+            result = self.noise.add(out)
+        else:
+            result = np.asarray(cv2.convertScaleAbs(out), dtype=np.uint8)  # >= 0: rounds
+        if self.cfg.jpeg_quality is not None:
+            result = jpeg(result, self.cfg.jpeg_quality)
         return result

@@ -145,33 +145,33 @@ class EstimatorSection(_Model):
         0.0, ge=0.0, le=1.0,
         description="age of the estimate when the follower reads it")
     position_drift_m: StrictFloat = Field(
-        0.0, ge=0.0, le=10.0,
+        0.0, ge=0.0, le=5.0,
         description="horizontal position error, each axis: standard deviation of a "
         "slow mean-reverting drift (GPS-grade: 0.1-0.5 m)")
     altitude_drift_m: StrictFloat = Field(
-        0.0, ge=0.0, le=10.0,
+        0.0, ge=0.0, le=2.0,
         description="vertical position error (baro drift), the same way")
     drift_tau_s: StrictFloat = Field(
         30.0, ge=0.1, le=3600.0,
         description="correlation time of the position drifts")
     position_noise_m: StrictFloat = Field(
-        0.0, ge=0.0, le=5.0,
+        0.0, ge=0.0, le=1.0,
         description="white noise on each position axis, per sample")
     velocity_noise_mps: StrictFloat = Field(
-        0.0, ge=0.0, le=5.0,
+        0.0, ge=0.0, le=2.0,
         description="white noise on each velocity axis, per sample")
     attitude_drift_deg: StrictFloat = Field(
-        0.0, ge=0.0, le=20.0,
+        0.0, ge=0.0, le=10.0,
         description="roll and pitch error: standard deviation of a mean-reverting "
         "drift")
     yaw_drift_deg: StrictFloat = Field(
-        0.0, ge=0.0, le=45.0,
+        0.0, ge=0.0, le=30.0,
         description="heading error (magnetometer), the same way")
     attitude_tau_s: StrictFloat = Field(
         10.0, ge=0.1, le=3600.0,
         description="correlation time of the attitude drifts")
     attitude_noise_deg: StrictFloat = Field(
-        0.0, ge=0.0, le=10.0,
+        0.0, ge=0.0, le=5.0,
         description="white noise on roll, pitch and yaw, per sample")
 
 
