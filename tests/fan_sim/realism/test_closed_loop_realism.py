@@ -15,8 +15,10 @@ Bounds, from runs of seeds 0-3 (P: following error 0.11-0.12 m, tracking error
 - in view >= 0.9 (worst seed 0.94), no false positive, reacquired within 1 s of the
   tunnel's end, and > 75 % of the frames perception took on the car (worst 82 %).
 
-The full 72 s are not flown here: with P the car is lost for a while after the second
-tunnel pass under this latency (docs/realism.md, *Latency against following*).
+The full 72 s are not flown here. Over them, with P, the car is out of the image much of
+the time after each tunnel pass (in view 0.86 overall, 0.6-0.7 in the 8 s after the
+first pass, which this run's last 4 s see): the scenario's P gains do not transfer to this
+latency (docs/realism.md, *Latency against following*).
 """
 
 from __future__ import annotations

@@ -170,3 +170,22 @@ def test_with_every_model_off_the_realism_path_is_the_plain_run(
     assert {k: v for k, v in forced.items() if k not in drop} == \
         {k: v for k, v in plain.items() if k not in drop}
     assert "realism" not in plain  # the ideal summary is today's
+
+
+def test_the_rig_composes_what_is_on(shared_world: World) -> None:
+    from fan_sim.frame_source import SimClock, SimFrameSource
+    from fan_sim.realism.estimator import EstimatedPose
+
+    sc = shared_world.scenario
+    vehicle = shared_world.vehicle
+    plain = build_rig(sc, shared_world, vehicle)
+    assert plain.vehicle is vehicle and plain.summary is None
+    assert type(plain.source) is SimFrameSource and type(plain.clock) is SimClock
+    realistic = sc.model_copy(update={"realism": RealismSection(profile="paper_dino")})
+    rig = build_rig(realistic, shared_world, vehicle)
+    assert isinstance(rig.vehicle, DelayedCommands)
+    assert isinstance(rig.vehicle.inner, EstimatedPose) and rig.vehicle.inner.inner is vehicle
+    # Under PX4 the follower reads EKF2's estimate: no estimator of ours on top.
+    px4 = build_rig(realistic, shared_world, vehicle, px4=True)
+    assert isinstance(px4.vehicle, DelayedCommands) and px4.vehicle.inner is vehicle
+    assert px4.summary is not None and px4.summary()["pose"] == "estimated (EKF2)"
