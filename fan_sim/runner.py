@@ -25,7 +25,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from fan_core.config import (
     DescriptorName,
@@ -44,6 +44,7 @@ from fan_sim.expect import expectation_summary
 from fan_sim.metrics import MetricsRecorder
 from fan_sim.observers import ProgressBar, RecordingObserver, SimObserver, SimObservers
 from fan_sim.operator import SimulatedOperator, resolve_object_queries
+from fan_sim.realism.config import switch_profile
 from fan_sim.realism.profiles import ProfileName
 from fan_sim.realism.rig import Rig, build_rig
 from fan_sim.recording import Recorder, scene_objects
@@ -119,10 +120,11 @@ _OVERRIDES: dict[str, tuple[str, str, str]] = {
 def apply_options(scenario: Scenario, options: RunOptions) -> Scenario:
     """The scenario with the command-line overrides applied (and validated again); a bad
     value raises ScenarioError naming the flag."""
-    if options.realism is not None:
-        scenario = scenario.model_copy(
-            update={"realism": scenario.realism.with_profile(options.realism)})
     data = scenario.model_dump()
+    if options.realism is not None:
+        defaults = {name: info.default.model_dump() for name, info in
+                    type(scenario).model_fields.items() if isinstance(info.default, BaseModel)}
+        data = switch_profile(data, options.realism, defaults)
     given = {key: getattr(options, key) for key in _OVERRIDES
              if getattr(options, key) is not None}
     for key, value in given.items():

@@ -34,9 +34,9 @@ from fan_core.config import (
 from fan_core.control.mount import Gimbal
 from fan_sim.expect import Expectation, parse_expect
 from fan_sim.paths import scenarios_dir
+from fan_sim.realism.config import RealismSection, under_profile
 from fan_sim.realism.ground import GroundSection, LightSection
 from fan_sim.realism.wind import WindSection
-from fan_sim.realism.config import RealismSection
 
 DEFAULT_SCENARIO = "rc_car"
 
@@ -445,8 +445,8 @@ class Scenario(StrictModel):
     expect: ExpectSection = Field(
         default_factory=dict, description="pass/fail bounds on summary metrics (fan_sim.expect)")
     realism: RealismSection = Field(
-        RealismSection(), description="latency, camera faults, estimated pose "
-        "(docs/realism.md); default: none of them")
+        RealismSection(), description="latency, camera faults, estimated pose, and a "
+        "profile of them (docs/realism.md); default: none of them")
     source: Path | None = Field(None, exclude=True, description="file it was loaded from")
 
     @model_validator(mode="before")
@@ -455,6 +455,12 @@ class Scenario(StrictModel):
         if isinstance(data, dict) and "source" in data:
             raise ValueError("'source' is not a scenario field (it is set to the file loaded)")
         return data
+
+    @model_validator(mode="before")
+    @classmethod
+    def _realism_profile(cls, data: Any) -> Any:
+        """A [realism] profile's settings of other sections (the wind), under the file's."""
+        return under_profile(data)
 
     @model_validator(mode="after")
     def _check_references(self) -> Scenario:

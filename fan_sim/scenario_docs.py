@@ -23,6 +23,12 @@ from pydantic import BaseModel
 
 from fan_core.config import PerceptionConfig, QuerySpec, ServoConfig, TrackingConfig
 from fan_sim.paths import repo_root
+from fan_sim.realism.config import (
+    CameraFaultsSection,
+    EstimatorSection,
+    LatencySection,
+    RealismSection,
+)
 from fan_sim.realism.ground import GroundSection, LightSection
 from fan_sim.realism.wind import WindSection
 from fan_sim.scenario import (
@@ -47,7 +53,8 @@ MODELS: dict[str, type[BaseModel]] = {m.__name__: m for m in (
     ScenarioSection, WorldSection, CameraSection, VehicleSection, TargetSpec, PathMotion,
     BurstsMotion, StillMotion, TunnelSpec, DistractorSpec, QuerySpec, PerceptionConfig,
     TrackingConfig, ServoConfig, GroundSection, LightSection, WindSection, MountSection,
-    TreeOccluder, BridgeOccluder, BoxOccluder, TubeOccluder)}
+    TreeOccluder, BridgeOccluder, BoxOccluder, TubeOccluder, RealismSection, LatencySection,
+    CameraFaultsSection, EstimatorSection)}
 BLOCK = re.compile(r"(<!-- fields: (\w+) -->\n)(.*?)(<!-- end fields -->)", re.DOTALL)
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_-]*$"
 

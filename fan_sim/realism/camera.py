@@ -36,8 +36,10 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from fan_core.geometry import quat_multiply
 from fan_core.types import CameraIntrinsics, FloatArray, ImageU8, quat_to_matrix
 from fan_sim.realism.config import CameraFaultsSection
+from fan_sim.realism.processes import OrnsteinUhlenbeck, rotation_vector_quat
 from fan_sim.world import World
 
 Float32Image = npt.NDArray[np.float32]
@@ -59,16 +61,41 @@ class CameraMotion:
 
 
 def camera_motion(world: World) -> CameraMotion:
-    """The camera's motion now, from the vehicle's velocity and body rates."""
+    """The camera's motion now, from the vehicle's velocity and body rates (and, on a
+    gimbal, its joints' motion)."""
     body = world.vehicle_pose()
     cam = world.camera_pose()
-    r_wb, r_wc = quat_to_matrix(body.quaternion), quat_to_matrix(cam.quaternion)
-    omega_w = r_wb @ world.imu().gyro  # MuJoCo's free joint: rates in the body frame
-    v_w = world.vehicle_velocity() + np.cross(omega_w, cam.position - body.position)
+    r_wc = quat_to_matrix(cam.quaternion)
+    omega_w = camera_rate(world, body.quaternion, world.imu().gyro)
+    # The camera's own velocity: the body's plus its rotation about the lever arm.
+    v_w = world.vehicle_velocity() + np.cross(quat_to_matrix(body.quaternion) @ world.imu().gyro,
+                                              cam.position - body.position)
     axis_z = float(r_wc[2, 2])  # world z of the optical axis
     height = float(cam.position[2])  # the ground is the plane z = 0
     depth = height / -axis_z if axis_z < -1e-6 and height > 0 else math.inf
     return CameraMotion(r_wc.T @ v_w, r_wc.T @ omega_w, depth)
+
+
+def camera_rate(world: World, quaternion: FloatArray, gyro: FloatArray) -> FloatArray:
+    """The camera's angular velocity (rad/s, world frame). Rigid: the body's (MuJoCo's free
+    joint gives its rates in the body frame). On a gimbal the joints turn too, by their
+    lag law: the camera's rotation now and a millisecond on (the body turning at its rates,
+    the joints following their command) give the rate."""
+    r_wb = quat_to_matrix(quaternion)
+    mount, angles = world.mount, world.gimbal_angles()
+    if mount.gimbal is None or angles is None:
+        return r_wb @ gyro
+    h = 1e-3
+    q_next = quat_multiply(quaternion, rotation_vector_quat(gyro * h))
+    target = mount.gimbal.command(q_next)
+    tau = mount.gimbal.time_constant_s
+    alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-h / tau)
+    ahead = (angles[0] + alpha * (target[0] - angles[0]),
+             angles[1] + alpha * (target[1] - angles[1]))
+    r_now = r_wb @ mount.rotation_in_body(quaternion, angles)
+    r_next = quat_to_matrix(q_next) @ mount.rotation_in_body(q_next, ahead)
+    d = r_next @ r_now.T
+    return np.array([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]]) / (2 * h)
 
 
 def image_motion_px(motion: CameraMotion, intrinsics: CameraIntrinsics) -> FloatArray:
@@ -102,26 +129,6 @@ def blur_kernel(displacement_px: FloatArray) -> Float32Image | None:
         kernel[y0 + 1, x0 + 1] += fx * fy
     kernel /= kernel.sum()
     return kernel
-
-
-class OrnsteinUhlenbeck:
-    """A mean-reverting random walk around 0 with stationary standard deviation `std`
-    and correlation time `tau_s`, sampled exactly every `dt_s` (x' = a x + b n with
-    a = exp(-dt / tau), b = std sqrt(1 - a^2)); starts in its stationary distribution."""
-
-    def __init__(self, std: float, tau_s: float, dt_s: float, rng: np.random.Generator,
-                 size: int = 1) -> None:
-        self.a = math.exp(-dt_s / tau_s)
-        self.b = std * math.sqrt(1.0 - self.a ** 2)
-        self._rng = rng
-        self.value = std * rng.standard_normal(size)
-
-    def step(self, normal: FloatArray | None = None) -> FloatArray:
-        """The next sample; `normal`: the standard normal draws to use (one per value)."""
-        if normal is None:
-            normal = self._rng.standard_normal(len(self.value))
-        self.value = self.a * self.value + self.b * normal
-        return self.value
 
 
 class PhotometricDrift:

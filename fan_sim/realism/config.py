@@ -18,8 +18,6 @@ import copy
 from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     ModelWrapValidatorHandler,
     StrictFloat,
@@ -30,26 +28,33 @@ from pydantic import (
     model_validator,
 )
 
-from fan_sim.realism.profiles import PROFILES, BackendName, ProfileName, flat_settings, merged
+from fan_core.config import StrictModel
+from fan_sim.realism.profiles import (
+    OTHER_SECTIONS,
+    PROFILES,
+    ProfileName,
+    assign,
+    flat_settings,
+    lookup,
+    merged,
+)
+from fan_sim.realism.wind import WindSection
 
 PoseSource = Literal["truth", "estimated"]
-LatencyMode = Literal["auto", "measured"]
+# A latency by name: the paper's pipelines (profiles.BackendName), "auto" or "measured".
+LatencyName = Literal["auto", "measured", "dino_solo", "fastsam_dino", "sam_dino",
+                      "majority_dino", "kmeans_dino"]
 
 
 LatencySeconds = Annotated[StrictFloat, Field(ge=0.0, le=10.0)]
 FullWell = Annotated[StrictFloat, Field(ge=100.0, le=1e6)]
 
 
-class _Model(BaseModel):
-    # As strict as the rest of the scenario: unknown fields are errors, values finite.
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class LatencySection(_Model):
+class LatencySection(StrictModel):
     """How long perception takes: the command computed from a frame taken at t is applied
     at t + latency (plus transport), and frames that arrive meanwhile are dropped."""
 
-    perception: LatencySeconds | LatencyMode | BackendName = Field(
+    perception: LatencySeconds | LatencyName = Field(
         0.0, description="seconds per frame; or a pipeline of the paper (`dino_solo` "
         "63.8 ms, `fastsam_dino`, `sam_dino` 1.66 s, `majority_dino`, `kmeans_dino`, at "
         "the camera's size), `auto` (the one the scenario's detector stands for), or "
@@ -72,8 +77,7 @@ class LatencySection(_Model):
         except ValidationError:
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 raise ValueError("seconds must be a finite number within 0..10") from None
-            names = ", ".join(f"{n!r}" for n in (*get_args(LatencyMode),
-                                                 *get_args(BackendName)))
+            names = ", ".join(f"{n!r}" for n in get_args(LatencyName))
             raise ValueError(f"give seconds (0..10) or one of {names}") from None
 
     @model_validator(mode="after")
@@ -84,7 +88,7 @@ class LatencySection(_Model):
         return self
 
 
-class CameraFaultsSection(_Model):
+class CameraFaultsSection(StrictModel):
     """What the camera and its link do to the images the follower sees (never to the
     ground truth that metrics use)."""
 
@@ -134,7 +138,7 @@ class CameraFaultsSection(_Model):
         "compression")
 
 
-class EstimatorSection(_Model):
+class EstimatorSection(StrictModel):
     """The state estimate the follower reads with `pose = "estimated"` (in-process
     vehicle; under PX4 it is EKF2's own output and these are not used)."""
 
@@ -175,7 +179,7 @@ class EstimatorSection(_Model):
         description="white noise on roll, pitch and yaw, per sample")
 
 
-class RealismSection(_Model):
+class RealismSection(StrictModel):
     """`[realism]`: every model between the simulator and the follower; off by default."""
 
     profile: ProfileName = Field(
@@ -215,6 +219,33 @@ class RealismSection(_Model):
             {**_changes(own, self.model_dump()), "profile": name})
 
 
+def under_profile(data: Any) -> Any:
+    """Scenario data with its profile's settings of other sections (the wind) laid under
+    the file's own; anything else is returned as it is (validation reports it)."""
+    if not isinstance(data, dict) or not isinstance(data.get("realism", {}), dict):
+        return data
+    name = data.get("realism", {}).get("profile", "ideal")
+    extra = OTHER_SECTIONS.get(name) if isinstance(name, str) else None
+    return merged(copy.deepcopy(extra), data) if extra else data
+
+
+def switch_profile(data: dict[str, Any], name: str, defaults: dict[str, Any]
+                   ) -> dict[str, Any]:
+    """Scenario data (a full dump) with [realism] profile `name` instead of its own: the
+    section as `RealismSection.with_profile` gives it, and each setting the profiles give
+    another section takes the new profile's value (or its default) where it still holds
+    the old profile's (or the default). `defaults`: the sections' defaults, by name."""
+    realism = RealismSection.model_validate(data["realism"])
+    out = copy.deepcopy(data)
+    out["realism"] = realism.with_profile(name).model_dump()
+    old, new = flat_settings(OTHER_SECTIONS[realism.profile]), flat_settings(OTHER_SECTIONS[name])
+    for key in set(old) | set(new):
+        default = lookup(defaults, key)
+        if lookup(out, key) == old.get(key, default):
+            assign(out, key, new.get(key, default))
+    return out
+
+
 def _changes(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     """The entries of `new` that differ from `base`, table by table."""
     out: dict[str, Any] = {}
@@ -228,13 +259,22 @@ def _changes(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+# The defaults of the other sections' settings the profiles give (for the table).
+_OTHER_DEFAULTS = flat_settings({"world": {"wind": WindSection().model_dump()}})
+
+
 def profile_table() -> str:
     """The profiles as a markdown table (docs/realism.md): one row per setting a profile
     changes, its default, and each profile's value (`-`: the default)."""
     defaults = flat_settings(RealismSection().model_dump())
     settings = {name: flat_settings(p) for name, p in PROFILES.items()}
+    for name, other in OTHER_SECTIONS.items():  # outside [realism]: written in full
+        settings[name].update({f"[{k.rsplit('.', 1)[0]}] {k.rsplit('.', 1)[1]}": v
+                               for k, v in flat_settings(other).items()})
+    defaults.update({f"[{k.rsplit('.', 1)[0]}] {k.rsplit('.', 1)[1]}": _OTHER_DEFAULTS.get(k)
+                     for other in OTHER_SECTIONS.values() for k in flat_settings(other)})
     keys = sorted({k for s in settings.values() for k in s},
-                  key=lambda k: (k.count("."), k.split(".")[0], k))
+                  key=lambda k: (k.startswith("["), k.count("."), k.split(".")[0], k))
     names = list(PROFILES)
     lines = ["| setting | default | " + " | ".join(f"`{n}`" for n in names) + " |",
              "|---|---|" + "---|" * len(names)]
@@ -247,6 +287,8 @@ def profile_table() -> str:
 def _cell(value: Any) -> str:
     if value is None:
         return "none"
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
     if isinstance(value, str):
         return f'`"{value}"`'
     return f"`{value:g}`" if isinstance(value, float) else f"`{value}`"

@@ -29,29 +29,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from fan_core.types import FloatArray, VehicleState, VelocityCommand
+from fan_core.geometry import quat_multiply
+from fan_core.types import VehicleState, VelocityCommand
 from fan_core.vehicle.base import Vehicle
-from fan_sim.realism.camera import OrnsteinUhlenbeck
 from fan_sim.realism.config import EstimatorSection
+from fan_sim.realism.processes import OrnsteinUhlenbeck, rotation_vector_quat
 from fan_sim.realism.timeline import TIME_EPS, CostMeter, Timeline
-
-
-def small_rotation(angles: FloatArray) -> FloatArray:
-    """Quaternion (w, x, y, z) of the rotation vector `angles` (rad)."""
-    theta = float(np.linalg.norm(angles))
-    if theta < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    axis = angles / theta
-    return np.concatenate([[math.cos(theta / 2)], math.sin(theta / 2) * axis])
-
-
-def quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
 class StateErrors:
@@ -77,7 +60,7 @@ class StateErrors:
         velocity = truth.velocity + self._noise[1] * n[9:12]
         angles = np.concatenate([self._tilt.step(n[3:5]), self._yaw.step(n[5:6])])
         quaternion = quat_multiply(truth.quaternion,
-                                   small_rotation(angles + self._noise[2] * n[12:15]))
+                                   rotation_vector_quat(angles + self._noise[2] * n[12:15]))
         return replace(truth, position=position, velocity=velocity,
                        quaternion=quaternion / np.linalg.norm(quaternion))
 

@@ -83,8 +83,6 @@ _CAMERA: dict[str, Any] = {
     "white_balance_tau_s": 10.0,
 }
 
-# Slot for the wind model (issue 12, item 3): the realistic profiles are to add
-# "wind": {3 m/s steady with gusts} once `[realism.wind]` exists.
 PROFILES: dict[str, dict[str, Any]] = {
     # Today's behaviour: every model off (the section's defaults).
     "ideal": {},
@@ -106,6 +104,16 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 ProfileName = Literal["ideal", "paper_dino", "paper_sam"]
 
+# What a profile sets outside the [realism] section: models that live in other sections
+# (the wind is `[world.wind]`, fan_sim.realism.wind). Laid under the file's own settings,
+# as the [realism] ones are (fan_sim.scenario.Scenario).
+_WIND_3 = {"world": {"wind": {"speed_mps": 3.0, "gusts": True}}}  # steady plus Dryden gusts
+OTHER_SECTIONS: dict[str, dict[str, Any]] = {
+    "ideal": {},
+    "paper_dino": _WIND_3,
+    "paper_sam": _WIND_3,
+}
+
 
 def merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     """`base` with `over` on top, table by table (over's values win)."""
@@ -116,6 +124,22 @@ def merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+def lookup(data: dict[str, Any], dotted: str) -> Any:
+    """data["a"]["b"] for "a.b" (None where a table is missing)."""
+    for key in dotted.split("."):
+        if not isinstance(data, dict):
+            return None
+        data = data.get(key)  # type: ignore[assignment]
+    return data
+
+
+def assign(data: dict[str, Any], dotted: str, value: Any) -> None:
+    *tables, last = dotted.split(".")
+    for key in tables:
+        data = data.setdefault(key, {})
+    data[last] = value
 
 
 def flat_settings(profile: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -35,7 +35,7 @@ def test_every_section_has_a_table_with_every_field() -> None:
     assert set(Scenario.model_fields) - {"source"} == {
         "scenario", "world", "camera", "vehicle", "targets", "tunnels", "distractors",
         "occluders", "expect",
-        "perception", "tracking", "servo"}
+        "perception", "tracking", "servo", "realism"}
 
 
 def test_bounds_are_rendered_from_the_schema() -> None:

@@ -111,6 +111,25 @@ def test_camera_motion_from_the_world(world: World) -> None:
     assert kernel is not None and kernel.shape[0] >= 3
 
 
+@pytest.mark.parametrize("time_constant,low,high", [(0.0, 0.0, 1e-6), (0.05, 0.9, 1.0)])
+def test_a_gimbal_takes_the_body_rate_off_the_camera(time_constant: float, low: float,
+                                                      high: float) -> None:
+    """Pitching at 1 rad/s: a lag-free gimbal keeps the camera still (only its joints
+    turn); a lagging one (50 ms), settled, lets the body's rate through at first (its
+    joints have not started to follow)."""
+    from fan_sim.scenario import MountSection
+
+    sc = load_scenario("rc_car")
+    sc = sc.model_copy(update={"camera": sc.camera.model_copy(update={"mount": MountSection(
+        type="gimbal", time_constant_s=time_constant)})})
+    with World(sc) as world:
+        world.place_vehicle((0.0, 0.0, 4.0), yaw=0.0)
+        va = int(world.model.jnt_dofadr[world.model.body(VEHICLE_BODY).jntadr[0]])
+        world.data.qvel[va + 3:va + 6] = (0.0, 1.0, 0.0)
+        rate = float(np.linalg.norm(camera_motion(world).angular))
+    assert low <= rate <= high
+
+
 def test_jpeg_psnr_grows_with_quality(world: World) -> None:
     world.place_vehicle((1.5, 0.3, 4.0), yaw=math.pi / 2)
     image = world.render(segmentation=False).frame.image

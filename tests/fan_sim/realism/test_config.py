@@ -4,13 +4,13 @@ clear message each, every field documented, the profile table in the docs curren
 from __future__ import annotations
 
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
-import tomllib
-from annotated_types import Ge, Le
-from pydantic import BaseModel, Strict
+from pydantic import BaseModel
 
+from fan_core.config import StrictModel
 from fan_sim.paths import repo_root, scenarios_dir
 from fan_sim.realism.config import (
     CameraFaultsSection,
@@ -22,6 +22,7 @@ from fan_sim.realism.config import (
 from fan_sim.realism.profiles import PROFILES, flat_settings
 from fan_sim.runner import RunOptions, apply_options
 from fan_sim.scenario import ScenarioError, load_scenario
+from fan_testing.models import lax_scalars, unbounded_numbers
 
 SECTIONS: dict[str, type[BaseModel]] = {
     "[realism]": RealismSection, "[realism.latency]": LatencySection,
@@ -69,8 +70,27 @@ def test_the_run_option_picks_a_profile() -> None:
     sc = apply_options(load_scenario("rc_car"), RunOptions(realism="paper_dino"))
     assert sc.realism.profile == "paper_dino" and sc.realism.pose == "estimated"
     assert sc.realism == RealismSection(profile="paper_dino")
+    assert sc.world.wind.speed_mps == 3.0 and sc.world.wind.gusts  # outside [realism]
     # Dumped and validated again (what every override does), nothing changes.
     assert RealismSection.model_validate(sc.realism.model_dump()) == sc.realism
+    assert type(sc).model_validate(sc.model_dump()) == sc.model_copy(update={"source": None})
+    back = apply_options(sc, RunOptions(realism="ideal"))
+    assert not back.realism.active and back.world.wind.speed_mps == 0.0
+
+
+def test_a_profile_sets_the_wind_under_the_files_own(tmp_path: Path) -> None:
+    """The wind lives in [world.wind]; the realistic profiles set 3 m/s with gusts there,
+    unless the file gives its own wind."""
+    assert load_scenario(_scenario_with(tmp_path, '[realism]\nprofile = "paper_sam"\n')
+                         ).world.wind.speed_mps == 3.0
+    text = (scenarios_dir() / "rc_car.toml").read_text().replace(
+        "[world]\n", "[world]\nwind = { speed_mps = 1.0 }\n")
+    path = tmp_path / "windy.toml"
+    path.write_text(text + '\n[realism]\nprofile = "paper_dino"\n')
+    sc = load_scenario(path)
+    assert sc.world.wind.speed_mps == 1.0 and sc.realism.profile == "paper_dino"
+    # Another profile leaves the file's own wind alone.
+    assert apply_options(sc, RunOptions(realism="ideal")).world.wind.speed_mps == 1.0
 
 
 @pytest.mark.parametrize("text,where,problem", [
@@ -99,18 +119,11 @@ def test_bad_values_are_refused_with_one_message(tmp_path: Path, text: str, wher
 
 @pytest.mark.parametrize("model", list(SECTIONS.values()), ids=lambda m: m.__name__)
 def test_every_number_is_strict_and_bounded(model: type[BaseModel]) -> None:
-    """No string or bool becomes a number; every number has a lower and an upper bound."""
-    for name, info in model.model_fields.items():
-        annotation = str(info.annotation)
-        if "float" not in annotation and "int" not in annotation:
-            continue
-        meta = list(info.metadata)
-        if not meta:  # the bounds sit on the number inside an optional or a union
-            continue
-        assert any(isinstance(m, Strict) for m in meta), name
-        assert any(isinstance(m, Ge) for m in meta) and any(isinstance(m, Le) for m in meta), name
-    assert model.model_config.get("extra") == "forbid" and model.model_config.get("frozen")
-    assert model.model_config.get("allow_inf_nan") is False
+    """No string or bool becomes a number; every number has a lower and an upper bound;
+    the strict base (unknown fields refused, values finite, frozen)."""
+    assert issubclass(model, StrictModel)
+    assert lax_scalars(model) == []
+    assert unbounded_numbers(model) == []
 
 
 def test_every_field_is_documented() -> None:
@@ -135,3 +148,13 @@ def test_shipped_scenarios_keep_todays_behaviour() -> None:
     for path in scenarios_dir().glob("*.toml"):
         if "realism" not in tomllib.loads(path.read_text()):
             assert not load_scenario(path).realism.active, path.name
+
+
+def test_latency_names_are_the_backends_and_two_modes() -> None:
+    from typing import get_args
+
+    from fan_sim.realism.config import LatencyName
+    from fan_sim.realism.profiles import BACKENDS, BackendName
+
+    assert set(get_args(LatencyName)) == {"auto", "measured", *BACKENDS}
+    assert set(get_args(BackendName)) == set(BACKENDS)

@@ -8,9 +8,11 @@ import math
 import numpy as np
 import pytest
 
+from fan_core.geometry import quat_multiply
 from fan_core.types import FlightMode, VehicleState, VelocityCommand, quat_to_matrix
 from fan_sim.realism.config import EstimatorSection
-from fan_sim.realism.estimator import EstimatedPose, quat_multiply, small_rotation
+from fan_sim.realism.estimator import EstimatedPose
+from fan_sim.realism.processes import rotation_vector_quat
 from fan_sim.realism.timeline import Timeline
 
 from .conftest import FakeWorld, RecordingVehicle
@@ -96,6 +98,6 @@ def test_without_errors_the_estimate_is_the_truth_and_commands_pass() -> None:
 
 
 def test_small_rotations() -> None:
-    q = small_rotation(np.array([0.0, 0.0, 0.3]))
+    q = rotation_vector_quat(np.array([0.0, 0.0, 0.3]))
     assert q == pytest.approx(_yaw_quat(0.3))
     assert quat_multiply(_yaw_quat(0.2), _yaw_quat(0.3)) == pytest.approx(_yaw_quat(0.5))
