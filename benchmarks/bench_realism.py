@@ -5,16 +5,17 @@ Prints, does not assert. Runs the default scenario (320x240, camera at 30 Hz) fo
 
   ideal        no realism (the baseline)
   paper_dino   the realistic profile: DINO-SOLO latency (perception takes about every
-               second frame), lost frames, noise, blur, drift, estimated pose
-  faults only  the profile's camera faults and estimated pose with no latency: every
-               frame processed, as in the ideal run, so the wall times compare frame
-               for frame
+               second frame), lost frames, noise, blur, drift, estimated pose, and the
+               3 m/s gusty wind it sets in [world.wind]
+  faults only  the profile without its latency: every frame processed, as in the ideal
+               run, so the wall times compare frame for frame
   + jpeg 80    faults only, and JPEG at quality 80
 
 For each: the wall time, the frames perception took, the wall time inside the models
-(timed where they run: camera faults, frame scheduling, estimator samples) and its share
-of the run's wall time, and, against the ideal run, the extra wall time per frame taken
-(everything realism adds, timed or not). Target (issue 12): the models <= 15 % of the
+(timed where they run: camera faults, frame scheduling, estimator samples, and the
+wind's gusts and force in every physics step) and its share of the run's wall time, and,
+against the ideal run, the extra wall time per frame taken (everything realism adds,
+timed or not). Target (issue 12): the models <= 15 % of the
 loop's wall time. The machine's load makes single figures noisy: repeat and take the
 medians.
 
@@ -35,43 +36,59 @@ import fan_sim  # noqa: F401 - sets MUJOCO_GL before mujoco loads
 from fan_sim import runner
 from fan_sim.realism.config import RealismSection
 from fan_sim.realism.rig import Rig, build_rig
+from fan_sim.realism.wind import Wind, WindLoad
 from fan_sim.scenario import Scenario, load_scenario
 
 TARGET_SHARE = 0.15
 
 
-def variants() -> dict[str, RealismSection]:
-    profile = RealismSection(profile="paper_dino")
-    no_latency = profile.model_copy(update={"latency": RealismSection().latency})
+def variants(scenario: Scenario) -> dict[str, Scenario]:
+    profile = runner.apply_options(scenario, runner.RunOptions(realism="paper_dino"))
+    no_latency = profile.realism.model_copy(update={"latency": RealismSection().latency})
     jpeg = no_latency.model_copy(update={"camera": no_latency.camera.model_copy(
         update={"jpeg_quality": 80})})
-    return {"ideal": RealismSection(), "paper_dino": profile, "faults only": no_latency,
-            "+ jpeg 80": jpeg}
+    return {"ideal": scenario, "paper_dino": profile,
+            "faults only": profile.model_copy(update={"realism": no_latency}),
+            "+ jpeg 80": profile.model_copy(update={"realism": jpeg})}
 
 
-def run_once(scenario: Scenario, realism: RealismSection, duration: float
-             ) -> dict[str, Any]:
+def _timed(spent: dict[str, float], fn: Any) -> Any:
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent["wind"] += time.perf_counter() - t0
+    return wrapper
+
+
+def run_once(scenario: Scenario, duration: float) -> dict[str, Any]:
     rigs: list[Rig] = []
+    spent: dict[str, float] = defaultdict(float)
 
     def keep(*args: Any, **kwargs: Any) -> Rig:
         rig = build_rig(*args, **kwargs)
         rigs.append(rig)
         return rig
 
-    original = runner.build_rig
+    originals = [(runner, "build_rig", runner.build_rig), (Wind, "step", Wind.step),
+                 (WindLoad, "wrench6", WindLoad.wrench6)]
     runner.build_rig = keep  # type: ignore[assignment]
+    Wind.step = _timed(spent, Wind.step)  # type: ignore[method-assign]
+    WindLoad.wrench6 = _timed(spent, WindLoad.wrench6)  # type: ignore[method-assign]
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            sc = scenario.model_copy(update={"realism": realism})
             started = time.perf_counter()
-            result = runner.run_scenario(sc, Path(tmp), runner.RunOptions(
+            result = runner.run_scenario(scenario, Path(tmp), runner.RunOptions(
                 duration_s=duration, record=False, progress=False, land=False))
             wall = time.perf_counter() - started
     finally:
-        runner.build_rig = original  # type: ignore[assignment]
+        for owner, name, fn in originals:
+            setattr(owner, name, fn)
     s = result.summary
     meter = getattr(rigs[0].source, "meter", None) if rigs else None
     costs: dict[str, float] = dict(meter.seconds) if meter is not None else {}
+    costs.update(spent)
     return {"wall": s["wall_time_s"], "total": wall, "frames": s["frames"], "costs": costs,
             "following": s["following_error_mean_m"]}
 
@@ -88,8 +105,8 @@ def main() -> None:
           f"(from a built world, incl. take-off)")
     runs: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for _ in range(args.repeats):
-        for name, realism in variants().items():
-            runs[name].append(run_once(scenario, realism, args.duration))
+        for name, sc in variants(scenario).items():
+            runs[name].append(run_once(sc, args.duration))
     base = runs["ideal"]
     base_per_frame = statistics.median(r["wall"] / r["frames"] for r in base)
     print(f"\n{'variant':<12} {'wall s':>7} {'frames':>6} {'ms/frame':>8} {'models s':>8} "

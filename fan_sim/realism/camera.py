@@ -66,9 +66,10 @@ def camera_motion(world: World) -> CameraMotion:
     body = world.vehicle_pose()
     cam = world.camera_pose()
     r_wc = quat_to_matrix(cam.quaternion)
-    omega_w = camera_rate(world, body.quaternion, world.imu().gyro)
+    gyro = world.imu().gyro
+    omega_w = camera_rate(world, body.quaternion, gyro)
     # The camera's own velocity: the body's plus its rotation about the lever arm.
-    v_w = world.vehicle_velocity() + np.cross(quat_to_matrix(body.quaternion) @ world.imu().gyro,
+    v_w = world.vehicle_velocity() + np.cross(quat_to_matrix(body.quaternion) @ gyro,
                                               cam.position - body.position)
     axis_z = float(r_wc[2, 2])  # world z of the optical axis
     height = float(cam.position[2])  # the ground is the plane z = 0

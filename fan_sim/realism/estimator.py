@@ -33,36 +33,36 @@ from fan_core.geometry import quat_multiply
 from fan_core.types import VehicleState, VelocityCommand
 from fan_core.vehicle.base import Vehicle
 from fan_sim.realism.config import EstimatorSection
-from fan_sim.realism.processes import OrnsteinUhlenbeck, rotation_vector_quat
+from fan_sim.realism.processes import rotation_vector_quat
 from fan_sim.realism.timeline import TIME_EPS, CostMeter, Timeline
 
 
 class StateErrors:
-    """The estimator's errors, one draw per sample at `rate_hz`."""
+    """The estimator's errors, one draw per sample at `rate_hz`. The drifts are one
+    Ornstein-Uhlenbeck vector (x, y, z position; roll, pitch, yaw), stepped exactly."""
 
     def __init__(self, cfg: EstimatorSection, rng: np.random.Generator) -> None:
-        self.cfg = cfg
         dt = 1.0 / cfg.rate_hz
+        std = np.array([cfg.position_drift_m, cfg.position_drift_m, cfg.altitude_drift_m,
+                        *np.radians([cfg.attitude_drift_deg, cfg.attitude_drift_deg,
+                                     cfg.yaw_drift_deg])])
+        tau = np.array([cfg.drift_tau_s] * 3 + [cfg.attitude_tau_s] * 3)
+        self._a = np.exp(-dt / tau)
+        self._b = std * np.sqrt(1.0 - self._a ** 2)
         self._rng = rng
-        self._horizontal = OrnsteinUhlenbeck(cfg.position_drift_m, cfg.drift_tau_s, dt, rng, 2)
-        self._vertical = OrnsteinUhlenbeck(cfg.altitude_drift_m, cfg.drift_tau_s, dt, rng, 1)
-        self._tilt = OrnsteinUhlenbeck(math.radians(cfg.attitude_drift_deg), cfg.attitude_tau_s,
-                                       dt, rng, 2)
-        self._yaw = OrnsteinUhlenbeck(math.radians(cfg.yaw_drift_deg), cfg.attitude_tau_s, dt,
-                                      rng, 1)
-        self._noise = (cfg.position_noise_m, cfg.velocity_noise_mps,
-                       math.radians(cfg.attitude_noise_deg))
+        self._drift = std * rng.standard_normal(6)  # in the stationary distribution
+        self._noise = np.repeat([cfg.position_noise_m, cfg.velocity_noise_mps,
+                                 math.radians(cfg.attitude_noise_deg)], 3)
 
     def apply(self, truth: VehicleState) -> VehicleState:
         n = self._rng.standard_normal(15)  # one draw for all: drifts 6, white noise 9
-        drift = np.concatenate([self._horizontal.step(n[0:2]), self._vertical.step(n[2:3])])
-        position = truth.position + drift + self._noise[0] * n[6:9]
-        velocity = truth.velocity + self._noise[1] * n[9:12]
-        angles = np.concatenate([self._tilt.step(n[3:5]), self._yaw.step(n[5:6])])
-        quaternion = quat_multiply(truth.quaternion,
-                                   rotation_vector_quat(angles + self._noise[2] * n[12:15]))
-        return replace(truth, position=position, velocity=velocity,
-                       quaternion=quaternion / np.linalg.norm(quaternion))
+        self._drift = self._a * self._drift + self._b * n[:6]
+        white = self._noise * n[6:]
+        angles = self._drift[3:] + white[6:]
+        quaternion = quat_multiply(truth.quaternion, rotation_vector_quat(angles))
+        return replace(truth, position=truth.position + self._drift[:3] + white[:3],
+                       velocity=truth.velocity + white[3:6],
+                       quaternion=quaternion / math.sqrt(float(quaternion @ quaternion)))
 
 
 class EstimatedPose(Vehicle):

@@ -2,23 +2,21 @@
 
 `paper_dino` is DINO-SOLO's latency (63.8 ms at 320x240: perception takes about every
 second frame), 2 % of frames lost in bursts of 2, sensor noise, motion blur, exposure
-and white-balance drift and the estimated pose. The run is shortened to the first
-tunnel pass (following starts at about 6 s; the car is in the tunnel at 25.4-26.9 s).
+and white-balance drift, the estimated pose and a 3 m/s wind with gusts. The run is
+shortened to the first tunnel pass (following starts at about 6 s; the car is in the
+tunnel at 25.4-26.9 s).
 
-Bounds, from runs of seeds 0-3 (P: following error 0.11-0.12 m, tracking error
-0.83-0.87 m, in view 0.94-0.95, 82-84 % of the frames on the car; the ideal profile:
+Bounds, from runs of seeds 0-3 (P: following error 0.11-0.13 m, tracking error
+0.78-0.88 m, in view 0.94-0.97, 83-89 % of the frames on the car; the ideal profile:
 0.08 m, 0.77 m, 0.97):
 - following error <= 0.30 m, the ideal runs' own bound (test_closed_loop.py);
 - tracking error <= 1.0 m: a P servo at kp = 1.5 1/s trails a 1 m/s car by
   v / kp = 0.67 m on the straights, the latency adds v x 64 ms, the corners the rest
-  (ideal: 0.77 m); 1.0 m leaves 0.13 m over the worst seed;
+  (ideal: 0.77 m); 1.0 m leaves 0.12 m over the worst seed;
 - in view >= 0.9 (worst seed 0.94), no false positive, reacquired within 1 s of the
-  tunnel's end, and > 75 % of the frames perception took on the car (worst 82 %).
+  tunnel's end, and > 75 % of the frames perception took on the car (worst 83 %).
 
-The full 72 s are not flown here. Over them, with P, the car is out of the image much of
-the time after each tunnel pass (in view 0.86 overall, 0.6-0.7 in the 8 s after the
-first pass, which this run's last 4 s see): the scenario's P gains do not transfer to this
-latency (docs/realism.md, *Latency against following*).
+The full 72 s are not flown here (docs/realism.md, *Latency against following*, has them).
 """
 
 from __future__ import annotations
