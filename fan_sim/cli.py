@@ -37,6 +37,7 @@ from fan_core.mission import MissionError
 from fan_core.perception.errors import BackendError
 from fan_core.preflight import PreflightError
 from fan_core.stop import Interrupted, StopRequest, stop_on_signals
+from fan_core.vehicle.mavlink_settings import MavlinkSettingsError
 from fan_sim.expect import evaluate_expectations, format_expectations
 from fan_sim.outdir import OutDirError, check_out_dir
 from fan_sim.realism.profiles import ProfileName
@@ -179,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in sweep_cli.COMMANDS:
             return sweep_cli.handle(args)
     except (ScenarioError, UsageError, PreflightError, OutDirError, BackendError,
-            VehicleUnavailable, SweepError) as exc:
+            VehicleUnavailable, SweepError, MavlinkSettingsError) as exc:
         _debug_traceback()
         print(f"fan: {exc}", file=sys.stderr)
         return EXIT_USAGE
