@@ -1,22 +1,23 @@
-"""The default scenario flown with the realistic profile (CI): it must still follow.
+"""The default scenario flown with the realistic profile (CI).
 
 `paper_dino` is DINO-SOLO's latency (63.8 ms at 320x240: perception takes about every
 second frame), 2 % of frames lost in bursts of 2, sensor noise, motion blur, exposure
-and white-balance drift, the estimated pose and a 3 m/s wind with gusts. The run is
+and white-balance drift, the estimated pose and a 3 m/s wind with gusts. The runs are
 shortened to the first tunnel pass (following starts at about 6 s; the car is in the
 tunnel at 25.4-26.9 s).
 
-Bounds, from runs of seeds 0-3 (P: following error 0.11-0.13 m, tracking error
-0.78-0.88 m, in view 0.94-0.97, 83-89 % of the frames on the car; the ideal profile:
-0.08 m, 0.77 m, 0.97):
+The follower as the scenario configures it (P with the target-velocity feedforward)
+does not hold the car under this profile: it swings from the first seconds and loses
+the car (seed 0: in view 0.19, tracking error 5.5 m; docs/realism.md, *The realistic
+profile*). That is the realism doing its job, and the test of it is an expected failure
+that turns into an error (strict) once the follower copes. Without the feedforward the
+same P servo follows; its bounds, from seeds 0-3 (following error 0.13-0.14 m, tracking
+error 0.61-0.73 m, in view 1.0, 94-96 % of the frames on the car):
 - following error <= 0.30 m, the ideal runs' own bound (test_closed_loop.py);
-- tracking error <= 1.0 m: a P servo at kp = 1.5 1/s trails a 1 m/s car by
-  v / kp = 0.67 m on the straights, the latency adds v x 64 ms, the corners the rest
-  (ideal: 0.77 m); 1.0 m leaves 0.12 m over the worst seed;
-- in view >= 0.9 (worst seed 0.94), no false positive, reacquired within 1 s of the
-  tunnel's end, and > 75 % of the frames perception took on the car (worst 83 %).
-
-The full 72 s are not flown here (docs/realism.md, *Latency against following*, has them).
+- tracking error <= 0.9 m: a P servo at kp = 1.5 1/s trails a 1 m/s car by
+  v / kp = 0.67 m, the latency adds v x 64 ms; 0.17 m over the worst seed;
+- in view >= 0.95, no false positive, reacquired within 1 s of the tunnel's end, and
+  >= 90 % of the frames perception took on the car.
 """
 
 from __future__ import annotations
@@ -25,17 +26,35 @@ from pathlib import Path
 
 import pytest
 
-from fan_sim.runner import RunOptions, RunResult, run_scenario
+from fan_sim.runner import RunOptions, RunResult, apply_options, run_scenario
 from fan_sim.scenario import load_scenario
 
 TUNNEL_PASS_S = 24.0
 
 
+def _fly(out: Path, feedforward: bool, duration_s: float = TUNNEL_PASS_S,
+         land: bool = True) -> RunResult:
+    sc = apply_options(load_scenario("rc_car"), RunOptions(realism="paper_dino"))
+    sc = sc.model_copy(update={"servo": sc.servo.model_copy(update={"feedforward": feedforward})})
+    return run_scenario(sc, out, RunOptions(duration_s=duration_s, progress=False,
+                                            record=False, land=land))
+
+
 @pytest.fixture(scope="module")
 def realistic(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
-    out = tmp_path_factory.mktemp("paper_dino")
-    return run_scenario(load_scenario("rc_car"), out, RunOptions(
-        duration_s=TUNNEL_PASS_S, realism="paper_dino", progress=False, record=False))
+    return _fly(tmp_path_factory.mktemp("paper_dino"), feedforward=False)
+
+
+def _follows(result: RunResult, tracking_bound_m: float) -> None:
+    s = result.summary
+    assert result.completed
+    assert s["following_error_mean_m"] <= 0.30
+    assert s["tracking_error_mean_m"] <= tracking_bound_m
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["detection_fp"] == 0
+    assert s["detection_tp"] >= 0.9 * s["frames"]
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -44,15 +63,13 @@ def realistic(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
     "0.30 m bound; the follower before it gave 0.11-0.13 m): its settings are not yet "
     "tuned for 64 ms latency and an estimated pose"))
 def test_it_still_follows(realistic: RunResult) -> None:
-    s = realistic.summary
-    assert realistic.completed
-    assert s["following_error_mean_m"] <= 0.30
-    assert s["tracking_error_mean_m"] <= 1.0
-    assert s["target_in_view_fraction"] >= 0.9
-    assert s["detection_fp"] == 0
-    assert s["detection_tp"] >= 0.75 * s["frames"]
-    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
-    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+    _follows(realistic, tracking_bound_m=0.9)
+
+
+@pytest.mark.xfail(strict=True, reason="the target-velocity feedforward swings and loses the "
+                   "car under the realistic profile (docs/realism.md, The realistic profile)")
+def test_the_scenarios_own_follower_still_follows(tmp_path: Path) -> None:
+    _follows(_fly(tmp_path, feedforward=True), tracking_bound_m=0.9)
 
 
 def test_the_models_were_on(realistic: RunResult) -> None:
@@ -71,9 +88,8 @@ def test_the_models_were_on(realistic: RunResult) -> None:
 
 def test_the_realistic_run_is_deterministic(tmp_path: Path) -> None:
     """A fixed profile and a seed give the same run, every metric to the last bit."""
-    runs = [run_scenario(load_scenario("rc_car"), tmp_path / str(k), RunOptions(
-        duration_s=3.0, realism="paper_dino", progress=False, record=False, land=False))
-        for k in range(2)]
+    runs = [_fly(tmp_path / str(k), feedforward=True, duration_s=3.0, land=False)
+            for k in range(2)]
     a, b = ({k: v for k, v in r.summary.items() if k not in ("wall_time_s", "real_time_factor")}
             for r in runs)
     a["realism"].pop("wall_time_s")
