@@ -57,17 +57,16 @@ def _follows(result: RunResult, tracking_bound_m: float) -> None:
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue #12: since the #10 follower (feedforward, coasting, tilt budget) landed, seed 0 "
-    "of paper_dino loses the car on the first pass (following error 2.80 m against the "
-    "0.30 m bound; the follower before it gave 0.11-0.13 m): its settings are not yet "
-    "tuned for 64 ms latency and an estimated pose"))
 def test_it_still_follows(realistic: RunResult) -> None:
     _follows(realistic, tracking_bound_m=0.9)
 
 
-@pytest.mark.xfail(strict=True, reason="the target-velocity feedforward swings and loses the "
-                   "car under the realistic profile (docs/realism.md, The realistic profile)")
+@pytest.mark.xfail(strict=True, reason=(
+    "issue #12: the #10 follower's target-velocity feedforward swings and loses the car "
+    "under paper_dino on the first pass (seed 0: following error 2.80 m against the 0.30 m "
+    "bound, in view 0.19; without the feedforward 0.14 m and 1.0; the follower before #10 "
+    "gave 0.11-0.13 m): its settings are not yet tuned for 64 ms latency, lost frames and "
+    "an estimated pose (docs/realism.md, The realistic profile)"))
 def test_the_scenarios_own_follower_still_follows(tmp_path: Path) -> None:
     _follows(_fly(tmp_path, feedforward=True), tracking_bound_m=0.9)
 
