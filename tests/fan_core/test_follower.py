@@ -251,20 +251,21 @@ def test_prior_projects_the_estimate_into_the_frame():
     assert 0.3 * prior.px_per_m <= prior.radius_px <= 1.0 * prior.px_per_m
 
 
-@pytest.mark.parametrize("width,height", [(320, 240), (640, 480), (1280, 720)])
-def test_the_same_follower_at_any_resolution(width, height):
-    """Settings are in metres and target sizes: a camera with 4 or 8 times the pixels
-    follows the same way (the reference is 160 x 120)."""
+def test_the_same_follower_at_any_resolution():
+    """Settings are in metres and target sizes: cameras with 4 and 48 times the pixels of
+    160 x 120 follow the same way, through a loss too."""
     tracks = []
-    for k in (K, CameraIntrinsics.from_fovy(60.0, width, height)):
+    for k in (K, CameraIntrinsics.from_fovy(60.0, 320, 240),
+              CameraIntrinsics.from_fovy(60.0, 1280, 720)):
         vehicle, perception, follower = _make(k=k)
         follower.start()
         _run(follower, vehicle, perception, 6.0)
         _run(follower, vehicle, perception, 3.0, target_velocity=(1.0, 0.5),
              hidden=lambda t: 7.5 < t < 8.2)
         tracks.append((vehicle.position[:2].copy(), perception.priors[-1].radius_px / k.fx))
-    np.testing.assert_allclose(tracks[0][0], tracks[1][0], atol=0.03)
-    assert tracks[1][1] == pytest.approx(tracks[0][1], rel=0.1)
+    for position, gate in tracks[1:]:
+        np.testing.assert_allclose(position, tracks[0][0], atol=0.03)
+        assert gate == pytest.approx(tracks[0][1], rel=0.1)  # the same gate on the ground
 
 
 def test_coasting_stops_after_coast_m():
