@@ -236,6 +236,9 @@ class ServoConfig(StrictModel):
     ki: StrictFloat = Field(0.0, ge=0.0, le=20.0, description="1/s^2, pid only")
     kd: StrictFloat = Field(0.0, ge=0.0, le=10.0, description="s (unitless gain on m/s), pid only")
     integral_limit: StrictFloat = Field(1.0, ge=0.0, le=100.0, description="m*s, anti-windup clamp")
+    integral_band_m: StrictFloat = Field(
+        0.5, gt=0.0, le=100.0, description="pid with feedforward: the integral learns errors "
+        "within this (m) only, the residual the feedforward misses, not an approach")
     feedforward: StrictBool = Field(
         True, description="add the estimated target velocity (led by the vehicle's velocity "
         "lag, velocity_time_constant_s) to the P / PID command: a target at constant speed "

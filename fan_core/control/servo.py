@@ -135,7 +135,9 @@ class Servo:
     The derivative acts on the measured error (no kick when the target is reacquired
     far away); the integral is clamped (anti-windup), frozen while a limit (speed, slew,
     tilt budget) holds the command back, and frozen while the target is lost, so the
-    learned target velocity is there again on reacquisition.
+    learned target velocity is there again on reacquisition. With feedforward the
+    integral has only the residual to learn, so it learns errors within integral_band_m
+    only: an approach or a catch-up is a transient, not an offset.
     """
 
     def __init__(self, config: ServoConfig) -> None:
@@ -180,7 +182,9 @@ class Servo:
         if cfg.kind == "pid":
             dt = 0.0 if self._last_time is None else max(timestamp - self._last_time, 0.0)
             if dt > 0 and self._last_error is not None:
-                self._integral = _clamp_norm(self._integral + error * dt, cfg.integral_limit)
+                if not (cfg.feedforward and feedforward is not None) or \
+                        float(np.linalg.norm(error)) <= cfg.integral_band_m:
+                    self._integral = _clamp_norm(self._integral + error * dt, cfg.integral_limit)
                 command = command + cfg.kd * (error - self._last_error) / dt
             command = command + cfg.ki * self._integral
         self._last_error, self._last_time = error, timestamp

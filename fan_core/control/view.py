@@ -10,7 +10,8 @@ the target's (predicted) position stays inside the image, less a margin.
 
 The check is the projection itself, not a small-angle formula: for a candidate
 acceleration, the body attitude that produces it (thrust along (a_x, a_y, g), heading
-kept), the camera pose from the `CameraMount`, and the target's pixel. Each horizontal
+kept), the camera pose from the `CameraMount` (on a gimbal, where its joints settle for
+that attitude), and the target's pixel. Each horizontal
 axis of the heading frame is scaled back (eleven scales from 0 to 1 are tried) to the
 largest acceleration that keeps the pixel inside, or, when none does, to the one that
 keeps it least far out.
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fan_core.control.servo import CameraMount
-from fan_core.types import CameraIntrinsics, FloatArray
+from fan_core.types import CameraIntrinsics, FloatArray, matrix_to_quat
 
 GRAVITY = 9.81
 _SAMPLES = 11  # acceleration scales tried per axis
@@ -69,7 +70,11 @@ class ViewBudget:
         """How far the target's pixel lies outside the margin box (as a fraction of the
         half-size; <= 0 inside), at the attitude that accelerates at `accel_xy`."""
         r_wb = attitude_for_acceleration(accel_xy, yaw)
-        r_wc = r_wb @ self.mount.rotation
+        # On a stabilised gimbal the camera stays level within its travel: then the tilt
+        # costs nothing (the budget only bites beyond the travel limits).
+        rot = self.mount.rotation if self.mount.gimbal is None else \
+            self.mount.rotation_in_body(matrix_to_quat(r_wb))
+        r_wc = r_wb @ rot
         p_cam = r_wc.T @ (np.asarray(target_w, dtype=float) - position - r_wb @ self.mount.offset)
         if p_cam[2] <= 1e-6:
             return math.inf
@@ -104,8 +109,8 @@ class ViewBudget:
         """The largest s in [0, 1] keeping the target inside the margin box with the
         acceleration base + s part; if none does, the s that keeps it least far out, and 1
         when even that is out of the image (nothing to keep: catch up)."""
-        if not part.any():
-            return 1.0
+        if not part.any() or self.violation(target, position, yaw, base + part) <= 0.0:
+            return 1.0  # the usual case: the whole acceleration keeps it in view
         scales = np.linspace(0.0, 1.0, _SAMPLES)
         worst = np.array([self.violation(target, position, yaw, base + s * part)
                           for s in scales])

@@ -95,6 +95,7 @@ class TargetFilter:
         self._t = 0.0
         self._initialized = False
         self._hidden = False
+        self._matrices: tuple[tuple[float, float], tuple[FloatArray, FloatArray]] | None = None
 
     @property
     def hidden(self) -> bool:
@@ -207,7 +208,11 @@ class TargetFilter:
         p = self.params
         accel = p.hidden_accel_std_mps2 if self._hidden else p.accel_std_mps2
         steps = min(math.ceil(dt / _MAX_STEP_S), _MAX_STEPS)
-        f, q = singer_matrices(dt / steps, accel, p.accel_time_s)
+        key = (round(dt / steps, 9), accel)  # to the nanosecond: frame times differ in ulps
+        if self._matrices is None or self._matrices[0] != key:
+            # Frames come at a steady rate: the same step's matrices, again and again.
+            self._matrices = (key, singer_matrices(key[0], accel, p.accel_time_s))
+        f, q = self._matrices[1]
         for _ in range(steps):
             x = f @ x
             cov = _bound_velocity(f @ cov @ f.T + q, p.max_speed_mps)

@@ -175,3 +175,18 @@ def test_integral_is_frozen_while_a_limit_holds_the_command_back():
     for k in range(40, 80):  # unlimited: the integral learns again
         servo.update(np.array([0.2, 0.0]), 0.05 * k)
     assert servo.integral[0] == pytest.approx(0.2 * 0.05 * 40, rel=1e-6)
+
+
+def test_with_feedforward_the_integral_learns_only_small_errors():
+    cfg = ServoConfig(kind="pid", kp=1.0, ki=1.0, integral_limit=5.0, integral_band_m=0.5,
+                      filter_cutoff_hz=1e6, max_speed_mps=10.0, max_accel_mps2=1e6)
+    ff = np.zeros(2)
+    with_ff, without = Servo(cfg), Servo(cfg.model_copy(update={"feedforward": False}))
+    for k in range(20):  # a 1 m approach: a transient, beyond the band
+        with_ff.update(np.array([1.0, 0.0]), 0.05 * k, feedforward=ff)
+        without.update(np.array([1.0, 0.0]), 0.05 * k, feedforward=ff)
+    assert np.linalg.norm(with_ff.integral) == 0.0
+    assert without.integral[0] == pytest.approx(0.05 * 19)  # no feedforward: the lag
+    for k in range(20, 40):  # a residual within the band is learnt
+        with_ff.update(np.array([0.2, 0.0]), 0.05 * k, feedforward=ff)
+    assert with_ff.integral[0] == pytest.approx(0.2 * 0.05 * 20)

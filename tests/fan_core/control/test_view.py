@@ -69,3 +69,18 @@ def test_centred_target_braking_and_a_target_out_of_view_are_not_limited():
     behind = np.array([-6.0, 0.0, 0.0])
     np.testing.assert_allclose(budget.limit(np.array([-3.0, 0.0]), np.zeros(2), behind,
                                             position, 0.0), [-3.0, 0.0])
+
+
+def test_on_a_stabilised_gimbal_the_tilt_costs_nothing_within_its_travel():
+    from fan_core.control.mount import Gimbal
+
+    k = CameraIntrinsics.from_fovy(60.0, 320, 240)
+    position, target = np.array([0.0, 0.0, 4.0]), np.array([1.7, 0.0, 0.0])
+    wanted = np.array([3.0, 0.0])  # 37 degrees of pitch
+    rigid = ViewBudget(k, CameraMount.downward()).limit(wanted, np.zeros(2), target,
+                                                       position, 0.0)
+    wide = ViewBudget(k, CameraMount.downward(gimbal=Gimbal(pitch_limit=math.radians(45.0))))
+    narrow = ViewBudget(k, CameraMount.downward(gimbal=Gimbal(pitch_limit=math.radians(10.0))))
+    assert wide.limit(wanted, np.zeros(2), target, position, 0.0)[0] == pytest.approx(3.0)
+    cut = narrow.limit(wanted, np.zeros(2), target, position, 0.0)[0]
+    assert rigid[0] < cut < 3.0  # beyond the travel, the rest of the tilt is budgeted
