@@ -292,6 +292,11 @@ class Follower:
         if track is None or not track.filter.initialized:
             track = self._track = _Track(self._new_filter())
             track.filter.initialize(m)
+        elif self._searching(m.timestamp):
+            if not self._reachable(track, m):
+                return False
+            track.filter = self._new_filter()  # its old motion ended: a new track
+            track.filter.initialize(m)
         else:
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
@@ -310,6 +315,27 @@ class Follower:
         self._forget_lookalikes_at(m.position, track.size_m)
         return True
 
+    def _searching(self, t: float) -> bool:
+        """Lost in plain view (not hidden) and beyond the coast bounds: the prediction no
+        longer says where the target is (a pushed brick stops, a car turned), only where
+        it could have gone since its last sighting."""
+        track = self._track
+        return track is not None and track.last_seen is not None and \
+            not track.filter.hidden and self.state is FollowerState.LOST and \
+            not self._may_coast(t)
+
+    def _reach_m(self, track: _Track, t: float) -> float:
+        """How far the target can be from its last sighting: the gate's floor plus its
+        top speed times the time since."""
+        assert track.last_seen is not None
+        floor = math.hypot(self.tracking.gate_min_m, 0.5 * track.size_m)
+        return floor + self.tracking.max_speed_mps * max(t - track.last_seen.timestamp, 0.0)
+
+    def _reachable(self, track: _Track, m: GroundMeasurement) -> bool:
+        assert track.last_seen is not None
+        gap = float(np.linalg.norm(m.position - track.last_seen.position))
+        return gap <= self._reach_m(track, m.timestamp)
+
     def _gate_floor(self, track: _Track) -> FloatArray:
         """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
         radius of gate_sigma standard deviations."""
@@ -327,10 +353,16 @@ class Follower:
             below = pose.position[:2]
             return TargetPrior(gate_sigma=cfg.gate_sigma, avoid_px=avoid,
                                px_per_m=pixels_per_metre(below, intrinsics, pose, h))
-        est = track.filter.peek(t)
-        cov = est.position_covariance + track.noise + self._gate_floor(track)
-        got = project_covariance(est.position, cov, intrinsics, pose, h)
-        ppm = pixels_per_metre(est.position, intrinsics, pose, h)
+        if self._searching(t):
+            assert track.last_seen is not None
+            centre_m = track.last_seen.position
+            cov = (self._reach_m(track, t) / cfg.gate_sigma) ** 2 * np.eye(2)
+        else:
+            est = track.filter.peek(t)
+            centre_m = est.position
+            cov = est.position_covariance + track.noise + self._gate_floor(track)
+        got = project_covariance(centre_m, cov, intrinsics, pose, h)
+        ppm = pixels_per_metre(centre_m, intrinsics, pose, h)
         if got is None:
             return TargetPrior(gate_sigma=cfg.gate_sigma, px_per_m=ppm, avoid_px=avoid)
         centre, cov_px = got
@@ -392,8 +424,10 @@ class Follower:
         their size plus their uncertainty, at most their size. Beyond the coast bounds
         (the prediction no longer trusted) only the sure ones."""
         h = self.servo_config.target_height_m
-        trusted = self._track is None or self._track.filter.hidden is False or \
-            self._may_coast(t)
+        # A target lost in plain view (pushed, or manoeuvring past its gate) is as
+        # untrusted beyond the bounds as a hidden one: else the target itself, once
+        # recorded as a look-alike outside a run-away prediction, is avoided for good.
+        trusted = self._track is None or self._may_coast(t)
         zones = []
         for k in self._lookalikes:
             if not (k.sure or trusted):
@@ -434,6 +468,12 @@ class Follower:
             ff = self._feedforward(est)
             xy = self.servo.update(error, t, feedforward=ff,
                                    limit=self._view_limit(frame.intrinsics, vs, est))
+        elif track is not None and track.last_seen is not None and self._searching(t):
+            # Lost in plain view or at the image's edge, the prediction spent: hover over
+            # the last sighting, the centre of the search disc (a target that ran out of
+            # the image is then back in it).
+            error = track.last_seen.position - vs.position[:2]
+            xy = self.servo.update(error, t)
         else:
             self.servo.pause(t)
             xy = np.zeros(2)

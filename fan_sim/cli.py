@@ -249,9 +249,13 @@ def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,
         print(f"\nresults in {out}/ (summary.json"
               + (", recording.rrd: open with `rerun " + str(out / "recording.rrd") + "`)"
                  if options.record else ")"))
-    # The scenario's [expect] bounds: each with its measured value; one failed: exit 1.
+    # The scenario's [expect] bounds (fan's defaults where it has none): each with its
+    # measured value; one failed: exit 1.
     checks = evaluate_expectations(scenario.expectations, result.summary)
     if checks:
+        if scenario.expect_source == "defaults" and not args.quiet:
+            print("\nexpectations: fan's defaults (the scenario has no [expect] section; "
+                  "docs/metrics.md)")
         print(format_expectations(checks, failed_only=args.quiet))
     return result.completed and all(c.passed for c in checks)
 

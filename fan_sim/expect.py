@@ -12,6 +12,11 @@ Each key names a numeric summary metric (docs/metrics.md); a table names a neste
 list the known ones); `evaluate_expectations` compares a summary against the bounds;
 `fan run` prints the results and exits 1 when one fails, or when the run did not
 complete.
+
+A scenario without an `[expect]` section is held to `DEFAULT_EXPECT`: a follow that
+lost the target, never found it again after an occlusion or followed something else
+fails, whoever wrote the scenario. An `[expect]` section replaces the defaults (an empty
+one: no bounds at all).
 """
 
 from __future__ import annotations
@@ -52,6 +57,17 @@ NESTED_METRICS: dict[str, dict[str, str]] = {
                                   "never-reacquired one counts with the time it was visible)",
         "reacquired_after_s_mean": "s, mean over the reacquired ones",
     },
+}
+
+# What "followed" means when the scenario does not say: looser than the shipped
+# scenarios' bounds (docs/metrics.md), with no bound on the tracking error, which depends
+# on the target's speed and the controller.
+DEFAULT_EXPECT: dict[str, Any] = {
+    "target_in_view_fraction": ">= 0.9",
+    "tracked_fraction": ">= 0.8",
+    "lost_longest_s": "<= 2.0",
+    "false_lock_frames": 0,
+    "occlusion_stats": {"never_reacquired": 0, "reacquired_after_s_max": "<= 2.0"},
 }
 
 _OPS: dict[str, Callable[[float, float], bool]] = {

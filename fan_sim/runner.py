@@ -300,6 +300,7 @@ class _SimRun:
         if self.rig is not None and self.rig.summary is not None:
             head["realism"] = self.rig.summary()
         head.update(expectation_summary(sc.expectations, head))  # the [expect] verdict
+        head["expect_source"] = sc.expect_source
         return head
 
 

@@ -32,7 +32,7 @@ from fan_core.config import (
     TrackingConfig,
 )
 from fan_core.control.mount import Gimbal
-from fan_sim.expect import Expectation, parse_expect
+from fan_sim.expect import DEFAULT_EXPECT, Expectation, parse_expect
 from fan_sim.paths import scenarios_dir
 from fan_sim.realism.config import RealismSection, under_profile
 from fan_sim.realism.ground import GroundSection, LightSection
@@ -422,12 +422,13 @@ class DistractorSpec(StrictModel):
         return self
 
 
-def _check_expect(value: dict[str, Any]) -> dict[str, Any]:
-    parse_expect(value)  # raises ValueError naming the metric and the known ones
+def _check_expect(value: dict[str, Any] | None) -> dict[str, Any] | None:
+    if value is not None:
+        parse_expect(value)  # raises ValueError naming the metric and the known ones
     return value
 
 
-ExpectSection = Annotated[dict[str, Any], AfterValidator(_check_expect)]
+ExpectSection = Annotated[dict[str, Any] | None, AfterValidator(_check_expect)]
 
 
 class Scenario(StrictModel):
@@ -443,7 +444,8 @@ class Scenario(StrictModel):
     tracking: TrackingConfig = TrackingConfig()
     servo: ServoConfig = ServoConfig()
     expect: ExpectSection = Field(
-        default_factory=dict, description="pass/fail bounds on summary metrics (fan_sim.expect)")
+        None, description="pass/fail bounds on summary metrics (fan_sim.expect); "
+        "absent: fan's default bounds (docs/metrics.md); empty: none")
     realism: RealismSection = Field(
         RealismSection(), description="latency, camera faults, estimated pose, and a "
         "profile of them (docs/realism.md); default: none of them")
@@ -532,8 +534,13 @@ class Scenario(StrictModel):
 
     @property
     def expectations(self) -> tuple[Expectation, ...]:
-        """The `[expect]` bounds, parsed (empty when the section is absent)."""
-        return parse_expect(self.expect)
+        """The `[expect]` bounds, parsed; fan's defaults when the section is absent."""
+        return parse_expect(DEFAULT_EXPECT if self.expect is None else self.expect)
+
+    @property
+    def expect_source(self) -> str:
+        """Where the bounds come from: "scenario" or "defaults"."""
+        return "defaults" if self.expect is None else "scenario"
 
     def follower_config(self) -> FollowerConfig:
         return FollowerConfig(perception=self.perception, tracking=self.tracking,

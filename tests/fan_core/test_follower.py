@@ -137,9 +137,12 @@ def test_hovers_while_lost_and_resumes_without_coasting():
                   hidden=lambda t: 7.0 < t < 8.0)
     lost = [(t, s) for t, s in states if s is FollowerState.LOST]
     assert lost and 7.0 <= lost[0][0] <= 7.1
-    # While lost, every command is a hover: zero horizontal velocity.
-    lost_cmds = [c for c in vehicle.commands if 7.05 < c.timestamp < 7.95]
-    assert lost_cmds and all(np.allclose(c.velocity[:2], 0.0) for c in lost_cmds)
+    # While lost, no prediction (0.5 m/s on) is flown: the follower brakes and holds over
+    # the last sighting, which it had just passed.
+    lost_cmds = [c for c in vehicle.commands if 7.1 < c.timestamp < 7.95]
+    assert lost_cmds and all(abs(c.velocity[1]) < 1e-9 for c in lost_cmds)
+    assert all(abs(c.velocity[0]) < 0.2 for c in lost_cmds)
+    assert abs(lost_cmds[-1].velocity[0]) < 0.1
     assert states[-1][1] is FollowerState.FOLLOW
 
 
@@ -293,3 +296,51 @@ def test_look_alikes_seen_while_tracking_are_avoided_later():
     np.testing.assert_allclose((u, v), perception._pixel(twin), atol=1.0)
     assert prior.avoided(perception._pixel(twin)) and not prior.avoided(
         perception._pixel(perception.target))
+
+
+class GatingPerception(ProjectingPerception):
+    """As the real pipeline does with a prior: a target outside the gate (or on a known
+    look-alike) is not reported as the target but as an object like it."""
+
+    def process(self, frame: Frame, prior=None) -> FakeResult:
+        result = super().process(frame, prior)
+        if not len(result.target) or prior is None or prior.accepts(result.centroid):
+            return result
+        empty = Detections.empty(self.k.height, self.k.width, ("target",))
+        return FakeResult(empty, PerceptionState.REDETECTING,
+                          lookalikes=(Lookalike(result.centroid, 25.0),))
+
+
+def _shove(t: float, start: float, distance: float, duration: float) -> float:
+    """Minimum-jerk push: how a hand moves a brick (fan_sim's bursts motion)."""
+    x = min(max((t - start) / duration, 0.0), 1.0)
+    return distance * (10 * x ** 3 - 15 * x ** 4 + 6 * x ** 5)
+
+
+@pytest.mark.parametrize("distance,duration", [(3.0, 1.2), (3.5, 1.4), (4.0, 1.6)])
+def test_a_shoved_target_is_found_again_where_it_stopped(distance, duration):
+    """A brick shoved by hand: from rest to a peak speed of 1.9 d / T and to rest again in
+    T. The estimate cannot brake that hard and its prediction runs on past the brick,
+    which is refused and recorded as a look-alike meanwhile (never seen beside the
+    target: not a sure one). Beyond the coast bounds the search looks around the last
+    sighting and follows the brick again, lying in plain view."""
+    vehicle = KinematicVehicle()
+    perception = GatingPerception(vehicle)
+    servo = ServoConfig(kind="p", kp=1.2, max_speed_mps=0.5)  # slower than the shove
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    t0, start, states = vehicle.time + 0.2, perception.target[0], []
+    for i in range(int(12.0 / 0.01)):
+        vehicle.step(0.01)
+        perception.target[0] = start + _shove(vehicle.time, t0, distance, duration)
+        if i % 3 == 0:
+            states.append((vehicle.time, follower.on_frame(Frame(image, vehicle.time, K)).state))
+    stopped = t0 + duration
+    lost = [t for t, s in states if s is FollowerState.LOST]
+    back = [t for t, s in states if s is FollowerState.FOLLOW and lost and t > lost[-1]]
+    # Beyond the coast bounds (<= 1 s here), then a flight back at 0.5 m/s: within 3 s.
+    assert back and back[0] - stopped < 3.0, (lost[:1], lost[-1:], back[:1])
+    assert states[-1][1] is FollowerState.FOLLOW
+    assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.05

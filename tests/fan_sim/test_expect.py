@@ -10,6 +10,7 @@ import pytest
 
 from fan_sim import cli
 from fan_sim.expect import (
+    DEFAULT_EXPECT,
     Expectation,
     evaluate_expectations,
     expectation_summary,
@@ -129,3 +130,58 @@ def test_fan_run_prints_the_bounds_and_exits_1_when_one_fails(
     assert [e["passed"] for e in summary["expectations"]] == [False, True]
     assert summary["expectations"][0]["measured"] == pytest.approx(
         summary["tracking_error_mean_m"])
+
+
+def test_a_scenario_without_expect_is_held_to_the_defaults(tmp_path: Path) -> None:
+    brick = load_scenario("brick")  # ships without an [expect] section
+    assert brick.expect_source == "defaults"
+    assert brick.expectations == parse_expect(DEFAULT_EXPECT)
+    assert {e.metric for e in brick.expectations} >= {
+        "target_in_view_fraction", "tracked_fraction", "lost_longest_s", "false_lock_frames",
+        "occlusion_stats.never_reacquired"}
+    path = tmp_path / "no_bounds.toml"
+    path.write_text(Path(brick.source).read_text() + "\n[expect]\n")  # empty: no bounds
+    mine = load_scenario(path)
+    assert mine.expect_source == "scenario" and mine.expectations == ()
+
+
+@pytest.mark.parametrize("change,failed", [
+    ({}, []),
+    ({"tracked_fraction": 0.54, "lost_longest_s": 13.6},  # the target in view, not followed
+     ["tracked_fraction", "lost_longest_s"]),
+    ({"false_lock_frames": 120}, ["false_lock_frames"]),  # a look-alike took the track
+    ({"target_in_view_fraction": 0.4}, ["target_in_view_fraction"]),  # it outran the drone
+    ({"occlusion_stats": {"count": 2, "never_reacquired": 1, "reacquired_after_s_max": 9.0}},
+     ["occlusion_stats.never_reacquired", "occlusion_stats.reacquired_after_s_max"]),
+])
+def test_the_default_bounds_fail_a_follow_that_lost_or_mistook_the_target(
+        change: dict, failed: list[str]) -> None:
+    good = {"completed": True, "target_in_view_fraction": 1.0, "tracked_fraction": 0.98,
+            "lost_longest_s": 0.6, "false_lock_frames": 0, "tracking_error_mean_m": 2.0,
+            "occlusion_stats": {"count": 1, "never_reacquired": 0,
+                                "reacquired_after_s_max": 0.4}}
+    results = evaluate_expectations(parse_expect(DEFAULT_EXPECT), {**good, **change})
+    assert [r.metric for r in results if not r.passed] == failed
+
+
+def test_fan_run_fails_a_lost_follow_of_a_scenario_without_bounds(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A car that drives out of the image at 2 m/s, a follower held to 0.05 m/s: no
+    [expect] section, and still `fan run` exits 1 and says why."""
+    text = Path(load_scenario("brick").source).read_text()
+    head, _, _ = text.partition("[targets.motion]")
+    path = tmp_path / "outrun.toml"
+    path.write_text(head.replace('kind = "brick"', 'kind = "rc_car"') + (
+        '[targets.motion]\ntype = "path"\nspeed_mps = 2.0\nstart_s = 6.0\nclosed = false\n'
+        'waypoints = [[0.0, 0.0], [30.0, 0.0]]\n\n[perception]\ntarget_label = "brick"\n\n'
+        '[[perception.queries]]\nlabel = "brick"\nkind = "click"\non = "brick"\n\n'
+        '[[perception.queries]]\nlabel = "ground"\nkind = "click"\npixel = [40.0, 40.0]\n\n'
+        '[servo]\nmax_speed_mps = 0.05\n'))
+    out = tmp_path / "out"
+    code = cli.main(["run", str(path), "--duration", "6", "--no-record", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert code == cli.EXIT_FAILURE
+    assert "fan's defaults" in printed and "FAIL  target_in_view_fraction >= 0.9" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["expect_source"] == "defaults" and summary["passed"] is False
+    assert summary["target_in_view_fraction"] < 0.9
