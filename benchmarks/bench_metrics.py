@@ -61,20 +61,20 @@ def scenario_costs(name: str, seconds: float) -> None:
     sc = load_scenario(name)
     target = sc.target_name
     world = World(sc)
-    renderer = world._ensure_renderer()  # noqa: SLF001 - the renderer alone is the baseline
+    renderer = world.camera.renderer  # the renderer alone is the baseline
     counts = {"alone": 0, "rays": 0}
-    alone, rays = renderer.render_alone, world._ray_visibility  # noqa: SLF001
+    alone, rays = renderer.render_alone, world.ground_truth._ray_visibility  # noqa: SLF001
 
     def count_alone(data, label):  # noqa: ANN001, ANN202
         counts["alone"] += 1
         return alone(data, label)
 
-    def count_rays(k):  # noqa: ANN001, ANN202
+    def count_rays(k, camera):  # noqa: ANN001, ANN202
         counts["rays"] += 1
-        return rays(k)
+        return rays(k, camera)
 
     renderer.render_alone = count_alone  # type: ignore[method-assign]
-    world._ray_visibility = count_rays  # type: ignore[method-assign]  # noqa: SLF001
+    world.ground_truth._ray_visibility = count_rays  # type: ignore[method-assign]  # noqa: SLF001
     metrics = MetricsRecorder(target)
     start = 6.0  # as a run: following starts after take-off
     world.step_until(start)

@@ -67,7 +67,7 @@ def physics_rates(scenario: Scenario, seconds: float) -> tuple[float, float]:
 
 def render_ms(scenario: Scenario, segmentation: bool, frames: int) -> float:
     world = hovering_world(scenario, segmentation)
-    renderer = world._ensure_renderer()  # noqa: SLF001 - the renderer alone is the point
+    renderer = world.camera.renderer  # the renderer alone is the point
     times = []
     for _ in range(frames):
         started = time.perf_counter()
@@ -82,7 +82,7 @@ def closed_sim(scenario: Scenario, segmentation: bool, seconds: float
     """(real-time factor, ms per frame for the whole step, ms per frame rendering alone),
     the two per-frame figures measured in alternating blocks on the same world."""
     world = hovering_world(scenario, segmentation)
-    renderer = world._ensure_renderer()  # noqa: SLF001
+    renderer = world.camera.renderer
     block = max(int(scenario.camera.rate_hz), 1)
     full, render, sim_time, wall = [], [], 0.0, 0.0
     while sim_time < seconds:

@@ -36,6 +36,8 @@ KIND_BODY = {"rc_car": "rc_car", "drone": "drone", "brick": "brick"}
 # The material that a `color` in the scenario replaces, per model.
 KIND_MAIN_MATERIAL = {"rc_car": "car_paint", "drone": "tdrone_frame", "brick": "brick_clay"}
 MIN_OFFSCREEN = (640, 480)  # room for a 640x480 overview render besides the camera
+# OpenCV camera axes (x right, y down, z forward) from MuJoCo's (x right, y up, -z forward).
+MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
 
 
 @dataclass(frozen=True)
@@ -264,6 +266,5 @@ def camera_mount(model: mujoco.MjModel) -> CameraMount:
             mujoco.mjtCamLight.mjCAMLIGHT_FIXED):
         raise ValueError(f"camera {CAMERA_NAME!r} must be fixed to body {VEHICLE_BODY!r} "
                          f"(mode fixed) for its mount to be known; check scenes/quadrotor.xml")
-    # MuJoCo's camera looks along its -z with y up; OpenCV's along +z with y down.
-    rotation = quat_to_matrix(model.cam_quat[cam.id]) @ np.diag([1.0, -1.0, -1.0])
+    rotation = quat_to_matrix(model.cam_quat[cam.id]) @ MJ_TO_CV
     return CameraMount(rotation=rotation, offset=model.cam_pos[cam.id].copy())

@@ -1,7 +1,8 @@
 """The architecture's import rules, enforced by import-linter (pyproject.toml
 [tool.importlinter]): fan_core, the code that flies, never imports mujoco, fan_sim or
 sitl; sitl never imports fan_sim (it reaches the world through sitl.port); fan_sim never
-imports sitl (it finds PX4 by the `fan.vehicles` entry point).
+imports sitl (it finds PX4 by the `fan.vehicles` entry point); the World's parts
+(fan_sim.physics, .camera, .truth) never import the World.
 
 A second, independent check reads every module's imports with `ast`, so the rule for
 fan_core holds even where import-linter is not installed.
@@ -46,6 +47,14 @@ def test_sitl_reaches_the_simulator_only_through_its_port() -> None:
 
 def test_fan_sim_finds_px4_by_its_entry_point_not_by_import() -> None:
     proc = lint_imports("sim")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "1 kept, 0 broken" in proc.stdout
+
+
+def test_the_world_is_its_parts_and_the_parts_do_not_know_it() -> None:
+    """fan_sim.world composes fan_sim.truth, .camera and .physics; none imports the World,
+    the camera and the physics not each other, the physics not the truth."""
+    proc = lint_imports("world")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "1 kept, 0 broken" in proc.stdout
 

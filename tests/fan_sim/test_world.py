@@ -243,7 +243,7 @@ def test_the_extra_render_only_when_another_object_may_hide_the_target(
     """The default loop: the car alone in the image costs no second render, nor does
     the car wholly inside the tunnel; the car half in it does."""
     with World(load_scenario("rc_car")) as world:
-        renderer = world._ensure_renderer()  # noqa: SLF001 - counting its calls is the point
+        renderer = world.camera.renderer
         calls = []
         original = renderer.render_alone
         monkeypatch.setattr(renderer, "render_alone",
