@@ -65,6 +65,20 @@ def test_the_world_satisfies_the_port(world) -> None:  # noqa: ANN001
     assert world.time == 0.0
 
 
+def test_the_port_is_the_worlds_physics(scenario) -> None:  # noqa: ANN001
+    """fan_sim.physics.Physics alone is the port (the World only passes it through): a
+    simulator for PX4 needs no camera and no ground truth."""
+    from fan_sim.physics import Physics
+
+    physics = Physics(scenario, external_motors=True)
+    assert_satisfies(physics, SimulatorPort)
+    physics.set_motor_commands(np.zeros(4))
+    for _ in range(10):
+        physics.step()
+    assert physics.time == pytest.approx(10 * physics.physics_dt)
+    assert physics.imu().accel[2] == pytest.approx(9.81, abs=0.3)
+
+
 def imported_modules(path: Path) -> set[str]:
     tree = ast.parse(path.read_text(), str(path))
     names: set[str] = set()
