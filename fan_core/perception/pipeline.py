@@ -31,7 +31,13 @@ from fan_core.perception.descriptors.base import DescriptorBackend, DescriptorMa
 from fan_core.perception.detection.base import Detector, grid_components, similarity
 from fan_core.perception.detection.masks import describe_mask, frame_mask
 from fan_core.perception.prior import Lookalike, TargetPrior
-from fan_core.perception.query import QuerySet, box_to_mask, click_descriptor
+from fan_core.perception.query import (
+    QuerySet,
+    box_to_mask,
+    check_prompt,
+    click_descriptor,
+    prompt_mask,
+)
 from fan_core.perception.redetection import DescriptorMemory
 from fan_core.perception.segmentation.base import Segmenter
 from fan_core.perception.tracking import MaskTracker, TrackerParams
@@ -374,17 +380,12 @@ class TargetPipeline:
         self.state = PerceptionState.TRACKING
 
     def _prompt_mask(self, image: ImageU8, dmap: DescriptorMap, prompt: _Prompt) -> BoolArray:
-        big_h, big_w = image.shape[:2]
-        if prompt.point is not None:
-            u, v = prompt.point
-            if not (0 <= u < big_w and 0 <= v < big_h):
-                raise ValueError(f"provide_click: ({u:.1f}, {v:.1f}) is outside the "
-                                 f"{big_w}x{big_h} frame")
+        """The click's / box's object: the segmenter's mask (query.prompt_mask, as for the
+        queries), else the descriptor wand."""
+        check_prompt("provide_click", image.shape[:2], point=prompt.point)
         if self.segmenter is not None:
-            mask = self.segmenter.segment_prompt(image, point=prompt.point, box=prompt.box)
-            if prompt.box is not None:
-                mask = mask & box_to_mask(prompt.box, big_h, big_w)
-            if mask.any():
+            mask = prompt_mask(self.segmenter, image, point=prompt.point, box=prompt.box)
+            if mask is not None:
                 return mask
         return self._wand(image, dmap, prompt)
 
