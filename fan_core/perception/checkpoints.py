@@ -38,6 +38,10 @@ SAFETENSORS_INDEX = "model.safetensors.index.json"
 PICKLE_WEIGHTS = ("pytorch_model.bin", "pytorch_model.bin.index.json")
 _REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 _DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+# The image normalisation of ImageNet-trained towers (DINO, SAM), when a checkpoint's
+# preprocessor_config.json does not give its own.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,44 @@ def load_model(model_cls: Any, path: Path, what: str, runtime: Runtime, **kwargs
     for p in model.parameters():
         p.requires_grad_(False)
     return model
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checked checkpoint directory, its model loaded, and its preprocessing settings
+    (preprocessor_config.json, {} without one)."""
+
+    path: Path
+    model: Any
+    preprocessor: dict[str, Any]
+
+    def normalization(self, mean: tuple[float, ...], std: tuple[float, ...]
+                      ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The per-channel image mean and std the model expects: the preprocessor's,
+        else `mean` and `std` (the model family's published values)."""
+        pre = self.preprocessor
+        return tuple(pre.get("image_mean", mean)), tuple(pre.get("image_std", std))
+
+
+def open_checkpoint(
+    checkpoint: str | Path | None, *, what: str, default_repo: str,
+    model_types: tuple[str, ...], model_class: str, runtime: Runtime,
+    cache_dir: Path | None = None, **kwargs: Any,
+) -> Checkpoint:
+    """Find (resolve_checkpoint), check (check_checkpoint) and load (load_model) the
+    checkpoint of a backend: transformers' `model_class` (e.g. "SamModel"), with
+    `kwargs` for its from_pretrained. `what` names the model in every error."""
+    path = resolve_checkpoint(checkpoint, default_repo, what, cache_dir)
+    check_checkpoint(path, model_types, what)
+    import transformers
+
+    model = load_model(getattr(transformers, model_class), path, what, runtime, **kwargs)
+    return Checkpoint(path, model, read_preprocessor(path))
+
+
+def channel_tensor(values: tuple[float, ...]) -> torch.Tensor:
+    """Per-channel values (R, G, B) as a (1, 3, 1, 1) float32 tensor for NCHW images."""
+    return torch.tensor(values, dtype=torch.float32).view(1, 3, 1, 1)
 
 
 def accelerate(

@@ -117,8 +117,9 @@ def test_the_hidden_half_is_the_plates_side() -> None:
 
 
 def _truth(fraction: float) -> TargetTruth:
-    return TargetTruth(name="car", kind="rc_car", label=1, pose=Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])),
-                       center_px=None, in_view=False, in_tunnel=False, pixel_count=None,
+    pose = Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+    return TargetTruth(name="car", kind="rc_car", label=1, pose=pose, center_px=None,
+                       in_view=False, in_tunnel=False, pixel_count=None,
                        visible_fraction=fraction)
 
 

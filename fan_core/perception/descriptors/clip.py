@@ -37,12 +37,10 @@ from fan_core.perception.checkpoints import (
     DTypeName,
     Runtime,
     accelerate,
-    check_checkpoint,
+    channel_tensor,
     check_rgb,
-    load_model,
+    open_checkpoint,
     quiet_transformers,
-    read_preprocessor,
-    resolve_checkpoint,
 )
 from fan_core.perception.descriptors.base import (
     DescriptorBackend,
@@ -92,13 +90,12 @@ class ClipBackend(DescriptorBackend):
                 f"({batch_size}) and region_stride ({region_stride}) >= 1"
             )
         self.runtime = Runtime(device=device, dtype=dtype, accelerate=accelerate)
-        path = resolve_checkpoint(checkpoint, DEFAULT_REPO, "CLIP", cache_dir)
-        check_checkpoint(path, ("clip",), "CLIP")
-        self.checkpoint = path
-        from transformers import CLIPModel
-
-        self._model = load_model(CLIPModel, path, "CLIP", self.runtime)
-        self._tokenizer = _load_tokenizer(path)
+        loaded = open_checkpoint(checkpoint, what="CLIP", default_repo=DEFAULT_REPO,
+                                 model_types=("clip",), model_class="CLIPModel",
+                                 runtime=self.runtime, cache_dir=cache_dir)
+        self.checkpoint = loaded.path
+        self._model = loaded.model
+        self._tokenizer = _load_tokenizer(loaded.path)
         self.input_px = int(self._model.config.vision_config.image_size)
         self.patch_size = int(self._model.config.vision_config.patch_size)
         self.load_size = self.input_px if load_size is None else load_size
@@ -106,11 +103,8 @@ class ClipBackend(DescriptorBackend):
         self.batch_size = batch_size
         self.segmenter = segmenter
         self.region_stride = region_stride
-        pre = read_preprocessor(path)
-        mean = pre.get("image_mean", CLIP_MEAN)
-        std = pre.get("image_std", CLIP_STD)
-        self._mean = torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1)
-        self._std = torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1)
+        mean, std = loaded.normalization(CLIP_MEAN, CLIP_STD)
+        self._mean, self._std = channel_tensor(mean), channel_tensor(std)
         self._fill = tuple(int(round(255 * m)) for m in mean)  # pads to zero after norm
         self._image_tower = _ImageEmbedding(self._model)
         self._dense_tower = _DenseEmbedding(self._model)

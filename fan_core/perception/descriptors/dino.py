@@ -27,16 +27,16 @@ import torch.nn.functional as F
 from torch import nn
 
 from fan_core.perception.checkpoints import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
     Accelerate,
     BackendError,
     DTypeName,
     Runtime,
     accelerate,
-    check_checkpoint,
+    channel_tensor,
     check_rgb,
-    load_model,
-    read_preprocessor,
-    resolve_checkpoint,
+    open_checkpoint,
 )
 from fan_core.perception.descriptors.base import DescriptorBackend, DescriptorMap, normalize
 from fan_core.types import ImageU8
@@ -45,8 +45,7 @@ Variant = Literal["dino", "dinov2"]
 
 DEFAULT_REPOS: dict[str, str] = {"dino": "facebook/dino-vits8", "dinov2": "facebook/dinov2-small"}
 _MODEL_TYPES: dict[str, tuple[str, ...]] = {"dino": ("vit",), "dinov2": ("dinov2",)}
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
+_MODEL_CLASSES = {"dino": "ViTModel", "dinov2": "Dinov2Model"}  # transformers' classes
 
 
 class DinoBackend(DescriptorBackend):
@@ -74,10 +73,14 @@ class DinoBackend(DescriptorBackend):
         self.name = variant
         self.runtime = Runtime(device=device, dtype=dtype, accelerate=accelerate)
         what = "DINO" if variant == "dino" else "DINOv2"
-        path = resolve_checkpoint(checkpoint, DEFAULT_REPOS[variant], what, cache_dir)
-        check_checkpoint(path, _MODEL_TYPES[variant], what)
-        self.checkpoint = path
-        self._model = _load_vit(path, variant, what, self.runtime)
+        # DINO's ViTModel without its pooler: the last block's keys are all it needs.
+        options = {"add_pooling_layer": False} if variant == "dino" else {}
+        loaded = open_checkpoint(checkpoint, what=what, default_repo=DEFAULT_REPOS[variant],
+                                 model_types=_MODEL_TYPES[variant],
+                                 model_class=_MODEL_CLASSES[variant], runtime=self.runtime,
+                                 cache_dir=cache_dir, **options)
+        self.checkpoint = loaded.path
+        self._model = loaded.model
         self.patch_size = _patch_size(self._model)
         self.stride = stride if stride is not None else max(1, self.patch_size // 2)
         if not 1 <= self.stride <= self.patch_size:
@@ -90,9 +93,8 @@ class DinoBackend(DescriptorBackend):
         _make_overlapping(self._model, self.stride)
         self._facet = KeyFacet(self._model)
         self._compiled: dict[tuple[int, int], Any] = {}  # one traced graph per input size
-        pre = read_preprocessor(path)
-        self._mean = torch.tensor(pre.get("image_mean", IMAGENET_MEAN)).view(1, 3, 1, 1)
-        self._std = torch.tensor(pre.get("image_std", IMAGENET_STD)).view(1, 3, 1, 1)
+        mean, std = loaded.normalization(IMAGENET_MEAN, IMAGENET_STD)
+        self._mean, self._std = channel_tensor(mean), channel_tensor(std)
 
     @property
     def dim(self) -> int:
@@ -193,14 +195,6 @@ def _accepts_interpolate_flag(model: nn.Module) -> bool:
     import inspect
 
     return "interpolate_pos_encoding" in inspect.signature(model.forward).parameters
-
-
-def _load_vit(path: Path, variant: Variant, what: str, runtime: Runtime) -> Any:
-    from transformers import Dinov2Model, ViTModel
-
-    if variant == "dino":
-        return load_model(ViTModel, path, what, runtime, add_pooling_layer=False)
-    return load_model(Dinov2Model, path, what, runtime)
 
 
 def _patch_size(model: Any) -> int:

@@ -29,23 +29,21 @@ import torch.nn.functional as F
 from torch import nn
 
 from fan_core.perception.checkpoints import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
     Accelerate,
     BackendError,
     DTypeName,
     Runtime,
     accelerate,
-    check_checkpoint,
+    channel_tensor,
     check_rgb,
-    load_model,
-    read_preprocessor,
-    resolve_checkpoint,
+    open_checkpoint,
 )
 from fan_core.perception.segmentation.base import Segmenter
 from fan_core.types import BoolArray, FloatArray, ImageU8
 
 DEFAULT_REPO = "facebook/sam-vit-base"
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 class SamSegmenter(Segmenter):
@@ -86,12 +84,11 @@ class SamSegmenter(Segmenter):
                 f"SAM points_per_side ({points_per_side}) and points_per_batch "
                 f"({points_per_batch}) must be >= 1"
             )
-        path = resolve_checkpoint(checkpoint, DEFAULT_REPO, "SAM", cache_dir)
-        check_checkpoint(path, ("sam",), "SAM")
-        self.checkpoint = path
-        from transformers import SamModel
-
-        self._model = load_model(SamModel, path, "SAM", self.runtime)
+        loaded = open_checkpoint(checkpoint, what="SAM", default_repo=DEFAULT_REPO,
+                                 model_types=("sam",), model_class="SamModel",
+                                 runtime=self.runtime, cache_dir=cache_dir)
+        self.checkpoint = loaded.path
+        self._model = loaded.model
         self.points_per_side = points_per_side
         self.points_per_batch = points_per_batch
         self.pred_iou_thresh = pred_iou_thresh
@@ -99,13 +96,13 @@ class SamSegmenter(Segmenter):
         self.stability_score_offset = stability_score_offset
         self.box_nms_thresh = box_nms_thresh
         self.min_mask_area = min_mask_area
-        pre = read_preprocessor(path)
+        pre = loaded.preprocessor
         side = int(self._model.config.vision_config.image_size)
         self.longest_edge = int(pre.get("size", {}).get("longest_edge", side))
         pad = pre.get("pad_size", {"height": side, "width": side})
         self.pad_size = (int(pad["height"]), int(pad["width"]))
-        self._mean = torch.tensor(pre.get("image_mean", IMAGENET_MEAN)).view(1, 3, 1, 1)
-        self._std = torch.tensor(pre.get("image_std", IMAGENET_STD)).view(1, 3, 1, 1)
+        mean, std = loaded.normalization(IMAGENET_MEAN, IMAGENET_STD)
+        self._mean, self._std = channel_tensor(mean), channel_tensor(std)
         self._encoder = _ImageEncoder(self._model)
         self._compiled: Any = None
         # The last frame's embeddings and automatic masks: SAM+CLIP asks for the masks of

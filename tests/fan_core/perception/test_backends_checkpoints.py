@@ -12,12 +12,16 @@ import pytest
 import torch
 
 from fan_core.perception.checkpoints import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
     BackendError,
     CheckpointError,
     Runtime,
+    channel_tensor,
     check_checkpoint,
     convert_to_safetensors,
     main,
+    open_checkpoint,
     resolve_checkpoint,
     resolve_device,
 )
@@ -98,6 +102,34 @@ def test_invalid_config_json(tiny: dict[str, Path], tmp_path: Path) -> None:
 def test_wrong_model_type_is_refused(tiny: dict[str, Path]) -> None:
     with pytest.raises(CheckpointError, match="holds a 'clip' model; expected model_type 'vit'"):
         DinoBackend(tiny["clip"])
+
+
+def test_open_checkpoint_finds_checks_and_loads_in_one_place(tiny: dict[str, Path],
+                                                             tmp_path: Path) -> None:
+    """The path every backend (DINO, CLIP, SAM) loads its weights by."""
+    ckpt = _copy(tiny["dino"], tmp_path / "dino")
+    loaded = open_checkpoint(ckpt, what="DINO", default_repo="facebook/dino-vits8",
+                             model_types=("vit",), model_class="ViTModel",
+                             runtime=Runtime(), add_pooling_layer=False)
+    assert loaded.path == ckpt and type(loaded.model).__name__ == "ViTModel"
+    assert loaded.model.pooler is None  # the kwargs reached from_pretrained
+    assert not loaded.model.training
+    assert not any(p.requires_grad for p in loaded.model.parameters())
+    # No preprocessor_config.json: the family's published normalisation.
+    assert loaded.preprocessor == {}
+    assert loaded.normalization(IMAGENET_MEAN, IMAGENET_STD) == (IMAGENET_MEAN, IMAGENET_STD)
+    (ckpt / "preprocessor_config.json").write_text(json.dumps(
+        {"image_mean": [0.5, 0.5, 0.5], "image_std": [0.25, 0.5, 1.0]}))
+    again = open_checkpoint(ckpt, what="DINO", default_repo="facebook/dino-vits8",
+                            model_types=("vit",), model_class="ViTModel", runtime=Runtime())
+    assert again.normalization(IMAGENET_MEAN, IMAGENET_STD) == ((0.5, 0.5, 0.5),
+                                                                 (0.25, 0.5, 1.0))
+    t = channel_tensor((0.25, 0.5, 1.0))
+    assert t.shape == (1, 3, 1, 1) and t.dtype == torch.float32
+    assert t.flatten().tolist() == [0.25, 0.5, 1.0]
+    with pytest.raises(CheckpointError, match="SAM checkpoint .* holds a 'vit' model"):
+        open_checkpoint(ckpt, what="SAM", default_repo="facebook/sam-vit-base",
+                        model_types=("sam",), model_class="SamModel", runtime=Runtime())
 
 
 def test_truncated_weights_are_reported_as_corrupt(tiny: dict[str, Path], tmp_path: Path) -> None:
