@@ -61,23 +61,23 @@ class World:
         self.segmentation = segmentation
         self.physics = Physics(scenario, external_motors)
         self.ground_truth = GroundTruth(self.physics.model, self.physics.data, scenario,
-                                 self.physics.tunnels)
+                                        self.physics.tunnels)
         self.camera = SimCamera(self.physics.model, self.physics.data, scenario,
                                 self.ground_truth.geom_labels)
         self._start()
 
     def _start(self) -> None:
-        """The episode's own state back to t = 0 (the physics has just been reset)."""
+        """The World's own state at t = 0 (its parts are at their start)."""
         self._frame_index = 0
         self._tick = 0
         self._synced_step = -1
-        self.ground_truth.reset()
         self._sync()
 
     def reset(self) -> None:
         """Back to t = 0: vehicle disarmed at its start, targets at their start, the same
         random draws as any other run of this scenario and seed."""
         self.physics.reset()
+        self.ground_truth.reset()
         self._start()
 
     # ------------------------------------------------------------------ the parts' state
