@@ -22,7 +22,7 @@ import numpy as np
 
 from fan_core.control.servo import CameraMount
 from fan_core.follower import FollowerStep
-from fan_core.io.video import LatestFrameReader
+from fan_core.io.stream import open_camera
 from fan_core.live import check_camera, live_mission, live_options
 from fan_core.mission import Mission, MissionObserver, MissionReport
 from fan_core.perception.factory import build_models
@@ -38,7 +38,7 @@ from fan_sim.scenario import Scenario
 @dataclass(frozen=True)
 class LiveRunOptions:
     connect: str  # MAVLink connection string (docs/hardware.md)
-    camera: str  # camera index, device, stream URL or video file
+    camera: str  # camera index, device, stream URL, RTP stream (udp://, .sdp) or video file
     record: bool = True
     image_every: int = 3
     watchdog_s: float | None = None
@@ -103,7 +103,7 @@ def run_live(scenario: Scenario, out: Path, options: LiveRunOptions) -> dict[str
     recorder = Recorder(out / "recording.rrd", "live", image_every=options.image_every) \
         if options.record else None
     try:
-        with LatestFrameReader(options.camera, intrinsics) as reader, \
+        with open_camera(options.camera, intrinsics) as reader, \
                 MavlinkVehicle(MavlinkSettings(connection=options.connect)) as vehicle:
             observers = [LiveRecording(recorder, vehicle, mount)] if recorder else []
             mission = live_mission(vehicle, reader, config, mission_options, mount=mount,

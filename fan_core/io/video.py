@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
 import cv2
 import numpy as np
@@ -28,6 +28,20 @@ Source = int | str | Path
 
 class VideoSourceError(RuntimeError):
     """The video source cannot be opened or delivers frames that do not fit."""
+
+
+class Capture(Protocol):
+    """What the reader's thread uses of a source (the part of cv2.VideoCapture it calls):
+    `grab()` waits for the next frame (False: the source ended), `retrieve()` gives it as
+    BGR, `get(cv2.CAP_PROP_POS_MSEC)` its position in the source."""
+
+    def grab(self) -> bool: ...
+
+    def retrieve(self) -> tuple[bool, np.ndarray | None]: ...
+
+    def get(self, prop: int) -> float: ...
+
+    def release(self) -> None: ...
 
 
 class LatestFrameReader:
@@ -64,7 +78,7 @@ class LatestFrameReader:
         self.clock = clock
         self.api_preference = api_preference
         self.frame_timeout_s = frame_timeout_s
-        self._cap: cv2.VideoCapture | None = None
+        self._cap: Capture | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._cond = threading.Condition()
@@ -80,6 +94,15 @@ class LatestFrameReader:
     def start(self) -> LatestFrameReader:
         if self._thread is not None:
             raise RuntimeError("LatestFrameReader.start: already started")
+        self._cap = self._open_capture()
+        self._thread = threading.Thread(target=self._run, name="LatestFrameReader",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def _open_capture(self) -> Capture:
+        """The grabbing backend (OpenCV's VideoCapture here; an RTP stream reader
+        overrides this, see fan_core.io.stream)."""
         if isinstance(self.source, str) and "://" not in self.source \
                 and not Path(self.source).exists():
             raise VideoSourceError(f"video source {self.source!r} does not exist; give a "
@@ -90,11 +113,7 @@ class LatestFrameReader:
             raise VideoSourceError(
                 f"video source {self.source!r} could not be opened by OpenCV; check the "
                 "device / URL / file and the OpenCV build's backends (cv2.getBuildInformation)")
-        self._cap = cap
-        self._thread = threading.Thread(target=self._run, name="LatestFrameReader",
-                                        daemon=True)
-        self._thread.start()
-        return self
+        return cap
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """Stop the thread and release the source (idempotent)."""
