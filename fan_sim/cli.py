@@ -1,6 +1,7 @@
 """`fan`: run closed-loop following scenarios, list and check scenarios.
 
     fan run [SCENARIO] [--out DIR] [--controller p|pid] [--duration S] ...
+    fan sim [SCENARIO] [--speed X] [--no-px4] ...   (fan_sim/simulator.py)
     fan scenarios
     fan check SCENARIO
     fan sweep SPEC | fan tune SPEC | fan plot DIR   (fan_sim/sweep/cli.py)
@@ -33,6 +34,7 @@ from fan_core.config import (
     SegmenterName,
     ServoKind,
 )
+from fan_core.io.stream import StreamError, StreamSettings, stream_address
 from fan_core.mission import MissionError
 from fan_core.perception.errors import BackendError
 from fan_core.preflight import PreflightError
@@ -57,6 +59,7 @@ from fan_sim.scenario import (
     available_scenarios,
     load_scenario,
 )
+from fan_sim.simulator import SimulatorOptions, SimulatorSetupError
 from fan_sim.sweep import cli as sweep_cli
 from fan_sim.sweep.spec import SweepError
 
@@ -156,6 +159,37 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true",
                      help="write into --out even if it already holds a run")
 
+    sim = sub.add_parser("sim", help="run a scenario's world as PX4's simulator, with the "
+                                     "camera on UDP (fly it from another program)")
+    sim.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                     help=f"scenario name or path to a .toml file (default: {DEFAULT_SCENARIO})")
+    sim.add_argument("--out", type=Path, default=None,
+                     help="output folder: summary.json, truth.jsonl, recording.rrd, "
+                          "camera.sdp/.json, px4/ (default: a new folder under runs/)")
+    sim.add_argument("--speed", type=_number(minimum=0, exclusive=True), default=1.0,
+                     metavar="X", help="simulated seconds per wall-clock second (default 1)")
+    sim.add_argument("--duration", type=_number(minimum=0, exclusive=True), default=None,
+                     metavar="S", help="stop S simulated seconds after PX4 arms "
+                                       "(default: run until Ctrl-C)")
+    sim.add_argument("--no-px4", action="store_true",
+                     help="start no PX4: wait for a PX4 SITL started elsewhere to connect to "
+                          "TCP 4560")
+    sim.add_argument("--px4-build", type=Path, default=None, metavar="DIR",
+                     help="PX4 SITL build folder (default: $PX4_BUILD_DIR)")
+    sim.add_argument("--stream", default="udp://127.0.0.1:5600", metavar="URL",
+                     help="where the camera's H.264 RTP stream goes (default "
+                          "udp://127.0.0.1:5600, PX4/QGroundControl's video port)")
+    sim.add_argument("--instance", type=_number(integer=True, minimum=0), default=0,
+                     metavar="N", help="PX4 instance: ports 4560+N (simulator), 14540+N "
+                                       "(offboard), ... (default 0)")
+    sim.add_argument("--connect-timeout", type=_number(minimum=0, exclusive=True),
+                     default=60.0, metavar="S",
+                     help="how long to wait for PX4 to connect (default 60 s)")
+    sim.add_argument("--no-record", action="store_true", help="do not write a rerun .rrd")
+    sim.add_argument("--quiet", action="store_true", help="no progress lines, no summary")
+    sim.add_argument("--force", action="store_true",
+                     help="write into --out even if it already holds a run")
+
     sub.add_parser("scenarios", help="list the scenarios that ship with fan")
     check = sub.add_parser("check", help="validate a scenario file and print it")
     check.add_argument("scenario", help="scenario name or path")
@@ -168,6 +202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "sim":
+            return _cmd_sim(args)
         if args.command == "scenarios":
             for name in available_scenarios():
                 marker = " (default)" if name == DEFAULT_SCENARIO else ""
@@ -180,7 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in sweep_cli.COMMANDS:
             return sweep_cli.handle(args)
     except (ScenarioError, UsageError, PreflightError, OutDirError, BackendError,
-            VehicleUnavailable, SweepError, MavlinkSettingsError) as exc:
+            VehicleUnavailable, SweepError, MavlinkSettingsError, StreamError,
+            SimulatorSetupError) as exc:
         _debug_traceback()
         print(f"fan: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -239,6 +276,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"fan: stopped by {stop.reason}; results in {out}/", file=sys.stderr)
         return stop.exit_code
     return 0 if completed else EXIT_FAILURE
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from fan_sim.simulator import run_simulator
+
+    scenario = load_scenario(args.scenario)
+    if args.stream.endswith(".sdp"):
+        raise UsageError("--stream takes udp://HOST:PORT (fan sim writes camera.sdp itself)")
+    host, port = stream_address(args.stream)
+    stop = StopRequest()
+    options = SimulatorOptions(
+        speed=args.speed, duration_s=args.duration, px4=not args.no_px4,
+        px4_build=args.px4_build, record=not args.no_record,
+        stream=StreamSettings(host=host, port=port, fps=scenario.camera.rate_hz),
+        connect_timeout_s=args.connect_timeout, instance=int(args.instance), stop=stop,
+        on_ready=None if args.quiet else lambda: print(
+            f"fan sim: PX4 connected; camera on {args.stream} ({out / 'camera.sdp'}); "
+            f"fly it on udp 14540 (offboard) / 14550 (QGroundControl); Ctrl-C stops",
+            file=sys.stderr, flush=True))
+    out = args.out or _default_out(scenario.scenario.name + "-simulator")
+    check_out_dir(out, args.force)
+    with stop_on_signals(stop):
+        summary = run_simulator(scenario, out, options)
+    if not args.quiet:
+        print(format_summary(summary))
+    if stop.exit_code is not None:
+        print(f"fan: stopped by {stop.reason}; results in {out}/", file=sys.stderr)
+        return stop.exit_code
+    return 0 if summary["completed"] else EXIT_FAILURE
 
 
 def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,

@@ -10,6 +10,11 @@
 fan_sim finds this class through the `fan.vehicles` entry point `px4` (pyproject.toml),
 so that it need not import sitl; sitl reaches the simulator only through the port.
 
+`Px4Session(..., adapter=False)` serves PX4 to programs outside this process instead
+(`fan sim`: the follower, MAVSDK or QGroundControl on PX4's usual UDP ports): no MAVLink
+vehicle here, no warm-up; `launch=False` starts no PX4 but waits for one started
+elsewhere to connect to the simulator port (no build folder needed then).
+
 Entering the session starts PX4 (airframe 10016 none_iris, working directory
 `out_dir`), lets it connect, and steps the world with the vehicle on the ground until
 PX4's estimator has a valid position and its pre-arm checks pass. Then it resets the
@@ -58,7 +63,8 @@ class Px4Session:
                  instance: int = 0, params: Mapping[str, float | int] | None = None,
                  vehicle_settings: MavlinkSettings | None = None,
                  bridge_settings: BridgeSettings | None = None,
-                 connect_timeout_s: float = 60.0, warmup_timeout_s: float = 120.0) -> None:
+                 connect_timeout_s: float = 60.0, warmup_timeout_s: float = 120.0,
+                 adapter: bool = True, launch: bool = True) -> None:
         if not port.external_motors:
             raise SessionError("Px4Session needs World(scenario, external_motors=True): PX4 "
                                "drives the motors, not the in-process controller")
@@ -71,7 +77,10 @@ class Px4Session:
         self._bridge_settings = replace(bridge_settings or BridgeSettings(seed=seed),
                                         instance=instance)
         self._vehicle_settings = vehicle_settings or MavlinkSettings()
-        self.process = Px4Process(build_dir, self.run_dir, instance, params)
+        self.adapter = adapter
+        self.launch = launch
+        self.process = Px4Process(build_dir, self.run_dir, instance, params) if launch \
+            else None
         self.bridge: Px4Bridge | None = None
         self._vehicle: MavlinkVehicle | None = None
         self.adapter_stalls = 0
@@ -80,7 +89,9 @@ class Px4Session:
     @property
     def vehicle(self) -> MavlinkVehicle:
         if self._vehicle is None:
-            raise SessionError("the session is not started: use `with Px4Session(...)`")
+            raise SessionError("the session is not started: use `with Px4Session(...)`"
+                               if self.adapter else "Px4Session(adapter=False) has no "
+                               "vehicle: PX4 is flown from outside, over its MAVLink ports")
         return self._vehicle
 
     def step(self) -> None:
@@ -88,7 +99,7 @@ class Px4Session:
         bridge = self.bridge
         assert bridge is not None, "Px4Session.step() outside `with`"
         bridge.step()
-        if bridge.steps % SYNC_EVERY or not self.vehicle.connected:
+        if self._vehicle is None or bridge.steps % SYNC_EVERY or not self._vehicle.connected:
             return
         if bridge.steps < self._sync_paused_until:
             return
@@ -99,8 +110,22 @@ class Px4Session:
             self.adapter_stalls += 1
             self._sync_paused_until = bridge.steps + round(1.0 / self.port.physics_dt)
 
+    @property
+    def armed(self) -> bool:
+        """PX4 reports its motors armed (in its HIL_ACTUATOR_CONTROLS)."""
+        return self.bridge is not None and self.bridge.armed
+
+    def restart_scenario(self) -> None:
+        """The world back to t = 0 (the targets' timeline restarts); PX4's clock goes on."""
+        assert self.bridge is not None, "Px4Session.restart_scenario() outside `with`"
+        self.port.reset()
+        self.bridge.rebase()
+
     def start(self) -> None:
         bridge = self.bridge = Px4Bridge(self.port, self._bridge_settings)
+        if not self.adapter:
+            self._serve(bridge)
+            return
         start = self.port.vehicle_pose().position
         v = self.port.scenario.vehicle
         settings = self._vehicle_settings.replace(
@@ -112,7 +137,8 @@ class Px4Session:
             # PX4's local origin is where its estimator started: the vehicle's start.
             origin_enu=(float(start[0]), float(start[1]), float(start[2])))
         self._vehicle = MavlinkVehicle(settings, clock=bridge.px4_clock)
-        self.process.start()
+        if self.process is not None:
+            self.process.start()
         try:
             bridge.accept(self.connect_timeout_s)
         except BridgeError as exc:
@@ -121,6 +147,15 @@ class Px4Session:
         self.port.reset()
         bridge.rebase()
         log.info("PX4 SITL ready after %.1f s of simulated warm-up", bridge.time_offset)
+
+    def _serve(self, bridge: Px4Bridge) -> None:
+        """adapter=False: start PX4 (or not) and accept its connection; nothing else."""
+        if self.process is not None:
+            self.process.start()
+        try:
+            bridge.accept(self.connect_timeout_s)
+        except BridgeError as exc:
+            raise self._failure(str(exc)) from exc
 
     def _warm_up(self) -> None:
         bridge, vehicle = self.bridge, self.vehicle
@@ -137,17 +172,20 @@ class Px4Session:
                 raise self._failure(
                     f"PX4 was not ready to fly after {self.warmup_timeout_s:.0f} s of simulated "
                     f"time (MAVLink connected: {vehicle.connected}; {vehicle.error or 'no error'})")
-            if not self.process.running:
+            if self.process is not None and not self.process.running:
                 raise self._failure(f"PX4 exited (code {self.process.returncode})")
 
     def _failure(self, what: str) -> SessionError:
+        if self.process is None:
+            return SessionError(what)
         return SessionError(f"{what}\n--- end of {self.process.log_path} ---\n"
                             f"{self.process.log_tail()}")
 
     def close(self) -> None:
         if self._vehicle is not None:
             self._vehicle.close()
-        self.process.stop()
+        if self.process is not None:
+            self.process.stop()
         if self.bridge is not None:
             self.bridge.close()
 

@@ -1,0 +1,321 @@
+"""`fan sim SCENARIO`: the scenario's world as PX4's simulator, on its own, for programs
+in other processes (fan's live follower, MAVSDK, QGroundControl) — the way PX4 users run
+Gazebo.
+
+    World(external_motors=True) --lockstep--> PX4 SITL  <--UDP 14540/14550-- the follower,
+        | every camera tick (paced to the wall clock x --speed)              MAVSDK, QGC
+        +--> render --> H.264 RTP --> UDP 5600 (camera.sdp, camera.json in --out)
+        +--> ground truth --> truth.jsonl, recording.rrd; summary.json at the end
+
+PX4 comes through the `fan.vehicles` entry point `px4` (sitl.session:Px4Session with
+`adapter=False`: no MAVLink vehicle in this process), so fan_sim does not import sitl.
+
+The scenario's clock (the targets' timeline, `world.time`) restarts at 0 when PX4 first
+arms: a target that starts moving at 6 s does so 6 s after take-off begins, as in `fan
+run --vehicle px4`. The metrics in summary.json are those that ground truth alone gives
+(`fan_sim.metrics`' following and tracking errors, the target in view and visible);
+what the follower reported (tracked_fraction, ...) is in the follower's own summary.
+They are taken over the frames from the first at 90 % of the scenario's altitude to the
+last one there (the following; take-off and landing are left out).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from fan_core.io.stream import StreamSender, StreamSettings, write_intrinsics, write_sdp
+from fan_core.stop import Interrupted, StopRequest
+from fan_core.types import Pose
+from fan_sim.metrics import LogHistogram, PolylineDistance
+from fan_sim.recording import Recorder, scene_objects
+from fan_sim.runner import vehicle_session_factory
+from fan_sim.scenario import Scenario
+from fan_sim.world import SimFrame, World
+
+TRUTH_FILE = "truth.jsonl"
+SDP_FILE = "camera.sdp"
+INTRINSICS_FILE = "camera.json"
+FOLLOWING_ALTITUDE_SHARE = 0.9  # of the scenario's altitude: the frames that are scored
+LATE_S = 0.1  # a frame rendered this much after its wall-clock time counts as late
+
+
+class SimulatorSetupError(RuntimeError):
+    """`fan sim` cannot start with what it was given (the PX4 build, a setting)."""
+
+
+@dataclass(frozen=True)
+class SimulatorOptions:
+    speed: float = 1.0  # simulated seconds per wall-clock second
+    duration_s: float | None = None  # scenario seconds after arming; None: until stopped
+    px4: bool = True  # False: wait for a PX4 started elsewhere (`--no-px4`)
+    px4_build: Path | None = None
+    stream: StreamSettings = field(default_factory=StreamSettings)
+    record: bool = True
+    image_every: int = 10
+    connect_timeout_s: float = 60.0
+    instance: int = 0  # PX4 instance n: ports 4560 + n, 14540 + n, ...
+    stop: StopRequest | None = None
+    # Called once PX4 is connected and the stream is up (tests, progress output).
+    on_ready: Callable[[], None] | None = None
+
+
+class Pacer:
+    """Keeps simulated time at `speed` x the wall clock from a start point."""
+
+    def __init__(self, speed: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.speed = speed
+        self.clock = clock
+        self.late_frames = 0
+        self.restart(0.0)
+
+    def restart(self, sim_t: float) -> None:
+        self._wall0, self._sim0 = self.clock(), sim_t
+
+    def wait_for(self, sim_t: float, stop: StopRequest | None) -> None:
+        """Sleep until the wall-clock time of simulated time `sim_t`."""
+        due = self._wall0 + (sim_t - self._sim0) / self.speed
+        while (left := due - self.clock()) > 0:
+            if stop is not None and stop.is_set():
+                return
+            time.sleep(min(left, 0.05))
+        if -left > LATE_S:
+            self.late_frames += 1
+
+
+class TruthMetrics:
+    """The ground-truth metrics of fan_sim.metrics for an external follower: the
+    vehicle's track against the target's over the following frames."""
+
+    def __init__(self, target_name: str, altitude_m: float) -> None:
+        self.target_name = target_name
+        self.min_height_m = FOLLOWING_ALTITUDE_SHARE * altitude_m
+        self._following = PolylineDistance()
+        self._tracking = LogHistogram()
+        self._pending: list[tuple[float, float, float, float, bool, bool]] = []
+        self.frames = 0
+        self._tracking_sum = 0.0
+        self._visible = self._in_view = 0
+        self._t_first = self._t_last = 0.0
+
+    def add(self, sim: SimFrame, vehicle: Pose, start_z: float) -> None:
+        truth = sim.truth_of(self.target_name)
+        v, p = vehicle.position, truth.pose.position
+        sample = (float(v[0]), float(v[1]), float(p[0]), float(p[1]), not truth.occluded,
+                  (truth.pixel_count or 0) > 0 if truth.pixel_count is not None
+                  else truth.in_view)
+        if float(v[2]) - start_z >= self.min_height_m:
+            for pending in self._pending:  # a dip below the band mid-flight still counts
+                self._score(*pending)
+            self._pending.clear()
+            self._score(*sample)
+            if self.frames == 1:
+                self._t_first = sim.frame.timestamp
+            self._t_last = sim.frame.timestamp
+        elif self.frames:
+            self._pending.append(sample)
+
+    def _score(self, fx: float, fy: float, tx: float, ty: float, visible: bool,
+               in_view: bool) -> None:
+        err = math.hypot(fx - tx, fy - ty)
+        self.frames += 1
+        self._tracking_sum += err
+        self._tracking.add(err)
+        self._following.add_vertex(tx, ty)
+        self._following.add_point(fx, fy)
+        self._visible += visible
+        self._in_view += visible and in_view
+
+    def summary(self) -> dict[str, Any]:
+        if not self.frames:
+            return {"frames": 0}
+        dt = (self._t_last - self._t_first) / (self.frames - 1) if self.frames > 1 else 0.0
+        return {
+            "following_error_mean_m": self._following.mean(),
+            "tracking_error_mean_m": self._tracking_sum / self.frames,
+            "tracking_error_p95_m": self._tracking.quantile(0.95),
+            "target_in_view_fraction": self._in_view / self._visible if self._visible else 0.0,
+            "visible_time_s": self._visible * dt,
+            "frames": self.frames,
+            "following_time_s": self.frames * dt,
+        }
+
+
+def _pose_json(pose: Pose) -> dict[str, list[float]]:
+    return {"position": [round(float(x), 4) for x in pose.position],
+            "quaternion": [round(float(x), 5) for x in pose.quaternion]}
+
+
+def truth_record(sim: SimFrame, vehicle: Pose, px4_time: float, armed: bool
+                 ) -> dict[str, Any]:
+    """One line of truth.jsonl: the frame's time, the vehicle and every target."""
+    return {
+        "t": round(sim.frame.timestamp, 4), "px4_time": round(px4_time, 4),
+        "frame": sim.frame.index, "armed": armed, "vehicle": _pose_json(vehicle),
+        "targets": {t.name: {**_pose_json(t.pose), "occluded": t.occluded,
+                             "visible_fraction": round(t.visible_fraction, 3),
+                             "in_view": t.in_view, "pixel_count": t.pixel_count}
+                    for t in sim.truth},
+    }
+
+
+def read_truth(path: Path) -> list[dict[str, Any]]:
+    """The records of a truth.jsonl (for metrics after a run)."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+class _Run:
+    """The state of one `fan sim` run, kept so that the summary can be written
+    whatever ended it."""
+
+    def __init__(self, scenario: Scenario, out: Path, options: SimulatorOptions) -> None:
+        self.scenario, self.out, self.options = scenario, out, options
+        self.metrics = TruthMetrics(scenario.target_name, scenario.vehicle.altitude_m)
+        self.pacer = Pacer(options.speed)
+        self.frames = 0
+        self.armed_at_wall: float | None = None
+        self.last_frame_wall: float | None = None
+        self.started = time.monotonic()
+        self.sim_time = 0.0
+        self.error: str | None = None
+        self.stopped: str | None = None
+        self.sender: StreamSender | None = None
+        self.late_steps = 0
+
+    def real_time_factor(self) -> float | None:
+        """Scenario seconds per wall second since arming (--speed is the target)."""
+        t0, t1 = self.armed_at_wall, self.last_frame_wall
+        if t0 is None or t1 is None or t1 <= t0:
+            return None
+        return round(self.sim_time / (t1 - t0), 3)
+
+    def summary(self) -> dict[str, Any]:
+        wall = time.monotonic() - self.started
+        following = self.armed_at_wall is not None
+        sender = self.sender
+        return {
+            "scenario": self.scenario.scenario.name,
+            "vehicle": "px4" if self.options.px4 else "px4 (external)",
+            "completed": self.error is None and self.stopped is None,
+            "stopped": self.stopped,
+            "error": self.error,
+            "speed": self.options.speed,
+            "armed": following,
+            "sim_duration_s": round(self.sim_time, 3),
+            "wall_time_s": round(wall, 3),
+            "real_time_factor": self.real_time_factor(),
+            "frames_streamed": self.frames,
+            "late_frames": self.pacer.late_frames,
+            "lockstep_late_steps": self.late_steps,
+            "stream": None if sender is None else {
+                "url": self.options.stream.url, "bytes": sender.bytes_sent,
+                "encode_ms_per_frame": round(1000 * sender.encode_s / max(sender.frames, 1), 3),
+            },
+            **self.metrics.summary(),
+        }
+
+
+def run_simulator(scenario: Scenario, out: Path, options: SimulatorOptions) -> dict[str, Any]:
+    """Serve the scenario's world until stopped (or `duration_s` after arming); write
+    summary.json whatever ended it. Returns the summary; errors propagate after."""
+    factory = vehicle_session_factory("px4")
+    out.mkdir(parents=True, exist_ok=True)
+    world = World(scenario, external_motors=True)
+    try:
+        session = factory(world, out / "px4", options.px4_build, adapter=False,
+                          launch=options.px4, connect_timeout_s=options.connect_timeout_s,
+                          instance=options.instance)
+    except RuntimeError as exc:  # the build folder, a setting: nothing has started
+        world.close()
+        raise SimulatorSetupError(str(exc)) from exc
+    run = _Run(scenario, out, options)
+    try:
+        with world, session:
+            world.set_stepper(session.step)
+            _serve(world, session, run)
+    except KeyboardInterrupt as exc:
+        # Ctrl-C before the loop polled, or SIGTERM, which PX4's launcher turns into
+        # KeyboardInterrupt("signal 15") while PX4 runs: a stop like any other.
+        signum = exc.signum if isinstance(exc, Interrupted) else \
+            signal.SIGTERM if str(exc) == f"signal {int(signal.SIGTERM)}" else signal.SIGINT
+        run.stopped = signal.Signals(signum).name
+        if options.stop is not None:
+            options.stop.set(run.stopped, int(signum))
+    except BaseException as exc:
+        run.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        raise
+    finally:
+        if run.stopped is None and options.stop is not None and options.stop.is_set():
+            run.stopped = options.stop.reason
+        summary = run.summary()
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _serve(world: World, session: Any, run: _Run) -> None:
+    options, out, cam = run.options, run.out, run.scenario.camera
+    stop = options.stop
+    write_sdp(out / SDP_FILE, options.stream.host, options.stream.port)
+    write_intrinsics(out / INTRINSICS_FILE, world.intrinsics, stream=options.stream.url,
+                     rate_hz=cam.rate_hz)
+    recorder = Recorder(out / "recording.rrd", f"{run.scenario.scenario.name} (fan sim)",
+                        image_every=options.image_every) if options.record else None
+    start_z = float(world.vehicle_pose().position[2])
+    try:
+        with StreamSender(options.stream, cam.width, cam.height) as sender, \
+                open(out / TRUTH_FILE, "w") as truth_file:
+            run.sender = sender
+            if recorder is not None:
+                recorder.log_scene(scene_objects(world))
+                recorder.log_intrinsics(world.intrinsics)
+            if options.on_ready is not None:
+                options.on_ready()
+            if stop is not None:
+                stop.polled = True  # from here a signal only asks the loop to stop
+            run.pacer.restart(world.time)
+            while stop is None or not stop.is_set():
+                if run.armed_at_wall is None and session.armed:
+                    session.restart_scenario()  # the scenario's clock starts at arming
+                    run.armed_at_wall = time.monotonic()
+                    run.pacer.restart(world.time)
+                if options.duration_s is not None and run.armed_at_wall is not None \
+                        and world.next_frame_time() > options.duration_s:
+                    break
+                run.pacer.wait_for(world.next_frame_time(), stop)
+                sim = world.advance_frame(segmentation=True)
+                _frame(world, session, run, sim, sender, truth_file, recorder, start_z)
+    finally:
+        if recorder is not None:
+            recorder.close()
+
+
+def _frame(world: World, session: Any, run: _Run, sim: SimFrame, sender: StreamSender,
+           truth_file: IO[str], recorder: Recorder | None, start_z: float) -> None:
+    sender.send(sim.frame.image, sim.frame.timestamp)
+    run.frames += 1
+    run.sim_time = world.time
+    run.last_frame_wall = time.monotonic()
+    run.late_steps = int(session.bridge.late_steps)
+    if run.armed_at_wall is None:
+        return  # ground truth from arming on: the scenario's clock starts there
+    vehicle = world.vehicle_pose()
+    armed = bool(session.armed)
+    truth_file.write(json.dumps(truth_record(sim, vehicle, session.bridge.px4_time, armed))
+                     + "\n")
+    run.metrics.add(sim, vehicle, start_z)
+    if recorder is not None:
+        target = sim.truth_of(run.scenario.target_name)
+        recorder.log_step(sim.frame, vehicle, {t.name: t.pose for t in sim.truth},
+                          "armed" if armed else "disarmed",
+                          {"truth/height_m": float(vehicle.position[2]) - start_z,
+                           "truth/visible_fraction": target.visible_fraction,
+                           "truth/tracking_error_m": float(np.hypot(
+                               *(vehicle.position[:2] - target.pose.position[:2])))})
