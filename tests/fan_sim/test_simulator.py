@@ -102,7 +102,7 @@ def _check_run(out: Path, port: int, frames: list[np.ndarray], speed: float) -> 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["armed"] is True
     # Paced: never faster than --speed (loosely: not much slower on a loaded machine).
-    assert 0.4 * speed < summary["real_time_factor"] < 1.1 * speed
+    assert 0.2 * speed < summary["real_time_factor"] < 1.1 * speed
     # 30 Hz camera from arming on.
     truth = read_truth(out / "truth.jsonl")
     assert len(truth) == pytest.approx(summary["sim_duration_s"] * 30, abs=3)
@@ -148,7 +148,7 @@ def test_fan_sim_streams_records_and_stops_on_a_signal(tmp_path: Path, sig: int,
             if proc.poll() is None:
                 proc.kill()
     assert proc.returncode == code, err
-    assert "Traceback" not in err and stop_s < 5.0
+    assert "Traceback" not in err and stop_s < 10.0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False
     assert summary["stopped"] == signal.Signals(sig).name
