@@ -15,8 +15,8 @@ arms: a target that starts moving at 6 s does so 6 s after take-off begins, as i
 run --vehicle px4`. The metrics in summary.json are those that ground truth alone gives
 (`fan_sim.metrics`' following and tracking errors, the target in view and visible);
 what the follower reported (tracked_fraction, ...) is in the follower's own summary.
-They are taken over the frames from the first at 90 % of the scenario's altitude to the
-last one there (the following; take-off and landing are left out).
+They are taken over the frames from the first at 80 % of the scenario's altitude to the
+last one above 50 % of it (the following; take-off and landing are left out).
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ from fan_sim.world import SimFrame, World
 TRUTH_FILE = "truth.jsonl"
 SDP_FILE = "camera.sdp"
 INTRINSICS_FILE = "camera.json"
-FOLLOWING_ALTITUDE_SHARE = 0.9  # of the scenario's altitude: the frames that are scored
+FOLLOWING_ALTITUDE_SHARE = 0.8  # of the scenario's altitude: scoring starts here
+LANDING_SHARE = 0.5  # ... and ends at the last frame above this share of it
 LATE_S = 0.1  # a frame rendered this much after its wall-clock time counts as late
 
 
@@ -93,59 +94,62 @@ class Pacer:
 
 class TruthMetrics:
     """The ground-truth metrics of fan_sim.metrics for an external follower: the
-    vehicle's track against the target's over the following frames."""
+    vehicle's track against the target's over the following, from the first frame at
+    FOLLOWING_ALTITUDE_SHARE of the altitude to the last one above LANDING_SHARE of it
+    (PX4 holds its estimate of the altitude: a few decimetres off the truth)."""
 
     def __init__(self, target_name: str, altitude_m: float) -> None:
         self.target_name = target_name
-        self.min_height_m = FOLLOWING_ALTITUDE_SHARE * altitude_m
-        self._following = PolylineDistance()
-        self._tracking = LogHistogram()
-        self._pending: list[tuple[float, float, float, float, bool, bool]] = []
-        self.frames = 0
-        self._tracking_sum = 0.0
-        self._visible = self._in_view = 0
-        self._t_first = self._t_last = 0.0
+        self.altitude_m = altitude_m
+        # (t, vehicle x, y, height, target x, y, visible, in view) from the first frame
+        # at the follow altitude on.
+        self._samples: list[tuple[float, float, float, float, float, float, bool, bool]] = []
 
     def add(self, sim: SimFrame, vehicle: Pose, start_z: float) -> None:
         truth = sim.truth_of(self.target_name)
-        v, p = vehicle.position, truth.pose.position
-        sample = (float(v[0]), float(v[1]), float(p[0]), float(p[1]), not truth.occluded,
-                  (truth.pixel_count or 0) > 0 if truth.pixel_count is not None
-                  else truth.in_view)
-        if float(v[2]) - start_z >= self.min_height_m:
-            for pending in self._pending:  # a dip below the band mid-flight still counts
-                self._score(*pending)
-            self._pending.clear()
-            self._score(*sample)
-            if self.frames == 1:
-                self._t_first = sim.frame.timestamp
-            self._t_last = sim.frame.timestamp
-        elif self.frames:
-            self._pending.append(sample)
+        in_view = (truth.pixel_count or 0) > 0 if truth.pixel_count is not None \
+            else truth.in_view
+        self.add_sample(sim.frame.timestamp, vehicle.position, float(vehicle.position[2])
+                        - start_z, truth.pose.position, not truth.occluded, in_view)
 
-    def _score(self, fx: float, fy: float, tx: float, ty: float, visible: bool,
-               in_view: bool) -> None:
-        err = math.hypot(fx - tx, fy - ty)
-        self.frames += 1
-        self._tracking_sum += err
-        self._tracking.add(err)
-        self._following.add_vertex(tx, ty)
-        self._following.add_point(fx, fy)
-        self._visible += visible
-        self._in_view += visible and in_view
+    def add_sample(self, t: float, vehicle: Any, height: float, target: Any, visible: bool,
+                   in_view: bool) -> None:
+        """One frame: positions (x, y, ...) in the world, height above the start."""
+        if not self._samples and height < FOLLOWING_ALTITUDE_SHARE * self.altitude_m:
+            return
+        self._samples.append((t, float(vehicle[0]), float(vehicle[1]), height,
+                              float(target[0]), float(target[1]), visible, in_view))
+
+    def following(self) -> list[tuple[float, float, float, float, float, float, bool, bool]]:
+        """The scored samples: up to the last one above LANDING_SHARE of the altitude."""
+        last = max((k for k, s in enumerate(self._samples)
+                    if s[3] >= LANDING_SHARE * self.altitude_m), default=-1)
+        return self._samples[:last + 1]
 
     def summary(self) -> dict[str, Any]:
-        if not self.frames:
+        samples = self.following()
+        if not samples:
             return {"frames": 0}
-        dt = (self._t_last - self._t_first) / (self.frames - 1) if self.frames > 1 else 0.0
+        following, tracking = PolylineDistance(), LogHistogram()
+        errors = []
+        for _, fx, fy, _, tx, ty, _, _ in samples:
+            err = math.hypot(fx - tx, fy - ty)
+            errors.append(err)
+            tracking.add(err)
+            following.add_vertex(tx, ty)
+            following.add_point(fx, fy)
+        n = len(samples)
+        dt = (samples[-1][0] - samples[0][0]) / (n - 1) if n > 1 else 0.0
+        visible = sum(s[6] for s in samples)
+        in_view = sum(s[6] and s[7] for s in samples)
         return {
-            "following_error_mean_m": self._following.mean(),
-            "tracking_error_mean_m": self._tracking_sum / self.frames,
-            "tracking_error_p95_m": self._tracking.quantile(0.95),
-            "target_in_view_fraction": self._in_view / self._visible if self._visible else 0.0,
-            "visible_time_s": self._visible * dt,
-            "frames": self.frames,
-            "following_time_s": self.frames * dt,
+            "following_error_mean_m": following.mean(),
+            "tracking_error_mean_m": float(np.mean(errors)),
+            "tracking_error_p95_m": tracking.quantile(0.95),
+            "target_in_view_fraction": in_view / visible if visible else 0.0,
+            "visible_time_s": visible * dt,
+            "frames": n,
+            "following_time_s": n * dt,
         }
 
 
@@ -170,6 +174,22 @@ def truth_record(sim: SimFrame, vehicle: Pose, px4_time: float, armed: bool
 def read_truth(path: Path) -> list[dict[str, Any]]:
     """The records of a truth.jsonl (for metrics after a run)."""
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def truth_metrics(records: list[dict[str, Any]], target_name: str, altitude_m: float
+                  ) -> dict[str, Any]:
+    """The summary's metrics again from truth.jsonl's records (`read_truth`)."""
+    metrics = TruthMetrics(target_name, altitude_m)
+    if records:
+        start_z = float(records[0]["vehicle"]["position"][2])
+        for r in records:
+            target = r["targets"][target_name]
+            in_view = (target["pixel_count"] or 0) > 0 if target["pixel_count"] is not None \
+                else target["in_view"]
+            metrics.add_sample(r["t"], r["vehicle"]["position"],
+                               float(r["vehicle"]["position"][2]) - start_z,
+                               target["position"], not target["occluded"], in_view)
+    return metrics.summary()
 
 
 class _Run:

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fan_core.io.stream import StreamReader, read_intrinsics, read_sdp
 from fan_core.types import CameraIntrinsics
 from fan_sim.cli import main
-from fan_sim.simulator import Pacer, read_truth
+from fan_sim.simulator import Pacer, read_truth, truth_metrics
 
 pytest.importorskip("av")
 
@@ -222,3 +222,31 @@ def test_pacer_holds_simulated_time_to_the_wall_clock(monkeypatch: pytest.Monkey
     now[0] = 2.0  # the loop fell behind: simulated 1.2 s was due at 0.6 s
     pacer.wait_for(1.2, None)
     assert now[0] == 2.0 and pacer.late_frames == 1
+
+
+def _record(t: float, vehicle: tuple[float, float, float], target: tuple[float, float],
+            occluded: bool = False, pixels: int | None = 50) -> dict:
+    return {"t": t, "vehicle": {"position": list(vehicle)},
+            "targets": {"brick": {"position": [*target, 0.1], "occluded": occluded,
+                                  "in_view": True, "pixel_count": pixels}}}
+
+
+def test_truth_metrics_score_the_following_only() -> None:
+    dt = 1 / 30
+    records = [_record(k * dt, (0.0, 0.0, 0.1 + 0.035 * k), (0.0, 0.0)) for k in range(100)]
+    # 100 frames climbing (scored from 80 % of 3.5 m: 0.1 + 2.8 m), then 60 frames at
+    # 3.6 m 1 m east of the target (the last 20 occluded), then landing.
+    climb = [r for r in records if r["vehicle"]["position"][2] - 0.1 >= 2.8]
+    follow = [_record(records[-1]["t"] + (k + 1) * dt, (1.0, 0.0, 3.6), (0.0, 0.0),
+                      occluded=k >= 40, pixels=0 if k >= 50 else 50) for k in range(60)]
+    land = [_record(follow[-1]["t"] + (k + 1) * dt, (1.0, 0.0, 3.0 - 0.1 * k), (0.0, 0.0))
+            for k in range(30)]
+    m = truth_metrics(records + follow + land, "brick", 3.5)
+    scored_land = sum(r["vehicle"]["position"][2] - 0.1 >= 1.75 for r in land)
+    n = len(climb) + 60 + scored_land
+    assert m["frames"] == n
+    # On the target during the climb, 1 m off during following and landing.
+    assert m["tracking_error_mean_m"] == pytest.approx((60 + scored_land) / n, abs=1e-9)
+    assert m["following_error_mean_m"] == pytest.approx(m["tracking_error_mean_m"], abs=0.03)
+    assert m["visible_time_s"] == pytest.approx((n - 20) * dt, rel=1e-6)
+    assert m["target_in_view_fraction"] == pytest.approx(1.0)  # 50..59 are occluded too
