@@ -310,7 +310,9 @@ def _serve(world: World, session: Any, run: _Run) -> None:
                         and world.next_frame_time() > options.duration_s:
                     break
                 run.pacer.wait_for(world.next_frame_time(), stop)
-                sim = world.advance_frame(segmentation=True)
+                # No segmentation render: occlusion and "in view" come from rays and the
+                # projection (TargetTruth), at half the rendering cost of a frame.
+                sim = world.advance_frame(segmentation=False)
                 _frame(world, session, run, sim, sender, truth_file, recorder, start_z)
     finally:
         if recorder is not None:

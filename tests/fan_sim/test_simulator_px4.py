@@ -47,11 +47,23 @@ def _processes_using(path: Path) -> list[int]:
     return found
 
 
+def _scenario(tmp_path: Path) -> Path:
+    """live_click with the brick's first burst at 12 s instead of 6 s after arming: on the
+    wall clock the follower's take-off and query encoding take a machine-dependent time,
+    and a brick that moves before the reference frame is taken is not the clicked one."""
+    text = (REPO / "scenarios" / "live_click.toml").read_text()
+    assert "first_s = 6.0" in text
+    path = tmp_path / "live_click_late.toml"
+    path.write_text(text.replace("first_s = 6.0", "first_s = 12.0"))
+    return path
+
+
 def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path) -> None:
     sim_out, live_out = tmp_path / "sim", tmp_path / "live"
+    scenario = str(_scenario(tmp_path))
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     sim = subprocess.Popen(
-        [sys.executable, "-m", "fan_sim.cli", "sim", "live_click", "--out", str(sim_out),
+        [sys.executable, "-m", "fan_sim.cli", "sim", scenario, "--out", str(sim_out),
          "--quiet"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=env)
     try:
@@ -60,7 +72,7 @@ def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path) -> None:
             assert sim.poll() is None and time.monotonic() < deadline, sim.stderr
             time.sleep(0.2)
         live = subprocess.run(
-            [sys.executable, "-m", "fan_sim.cli", "run", "live_click", "--vehicle", "mavlink",
+            [sys.executable, "-m", "fan_sim.cli", "run", scenario, "--vehicle", "mavlink",
              "--connect", "udpin:127.0.0.1:14540", "--camera", str(sim_out / "camera.sdp"),
              "--duration", "20", "--out", str(live_out), "--quiet"],
             cwd=REPO, capture_output=True, text=True, timeout=300, env=env)
