@@ -172,7 +172,7 @@ def test_bad_query_inputs_are_refused_before_take_off(
         pytest.fail("built a world, opened a camera or connected with a bad input")
 
     monkeypatch.setattr(runner, "World", never)
-    monkeypatch.setattr(hardware, "LatestFrameReader", never)
+    monkeypatch.setattr(hardware, "open_camera", never)
     monkeypatch.setattr(mavlink, "MavlinkVehicle", never)
     (tmp_path / "corrupt.png").write_bytes(b"\x89PNG but not really")
     out = tmp_path / "out"
