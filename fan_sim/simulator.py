@@ -32,7 +32,13 @@ from typing import IO, Any
 
 import numpy as np
 
-from fan_core.io.stream import StreamSender, StreamSettings, write_intrinsics, write_sdp
+from fan_core.io.stream import (
+    StreamSender,
+    StreamSettings,
+    require_av,
+    write_intrinsics,
+    write_sdp,
+)
 from fan_core.stop import Interrupted, StopRequest
 from fan_core.types import Pose
 from fan_sim.metrics import LogHistogram, PolylineDistance
@@ -247,6 +253,7 @@ def run_simulator(scenario: Scenario, out: Path, options: SimulatorOptions) -> d
     """Serve the scenario's world until stopped (or `duration_s` after arming); write
     summary.json whatever ended it. Returns the summary; errors propagate after."""
     factory = vehicle_session_factory("px4")
+    require_av()  # before PX4 starts: the stream needs PyAV
     out.mkdir(parents=True, exist_ok=True)
     world = World(scenario, external_motors=True)
     try:

@@ -60,7 +60,8 @@ class StreamError(VideoSourceError):
     """The stream cannot be opened, or its settings or description are invalid."""
 
 
-def _av() -> Any:
+def require_av() -> Any:
+    """PyAV, or a StreamError saying how to install it."""
     try:
         import av
     except ImportError as exc:
@@ -343,7 +344,7 @@ class StreamSender:
         self.bytes_sent = 0
         self.packets_sent = 0
         self.encode_s = 0.0  # CPU time spent encoding (process time, all threads)
-        self._av = _av()
+        self._av = require_av()
         ctx = self._av.CodecContext.create("libx264", "w")
         ctx.width, ctx.height, ctx.pix_fmt = width, height, "yuv420p"
         ctx.time_base = Fraction(1, CLOCK_RATE)
@@ -358,6 +359,7 @@ class StreamSender:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._dest = (settings.host, settings.port)
         self._t0: float | None = None
+        self._last_pts: int | None = None
 
     def send(self, image: np.ndarray, t: float) -> int:
         """Encode and send one frame taken at time `t` (s); returns the bytes sent."""
@@ -367,6 +369,11 @@ class StreamSender:
         if self._t0 is None:
             self._t0 = t
         pts = int(round((t - self._t0) * CLOCK_RATE))
+        if self._last_pts is not None and pts <= self._last_pts:
+            # The source's clock went back (a world reset): the stream's goes on.
+            pts = self._last_pts + int(round(CLOCK_RATE / self.settings.fps))
+            self._t0 = t - pts / CLOCK_RATE
+        self._last_pts = pts
         cpu = time.process_time()
         frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
         frame.pts = pts
@@ -404,7 +411,7 @@ class StreamCapture(Capture):
 
     def __init__(self, host: str, port: int, should_stop: Callable[[], bool],
                  poll_s: float = 0.1) -> None:
-        av = _av()
+        av = require_av()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECV_BUFFER)
@@ -445,7 +452,7 @@ class StreamCapture(Capture):
                     yield unit
 
     def grab(self) -> bool:
-        av = _av()
+        av = require_av()
         while not self._pending:
             unit = next(self._unit_stream, None)
             if unit is None:

@@ -206,3 +206,20 @@ def test_psnr_of_every_frame_on_a_rendered_scene(scene_frame: np.ndarray) -> Non
             assert frame is not None, f"frame {k} did not arrive"
             psnr.append(_psnr(frame.image, scene_frame))
     assert min(psnr) > 30.0, psnr
+
+
+def test_the_rtp_clock_goes_on_when_the_source_clock_goes_back(scene_frame: np.ndarray
+                                                                ) -> None:
+    # fan sim resets the world (t = 0) when PX4 arms; the stream must stay monotonic.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(2.0)
+        with StreamSender(StreamSettings(port=rx.getsockname()[1]), 320, 240) as sender:
+            for t in (0.0, 1 / 30, 2 / 30, 0.0, 1 / 30):
+                sender.send(scene_frame, t)
+        stamps = []
+        for _ in range(sender.packets_sent):
+            packet = rx.recv(65536)
+            if packet[1] & 0x80:  # the marker: one per frame
+                stamps.append(int.from_bytes(packet[4:8], "big"))
+    assert np.diff(stamps).tolist() == [3000] * 4  # 90 kHz at 30 fps, no step back
