@@ -98,7 +98,11 @@ def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path) -> None:
     assert summary["following_time_s"] > 18.0
     assert summary["following_error_mean_m"] < 1.5
     assert summary["target_in_view_fraction"] > 0.6
-    # The feed gives the same figures after the run.
+    # The feed gives the same figures after the run (its positions are rounded to 0.1 mm;
+    # the following error's grids to 2 cm).
     again = truth_metrics(read_truth(sim_out / "truth.jsonl"), "brick", 3.5)
+    assert again["frames"] == summary["frames"]
     assert again["following_error_mean_m"] == pytest.approx(
-        summary["following_error_mean_m"], abs=1e-6)
+        summary["following_error_mean_m"], abs=0.005)
+    assert again["tracking_error_mean_m"] == pytest.approx(
+        summary["tracking_error_mean_m"], abs=0.001)
