@@ -105,7 +105,7 @@ def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path) -> None:
     assert again["tracking_error_mean_m"] == pytest.approx(
         summary["tracking_error_mean_m"], abs=0.001)
     # How well it follows: an open problem (docs/px4.md, "Figures: the live follower
-    # against fan sim"). On a loaded 2-core machine 1 run in 6 met this (1.06 m); the
+    # against fan sim"). On a loaded 2-core machine 2 runs in 6 met this (1.05, 1.06 m); the
     # others drifted off the brick (1.9-2.9 m) while the follower reported it tracked.
     error, in_view = summary["following_error_mean_m"], summary["target_in_view_fraction"]
     if error >= 1.5 or in_view <= 0.6:
