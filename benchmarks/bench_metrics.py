@@ -1,7 +1,8 @@
 """Cost of the honest metrics (prints figures, asserts nothing).
 
     python benchmarks/bench_metrics.py [--seconds 24] [--scenarios rc_car twin_parked ...]
-                                       [--frames 108000] [--soak 300]
+                                       [--frames 108000] [--soak 1800]
+                                       [--soak-cases no-record record]
 
 Figures, per scenario, on a world whose vehicle is put over the followed target every
 frame (so the target passes its tunnels and look-alikes as in a run):
@@ -12,8 +13,10 @@ frame (so the target passes its tunnels and look-alikes as in a run):
   outside the image);
 - microseconds per frame of MetricsRecorder.on_frame on those frames;
 and, once, summary() time after a synthetic 3600 s feed (108 000 frames) and the
-memory the recorder keeps of its last tenth (tracemalloc); with --soak S, the RSS slope
-of an S-second closed-loop rc_car run without recording.
+memory the recorder keeps of its last tenth (tracemalloc); with --soak S, the RSS of an
+S-second closed-loop rc_car run without and with recording (each in its own process),
+sampled every 10 simulated seconds: slope and growth after the first minute, against the
+issue's 5 % (issue #9; docs/recording.md, "Memory over long runs").
 """
 
 from __future__ import annotations
@@ -153,38 +156,81 @@ def _rss_kb() -> int:
     return 0
 
 
-def soak(name: str, seconds: float) -> None:
-    """RSS of a closed-loop run without recording, sampled every 10 simulated seconds;
-    the slope after the first minute (issue #9: it was about 24 KB per simulated second)."""
+SOAK_SAMPLE_S = 10.0  # RSS every 10 simulated seconds
+SOAK_WARMUP_S = 60.0  # the first minute of following is not judged (caches, allocators)
+SOAK_LIMIT = 0.05  # issue #9: flat within 5 % after the first minute
+
+
+def soak_samples(name: str, seconds: float, record: bool) -> tuple[list[tuple[float, int]], int]:
+    """RSS (KB) of this process every SOAK_SAMPLE_S simulated seconds of an S-second
+    closed-loop run, with or without the rerun recording (to a temporary folder), and
+    the recording's size in bytes (0 without)."""
     import tempfile
 
-    from fan_sim import runner
+    from fan_sim import observers, runner
 
     samples: list[tuple[float, int]] = []
-    original = runner.ClosedLoop._record  # noqa: SLF001 - sampling beside it is the point
+    original = observers.SimObservers.on_step
 
-    def record(self, sim, truth, step):  # noqa: ANN001, ANN202
-        original(self, sim, truth, step)
-        t = sim.frame.timestamp
-        if not samples or t - samples[-1][0] >= 10.0:
-            samples.append((t, _rss_kb()))
+    def on_step(self, frame, step):  # noqa: ANN001, ANN202 - sampling beside the run
+        original(self, frame, step)
+        if not samples or frame.timestamp - samples[-1][0] >= SOAK_SAMPLE_S:
+            samples.append((frame.timestamp, _rss_kb()))
 
-    runner.ClosedLoop._record = record  # type: ignore[method-assign]  # noqa: SLF001
+    observers.SimObservers.on_step = on_step  # type: ignore[method-assign]
     try:
         with tempfile.TemporaryDirectory() as out:
             runner.run_scenario(load_scenario(name), Path(out), runner.RunOptions(
-                duration_s=seconds, record=False, progress=False, land=False))
+                duration_s=seconds, record=record, progress=False, land=False))
+            rrd = Path(out) / "recording.rrd"
+            size = rrd.stat().st_size if rrd.exists() else 0
     finally:
-        runner.ClosedLoop._record = original  # type: ignore[method-assign]  # noqa: SLF001
-    later = [(t, kb) for t, kb in samples if t >= samples[0][0] + 60.0]
+        observers.SimObservers.on_step = original  # type: ignore[method-assign]
+    return samples, size
+
+
+def soak_verdict(samples: list[tuple[float, int]]) -> tuple[float, float, bool] | None:
+    """(slope in KB per simulated second, largest growth over the RSS at the end of the
+    first minute as a fraction, within SOAK_LIMIT) from the samples after the first
+    minute; None when there are too few."""
+    later = [(t, kb) for t, kb in samples if t >= samples[0][0] + SOAK_WARMUP_S]
     if len(later) < 2:
-        print(f"soak {name}: too short for a slope ({len(samples)} samples)")
-        return
+        return None
     ts, kbs = np.array(later, dtype=float).T
-    slope = np.polyfit(ts, kbs, 1)[0]
-    print(f"soak {name} {seconds:.0f} s without recording: RSS {samples[0][1] / 1e3:.0f} MB at "
-          f"{samples[0][0]:.0f} s, {samples[-1][1] / 1e3:.0f} MB at {samples[-1][0]:.0f} s; "
-          f"slope after the first minute {slope:.2f} KB per simulated second")
+    slope = float(np.polyfit(ts, kbs, 1)[0])
+    growth = float((kbs.max() - kbs[0]) / kbs[0])
+    return slope, growth, growth <= SOAK_LIMIT
+
+
+def soak(name: str, seconds: float, cases: list[str]) -> None:
+    """Each case in a fresh interpreter (so one run's heap does not hide the next's):
+    RSS start and end, slope and growth after the first minute, pass/fail against 5 %."""
+    import json
+    import subprocess
+
+    for case in cases:
+        started = time.perf_counter()
+        result = subprocess.run([sys.executable, __file__, "--soak-case", case, "--soak",
+                                 str(seconds), "--scenarios", name], check=True,
+                                capture_output=True, text=True)
+        data = json.loads(result.stdout.strip().splitlines()[-1])
+        samples = [(float(t), int(kb)) for t, kb in data["samples"]]
+        wall = time.perf_counter() - started
+        label = "with recording" if case == "record" else "without recording"
+        verdict = soak_verdict(samples) if samples else None
+        if verdict is None:
+            print(f"soak {name} {seconds:.0f} s {label}: too short for a slope "
+                  f"({len(samples)} samples)")
+            continue
+        slope, growth, ok = verdict
+        first = next(s for s in samples if s[0] >= samples[0][0] + SOAK_WARMUP_S)
+        size = f", recording {data['rrd_bytes'] / 1e6:.0f} MB" if case == "record" else ""
+        print(f"soak {name} {seconds:.0f} s {label} ({wall:.0f} s wall{size}): RSS "
+              f"{samples[0][1] / 1e3:.0f} MB at {samples[0][0]:.0f} s, {first[1] / 1e3:.0f} MB "
+              f"at {first[0]:.0f} s, {samples[-1][1] / 1e3:.0f} MB at {samples[-1][0]:.0f} s; "
+              f"after the first minute: slope {slope:.2f} KB per simulated second, largest "
+              f"growth {100 * growth:.2f} % -> {'PASS' if ok else 'FAIL'} (limit "
+              f"{100 * SOAK_LIMIT:.0f} %)")
 
 
 def main() -> None:
@@ -195,8 +241,19 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=108_000,
                         help="synthetic feed length (0: none)")
     parser.add_argument("--soak", type=float, default=0.0, metavar="S",
-                        help="also fly rc_car for S simulated seconds and report RSS growth")
+                        help="also fly rc_car for S simulated seconds, with and without "
+                             "recording, and report RSS growth")
+    parser.add_argument("--soak-cases", nargs="+", choices=["record", "no-record"],
+                        default=["no-record", "record"], help="which soak runs (default both)")
+    parser.add_argument("--soak-case", choices=["record", "no-record"],
+                        help=argparse.SUPPRESS)  # one soak run, in the child process
     args = parser.parse_args()
+    if args.soak_case:
+        import json
+
+        samples, size = soak_samples(args.scenarios[0], args.soak, args.soak_case == "record")
+        print(json.dumps({"samples": samples, "rrd_bytes": size}))
+        return
     print(f"fan_sim metrics benchmark: {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f} (other processes on the cores slow every figure)")
     for name in args.scenarios:
@@ -204,7 +261,7 @@ def main() -> None:
     if args.frames:
         long_feed(args.frames)
     if args.soak:
-        soak("rc_car", args.soak)
+        soak("rc_car", args.soak, args.soak_cases)
     print(f"load average now {os.getloadavg()[0]:.1f}")
 
 
