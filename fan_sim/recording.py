@@ -22,9 +22,11 @@ The file also carries the blueprint (`blueprint()`): the viewer opens with that 
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import uuid
+from array import array
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -94,6 +96,11 @@ LANES: dict[str, dict[str, tuple[int, int, int]]] = {
 }
 EVENT_LEVELS = {"lost": rr.TextLogLevel.WARN, "false_lock": rr.TextLogLevel.WARN,
                 "occlusion": rr.TextLogLevel.INFO}
+# Per-frame columns are written in chunks of this much simulated time (or this many
+# frames, whichever comes first), so that the recorder's memory does not grow with the
+# run's length (issue #9) while rerun still gets one call per series per chunk.
+FLUSH_EVERY_S = 10.0
+FLUSH_EVERY_FRAMES = 1024
 
 
 # ---------------------------------------------------------------------------- the scene
@@ -300,8 +307,12 @@ def series_entity(key: str) -> str:
 class Recorder:
     """Writes one run to an .rrd file.
 
-    Per-frame numbers (poses, scalars, lanes) are buffered and written as columns at
-    `close()`: one rerun call per series instead of one per frame. Images and masks,
+    Per-frame numbers (poses, scalars, lanes) are buffered and written as columns every
+    `flush_every_s` simulated seconds (or FLUSH_EVERY_FRAMES frames) and at `close()`:
+    one rerun call per series and chunk instead of one per frame, and memory that stays
+    flat over a long run. Of the per-frame values only the trajectories' points are kept
+    to the end (three floats a frame and body, for the full paths written at `close()`).
+    Images and masks,
     every `image_every` frames, go to a writer thread that JPEG-encodes and logs them
     (OpenCV's encoder releases the GIL), so they cost the loop little more than a queue
     put. Both keep the recorder off the closed loop's critical path. The blueprint is
@@ -312,9 +323,12 @@ class Recorder:
     """
 
     def __init__(self, path: Path, run_name: str, image_every: int = 1,
-                 jpeg_quality: int = 75) -> None:
+                 jpeg_quality: int = 75, flush_every_s: float = FLUSH_EVERY_S) -> None:
         if image_every < 1:
             raise ValueError(f"Recorder: image_every must be >= 1, got {image_every}")
+        if not flush_every_s > 0:
+            raise ValueError(f"Recorder: flush_every_s must be > 0, got {flush_every_s}")
+        self.flush_every_s = flush_every_s
         self.path = path
         self.image_every = image_every
         self.jpeg_quality = jpeg_quality
@@ -322,12 +336,20 @@ class Recorder:
         self._rec.save(str(path))
         self._rec.send_recording_name(run_name)
         self._last_state: str | None = None
-        self._times: list[float] = []
+        # The chunk being collected (written by _flush_columns, then emptied) ...
+        self._rows = 0
+        self._chunk_start = math.nan
         self._poses: dict[str, list[tuple[float, FloatArray, FloatArray | None]]] = {}
         self._camera: list[tuple[float, FloatArray, FloatArray]] = []
         self._scalars: dict[str, tuple[list[float], list[float]]] = {}
         self._lanes: dict[str, tuple[list[float], list[str]]] = {}
-        self._static_points: list[FloatArray] = []
+        # ... and what the end needs of the whole run: the paths (flat x, y, z), each
+        # lane's last value, the series seen, and the extent of everything for the eye.
+        self._paths: dict[str, array[float]] = {}
+        self._lane_last: dict[str, str] = {}
+        self._series_seen: set[str] = set()
+        self._lo = np.full(3, np.inf)
+        self._hi = np.full(3, -np.inf)
         self._log_static()
         self._closed = False
         self._queue: queue.Queue[tuple | None] = queue.Queue(maxsize=32)
@@ -353,6 +375,12 @@ class Recorder:
             rec.log(f"state/{lane}", rr.StateConfiguration(
                 values=list(colors), colors=list(colors.values())), static=True)
 
+    @property
+    def pending_frames(self) -> int:
+        """Frames whose per-frame columns are buffered, not yet written (at most one
+        chunk: `flush_every_s` of simulated time or FLUSH_EVERY_FRAMES)."""
+        return self._rows
+
     def log_intrinsics(self, intrinsics: CameraIntrinsics) -> None:
         self._rec.log(
             "world/camera/image",
@@ -367,7 +395,7 @@ class Recorder:
         vehicle's shapes in their own frames (they move with the poses from log_step)."""
         for obj in objects:
             if obj.role in ("tunnel", "distractor"):
-                self._static_points.append(np.array(obj.pose.position, float))
+                self._extend(np.array(obj.pose.position, float))
             if obj.role == "target":
                 entity = f"world/target/{obj.name}"
                 self._rec.log(entity, rr.Points3D([[0.0, 0.0, 0.0]], colors=[TARGET_COLOR],
@@ -432,7 +460,12 @@ class Recorder:
         pose for the frustum is `camera_pose`, else the frame's; none: no frustum update.
         `lanes`: values of the state strip's lanes besides the follower's state."""
         t = frame.timestamp
-        self._times.append(t)
+        if self._rows and (t - self._chunk_start >= self.flush_every_s
+                           or self._rows >= FLUSH_EVERY_FRAMES):
+            self._flush_columns()  # a chunk spans [start, start + flush_every_s)
+        if self._rows == 0:
+            self._chunk_start = t
+        self._rows += 1
         self._add_pose("follower", t, follower_position)
         for name, pos in target_positions.items():
             self._add_pose(f"target/{name}", t, pos)
@@ -445,11 +478,13 @@ class Recorder:
                 times, values = self._scalars.setdefault(key, ([], []))
                 times.append(t)
                 values.append(float(value))
+                self._series_seen.add(key)
         for lane, lane_value in {"follower": state, **(lanes or {})}.items():
-            lane_times, lane_values = self._lanes.setdefault(lane, ([], []))
-            if not lane_values or lane_values[-1] != lane_value:
+            if self._lane_last.get(lane) != lane_value:
+                lane_times, lane_values = self._lanes.setdefault(lane, ([], []))
                 lane_times.append(t)
                 lane_values.append(lane_value)
+                self._lane_last[lane] = lane_value
         if state != self._last_state:
             self._rec.set_time(TIMELINE, duration=t)
             self._rec.log("log/state", rr.TextLog(f"follower state: {state}"))
@@ -475,6 +510,12 @@ class Recorder:
         else:
             item = (t, np.array(value, float), None)
         self._poses.setdefault(name, []).append(item)
+        self._paths.setdefault(name, array("d")).extend(item[1][:3].tolist())
+        self._extend(item[1])
+
+    def _extend(self, point: FloatArray) -> None:
+        self._lo = np.minimum(self._lo, point)
+        self._hi = np.maximum(self._hi, point)
 
     def _images(self, frame: Frame, target: Detections | None,
                 ground_truth_mask: BoolArray | None) -> None:
@@ -518,8 +559,8 @@ class Recorder:
                 rec.log("world/camera/image/ground_truth/outline", _outline(truth))
 
     def _flush_columns(self) -> None:
+        """Write the chunk collected since the last flush and start a new one."""
         rec = self._rec
-        colors = {"follower": FOLLOWER_COLOR}
         for name, items in self._poses.items():
             times = rr.TimeColumn(TIMELINE, duration=[i[0] for i in items])
             pos = np.array([i[1] for i in items])
@@ -530,10 +571,6 @@ class Recorder:
             else:
                 columns = rr.Transform3D.columns(translation=pos)
             rec.send_columns(f"world/{name}", indexes=[times], columns=columns)
-            if len(pos) > 1:
-                rec.log(f"world/trajectories/{name}",
-                        rr.LineStrips3D([pos], colors=[colors.get(name, TARGET_COLOR)]),
-                        static=True)
         if self._camera:
             stamps = [c[0] for c in self._camera]
             p = [c[1] for c in self._camera]
@@ -548,9 +585,20 @@ class Recorder:
         for lane, (t, s) in self._lanes.items():
             rec.send_columns(f"state/{lane}", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                              columns=rr.StateChange.columns(state=s))
+        self._rows = 0
+        self._poses, self._camera, self._scalars, self._lanes = {}, [], {}, {}
+
+    def _trajectories(self) -> None:
+        colors = {"follower": FOLLOWER_COLOR}
+        for name, flat in self._paths.items():
+            if len(flat) > 3:
+                pos = np.frombuffer(flat, dtype=float).reshape(-1, 3)
+                self._rec.log(f"world/trajectories/{name}",
+                              rr.LineStrips3D([pos], colors=[colors.get(name, TARGET_COLOR)]),
+                              static=True)
 
     def _groups(self) -> list[str]:
-        present = {series_entity(k).split("/")[1] for k in self._scalars}
+        present = {series_entity(k).split("/")[1] for k in self._series_seen}
         return [g for g in PLOTS if g in present] + sorted(present - set(PLOTS))
 
     def close(self) -> None:
@@ -565,11 +613,11 @@ class Recorder:
             if self._writer.is_alive():
                 self._queue.put(None)
                 self._writer.join()
-            if self._times:
+            if self._rows:
                 self._flush_columns()
-            points = [p[1] for poses in self._poses.values() for p in poses]
-            points += self._static_points
-            eye = eye_for(np.array(points)) if points else None
+            self._trajectories()
+            eye = eye_for(np.array([self._lo, self._hi])) if np.all(self._lo <= self._hi) \
+                else None
             self._rec.send_blueprint(blueprint(self._groups(), eye), make_active=True,
                                      make_default=True)
         finally:

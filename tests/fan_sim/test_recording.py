@@ -125,6 +125,81 @@ def test_camera_pose_argument_comes_before_the_frames(tmp_path: Path, argument: 
     assert all(abs(t[0][2] - expected_z) < 1e-6 for t in translations), translations
 
 
+# Columns that differ between two recordings of the same frames: row ids, wall-clock
+# log times and the recording's start time.
+_VOLATILE = ("rerun.controls.RowId", "log_time", "RecordingInfo:start_time")
+
+
+def _feed(path: Path, frames: int, flush_every_s: float) -> tuple[Recorder, list[int]]:
+    """`frames` frames at 30 Hz with every kind of per-frame column (poses with turns,
+    a camera, scalars with gaps, lanes that change, images every 4th frame); returns the
+    closed recorder and its pending frames after each step."""
+    rec = Recorder(path, "test", image_every=4, flush_every_s=flush_every_s)
+    rec.log_intrinsics(K)
+    mask = np.zeros((1, 48, 64), bool)
+    mask[0, 10:20, 10:30] = True
+    target = Detections.from_masks(mask, np.array([0.9]), np.array([0]), ("car",))
+    image = np.zeros((48, 64, 3), np.uint8)
+    pending = []
+    for k in range(frames):
+        turn = np.array([np.cos(k / 50), 0.0, 0.0, np.sin(k / 50)])
+        frame = Frame(image, k / 30, K, Pose(np.array([0.1 * k, 0.0, 4.0]), DOWN), k)
+        rec.log_step(frame, Pose(np.array([0.1 * k, 0.2, 4.0]), turn),
+                     {"car": Pose(np.array([0.1 * k, 0.0, 0.0]), turn)},
+                     "follow" if k % 40 < 25 else "lost",
+                     {"tracking_error_m": 0.01 * k, "mask_iou": 0.8 if k % 3 else np.nan},
+                     target if k % 40 < 25 else None, mask[0],
+                     lanes={"target": "visible" if k % 70 < 50 else "occluded"})
+        pending.append(rec.pending_frames)
+    rec.close()
+    return rec, pending
+
+
+def _chunks(path: Path, entity: str) -> int:
+    reader = rrc.RrdReader(str(path))
+    return sum(c.entity_path == entity
+               for c in reader.stream(store=reader.recordings()[0]).to_chunks())
+
+
+def test_columns_are_written_in_chunks_with_the_same_content(tmp_path: Path) -> None:
+    """Issue 9: per-frame columns go out every flush_every_s of simulated time, so the
+    recorder holds at most one chunk; the file reads back row for row as one written
+    at close() in one piece, and the layout's eye (from the extent of every pose) is the
+    same."""
+    frames = 600  # 20 s at 30 Hz
+    _, whole_pending = _feed(tmp_path / "whole.rrd", frames, flush_every_s=1e9)
+    _, pending = _feed(tmp_path / "chunked.rrd", frames, flush_every_s=1.0)
+    assert max(whole_pending) == frames  # everything held to the end
+    assert max(pending) == 30  # one simulated second at 30 Hz
+    # Besides the static marker: 20 chunks of one second, or one of the whole run.
+    assert _chunks(tmp_path / "chunked.rrd", "/world/follower") == 1 + 20
+    assert _chunks(tmp_path / "whole.rrd", "/world/follower") == 1 + 1
+    for path in ("whole.rrd", "chunked.rrd"):
+        assert "verified without error" in _rerun("verify", str(tmp_path / path))
+    whole, chunked = _columns(tmp_path / "whole.rrd"), _columns(tmp_path / "chunked.rrd")
+    assert set(whole) == set(chunked)
+    compared = 0
+    for entity, cols in whole.items():
+        for name, values in cols.items():
+            if name not in _VOLATILE:
+                assert chunked[entity][name] == values, (entity, name)
+                compared += 1
+    assert compared > 60
+    assert len(chunked["/world/follower"]["Transform3D:translation"]) == frames
+    assert len(chunked["/world/trajectories/follower"]["LineStrips3D:strips"][0][0]) == frames
+    eyes = [[v for cols in _columns(tmp_path / path, blueprint=True).values()
+             for k, v in cols.items() if k.startswith("EyeControls3D:")]
+            for path in ("whole.rrd", "chunked.rrd")]
+    assert eyes[0] == eyes[1] and len(eyes[0]) == 4
+
+
+@pytest.mark.parametrize("flush_every_s", [0.0, -1.0, float("nan")])
+def test_a_flush_period_that_is_not_positive_is_refused(tmp_path: Path,
+                                                        flush_every_s: float) -> None:
+    with pytest.raises(ValueError, match="flush_every_s must be > 0"):
+        Recorder(tmp_path / "run.rrd", "test", flush_every_s=flush_every_s)
+
+
 def test_timeline_events_mark_losses_false_locks_and_occlusions() -> None:
     events = TimelineEvents()
     frames = [  # t, follower state, occluded, visible, reported, on target
