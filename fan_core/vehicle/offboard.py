@@ -388,9 +388,13 @@ class OffboardMachine:
 
     def _stream_setpoint(self, t: float, tel: Telemetry) -> list[mavlink2.MAVLink_message]:
         flight = self.flight
+        period = 1.0 / self.settings.setpoint_rate_hz
+        if flight.next_setpoint > t + period:
+            # The vehicle clock went back (a reboot, or a stray stamp ahead of it that the
+            # next telemetry undid): a schedule left in the future would stop the stream.
+            flight.next_setpoint = t
         if flight.phase not in STREAMING_PHASES or t < flight.next_setpoint:
             return []
-        period = 1.0 / self.settings.setpoint_rate_hz
         # Keep the schedule (exact average rate); after a gap, restart it from now.
         flight.next_setpoint = flight.next_setpoint + period
         if flight.next_setpoint <= t:

@@ -203,6 +203,25 @@ def test_wall_clock_extrapolation_is_capped_while_vehicle_time_stands() -> None:
     assert 5 <= len(loop.px4.setpoints) - count <= 6
 
 
+@pytest.mark.parametrize("jump_s", [2000.0, 6.0])
+def test_a_stamp_ahead_of_the_vehicle_clock_does_not_stop_the_stream(jump_s: float) -> None:
+    """One ATTITUDE stamped far ahead (garbled, or a spoofer on the peer's address) moves
+    the vehicle clock forward until the next telemetry takes it back as a reboot would:
+    the setpoint schedule follows it back instead of waiting for the future stamp (the
+    adapter's fuzz test found the stream stopped and PX4 leaving OFFBOARD)."""
+    loop = Loop()
+    loop.take_off()
+    ahead = int(round((loop.px4.t + jump_s) * 1000))
+    loop.tick(inject=[mavlink2.MAVLink_attitude_message(ahead, 0.0, 0.0, 0.0, 0, 0, 0)])
+    assert loop.tel.vehicle_time == ahead / 1000
+    t0 = loop.px4.t
+    loop.run(2.0)
+    times = np.array([t for t, _ in loop.setpoints(since=t0)])
+    assert len(times) == pytest.approx(2.0 * 50.0, abs=1)
+    assert np.max(np.diff(times)) <= 0.02 + DT + 1e-9
+    assert loop.mode() is FlightMode.HOLD and loop.px4.custom_mode == px4.CUSTOM_MODE_OFFBOARD
+
+
 def test_stale_command_becomes_hold_after_exactly_the_timeout() -> None:
     loop = Loop(command_timeout_s=0.5)
     loop.take_off()
