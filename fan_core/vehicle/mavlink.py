@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -58,6 +59,13 @@ __all__ = ["LinkStats", "MavlinkSettings", "MavlinkSettingsError", "MavlinkVehic
            "load_signing_key"]
 
 log = logging.getLogger(__name__)
+
+# Wall time one I/O round spends on what arrived before it sends what is due. Parsing is
+# pymavlink's pure Python (up to ~0.1 ms for a datagram of junk, more for big ones): a
+# backlog from the peer's address (or from anyone before the peer is chosen) would
+# otherwise hold the setpoints back until all of it was parsed. What is left over waits,
+# in arrival order, for the next round; the socket is read again once it is gone.
+RECEIVE_BUDGET_S = 0.002
 
 
 @dataclass
@@ -218,19 +226,26 @@ class MavlinkVehicle(Vehicle):
 
     def _run(self) -> None:
         poll_s = 0.25 / self._settings.setpoint_rate_hz
+        pending: deque[Datagram] = deque()  # read, not yet handled: at most one read's worth
         while not self._stop.is_set():
-            try:
-                datagrams = self._link.read(poll_s)
-            except OSError as exc:
-                with self._lock:
-                    self._machine.flight.error = f"link read failed: {exc}"
-                time.sleep(poll_s)
-                continue
+            if not pending:
+                try:
+                    pending.extend(self._link.read(poll_s))
+                except OSError as exc:
+                    with self._lock:
+                        self._machine.flight.error = f"link read failed: {exc}"
+                    time.sleep(poll_s)
+                    continue
             with self._lock:
-                for datagram in datagrams:
-                    self._receive(datagram)
+                deadline = time.monotonic() + RECEIVE_BUDGET_S
+                while pending:
+                    self._receive(pending.popleft())
+                    if time.monotonic() >= deadline:
+                        break
                 self._round()
                 self._progress.notify_all()
+            if pending:
+                time.sleep(0)  # a caller waiting for the lock gets it before the next round
 
     def _round(self) -> None:
         was_lost = self._machine.link_lost

@@ -7,6 +7,9 @@ Connection strings (the same spelling as pymavlink/MAVProxy):
   udpout:HOST:PORT    send to HOST:PORT from an ephemeral local port; only HOST:PORT is
                       listened to
   serial:DEVICE:BAUD  a serial device (USB, telemetry radio), e.g. serial:/dev/ttyACM0:57600
+`udp:HOST:PORT` (and MAVSDK's `udp://HOST:PORT`) is refused: pymavlink and MAVSDK read it
+as listen, other tools as send, and a vehicle link must say which it is (the error names
+udpin: and udpout: as the fix).
 
 UDP is read as datagrams with their source, so that the adapter can drop whatever does
 not come from its peer before parsing it (see docs/hardware.md, "Trust model").
@@ -31,9 +34,13 @@ from fan_core.vehicle.base import VehicleError
 
 CONNECTION_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD"
 _MAX_DATAGRAM = 65535
-# One read returns at most this many datagrams, so that a flood never starves the
-# setpoint stream: the I/O thread gets back to its schedule between reads.
+# One read returns at most this many datagrams, and stops draining the socket after
+# READ_BUDGET_S (the rest waits for the next read), so that a flood never starves the
+# setpoint stream: the I/O thread gets back to its schedule between reads. The time bound
+# matters where the count does not: each recvfrom releases the GIL, and on a busy process
+# (the follower's own thread) taking it back can cost milliseconds per datagram.
 MAX_DATAGRAMS_PER_READ = 256
+READ_BUDGET_S = 0.002
 _SERIAL_WRITE_TIMEOUT_S = 0.2  # a stalled port must not block the setpoint thread
 
 
@@ -70,6 +77,15 @@ class ConnectionSpec:
 def parse_connection(url: str) -> ConnectionSpec:
     """Parse a connection string; errors name the string and the accepted forms."""
     kind, _, rest = url.partition(":")
+    if kind == "udp":
+        host, _, port = rest.removeprefix("//").rpartition(":")
+        port = port if port.isdigit() else "PORT"
+        raise ValueError(
+            f"connection {url!r}: 'udp:' does not say which way the link goes (pymavlink "
+            f"and MAVSDK listen, other tools send); write udpin:{host or '127.0.0.1'}:{port} "
+            f"to listen for the vehicle (PX4 SITL, a router forwarding to this machine) or "
+            f"udpout:{host or 'VEHICLE_HOST'}:{port} to send to the vehicle's address "
+            f"(docs/hardware.md, \"The link\")")
     if kind in ("udpin", "udpout"):
         host, sep, port_text = rest.rpartition(":")
         lowest = 0 if kind == "udpin" else 1  # udpin port 0: any free port (tests)
@@ -147,17 +163,22 @@ class UdpLink:
         if not self._peer_fixed:
             self._peer = None
 
-    def read(self, timeout_s: float) -> list[Datagram]:
+    def read(self, timeout_s: float, budget_s: float = READ_BUDGET_S) -> list[Datagram]:
+        """What arrived within `timeout_s`: at least one datagram when any did, then what
+        else is queued, up to MAX_DATAGRAMS_PER_READ or until `budget_s` has passed."""
         ready, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
         if not ready:
             return []
         datagrams: list[Datagram] = []
+        deadline = time.monotonic() + budget_s
         while len(datagrams) < MAX_DATAGRAMS_PER_READ:
             try:
                 data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, ConnectionRefusedError):
                 break
             datagrams.append(Datagram(data, (str(addr[0]), int(addr[1]))))
+            if time.monotonic() >= deadline:
+                break
         return datagrams
 
     def write(self, data: bytes) -> None:

@@ -79,16 +79,24 @@ class Intruder:
 FLOOD_SCRIPT = """
 import pickle, select, socket, sys, time
 host, port, rate, count = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+fd = int(sys.argv[5])
 payloads = pickle.load(sys.stdin.buffer)
-sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-sock.bind(("127.0.0.1", 0))
+if fd >= 0:  # a spoofer: send from the peer's own socket, never read from it
+    sock = socket.socket(fileno=fd)
+else:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
 sock.setblocking(False)
 sent = heard = 0
 start = time.monotonic()
 while sent < count:
-    sock.sendto(payloads[sent % len(payloads)], (host, port))
+    try:
+        sock.sendto(payloads[sent % len(payloads)], (host, port))
+    except BlockingIOError:
+        select.select([], [sock], [], 0.01)
+        continue
     sent += 1
-    while True:
+    while fd < 0:
         try:
             sock.recv(65535)
             heard += 1
@@ -97,18 +105,25 @@ while sent < count:
     delay = start + sent / rate - time.monotonic()
     if delay > 0:
         select.select([], [], [], delay)
+if fd >= 0:
+    sock.detach()
 print(sent, heard, time.monotonic() - start)
 """
 
 
 def flood_from_another_program(target: tuple[str, int], payloads: list[bytes],
-                               rate_hz: float, count: int) -> tuple[int, int, float]:
+                               rate_hz: float, count: int,
+                               from_socket: socket.socket | None = None
+                               ) -> tuple[int, int, float]:
     """Another process (no shared GIL) sends `count` datagrams, `payloads` in turn, at up
-    to `rate_hz`: returns (datagrams sent, datagrams the adapter sent back to it, seconds)."""
+    to `rate_hz`: returns (datagrams sent, datagrams the adapter sent back to it, seconds).
+    `from_socket`: send from it (the peer's address, as a spoofer would) instead of a
+    port of its own; then nothing is read back (heard is 0)."""
+    fd = from_socket.fileno() if from_socket is not None else -1
     result = subprocess.run(
         [sys.executable, "-c", FLOOD_SCRIPT, target[0], str(target[1]), str(rate_hz),
-         str(count)], input=pickle.dumps(payloads), capture_output=True,
-        timeout=count / rate_hz + 60, check=True)
+         str(count), str(fd)], input=pickle.dumps(payloads), capture_output=True,
+        timeout=count / rate_hz + 60, check=True, pass_fds=(fd,) if fd >= 0 else ())
     sent, heard, wall = result.stdout.split()
     return int(sent), int(heard), float(wall)
 
@@ -197,6 +212,36 @@ def test_a_flood_of_junk_keeps_the_setpoint_stream_and_offboard(fly) -> None:  #
     assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
     assert vehicle.state().mode is FlightMode.HOLD
     assert heard == 0
+
+
+# MAVLink 2 headers that announce 255-byte payloads, back to back: junk that the parser
+# must work through message by message (several times the cost of random bytes).
+HEADERS_JUNK = (bytes([0xFD, 255, 0, 0, 0, 1, 1, 0, 0, 0]) * 140)[:1400]
+
+
+def test_junk_from_the_peers_own_address_keeps_the_stream_and_offboard(fly) -> None:  # noqa: ANN001
+    """A spoofer sending from the peer's address is not dropped unread: every datagram
+    is parsed. Parsing is bounded per I/O round (mavlink.RECEIVE_BUDGET_S), so the
+    setpoints keep their rate while the junk is worked through, and nothing changes."""
+    vehicle, peer = fly()
+    take_off(vehicle)
+    peer.speed = 1.0  # from here PX4's own pace: 50 setpoints a second of wall clock
+    rng = np.random.default_rng(3)
+    payloads = [HEADERS_JUNK, *(rng.bytes(int(rng.integers(200, 1400))) for _ in range(7))]
+    bad = vehicle.stats.bad
+    t0 = peer.sim_time()
+    sent, _, _ = flood_from_another_program(adapter_address(vehicle), payloads, 500.0, 1000,
+                                            from_socket=peer._sock)  # noqa: SLF001
+    t1 = peer.sim_time()
+    assert sent == 1000
+    assert wait_for(lambda: vehicle.stats.bad - bad >= 1000, 5.0)  # all of it parsed
+    assert vehicle.stats.handler_errors == 0 and vehicle.io_alive
+    assert vehicle.peer_address == peer.address
+    assert vehicle.state().mode is FlightMode.HOLD, vehicle.error
+    assert peer.state.custom_mode == CUSTOM_MODE_OFFBOARD
+    assert setpoint_rate(peer, t0, t1) == pytest.approx(50.0, rel=0.1)
+    gaps = np.diff([r.t for r in peer.setpoints(since=t0) if r.t <= t1])
+    assert gaps.max() < 0.5
 
 
 def test_junk_and_impostors_before_the_heartbeat_do_not_choose_the_peer(
