@@ -6,8 +6,9 @@ The scenario file supplies the queries, the camera model (`[camera]`), the servo
 tracking settings and the follow altitude; its world and targets are ignored. Relative
 query paths are taken from the scenario file's folder, as in simulation. Everything that
 can be checked on the ground is, before the vehicle arms: the queries (files, pixels,
-boxes; simulated `on` clicks are refused), the perception models, `--out`, and a first
-camera frame of the configured size.
+boxes; simulated `on` clicks are refused), the perception models, the connection string,
+that a camera given as a path exists, `--out`, and a first camera frame of the configured
+size.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from fan_core.live import check_camera, live_mission, live_options
 from fan_core.mission import Mission, MissionObserver, MissionReport
 from fan_core.perception.factory import build_models
 from fan_core.perception.pipeline import TargetPipeline
-from fan_core.preflight import check_models, check_queries
+from fan_core.preflight import PreflightError, check_models, check_queries
 from fan_core.stop import StopRequest
 from fan_core.types import CameraIntrinsics, Frame
 from fan_core.vehicle.base import Vehicle
@@ -80,12 +81,23 @@ def check_live_inputs(scenario: Scenario) -> None:
                   object_queries=False)
 
 
+def check_camera_source(source: str) -> None:
+    """A camera given as a path exists (raises PreflightError); an index or a URL is
+    tried when the run opens it."""
+    if not source.isdigit() and "://" not in source and not Path(source).exists():
+        raise PreflightError(
+            f"--camera {source!r} does not exist; give a camera index (0), a device path "
+            f"(/dev/video0), a stream URL (rtsp://HOST:PORT/PATH) or a video file")
+
+
 def run_live(scenario: Scenario, out: Path, options: LiveRunOptions) -> dict[str, Any]:
     """Fly the mission; write summary.json (always, once started) and recording.rrd.
     Returns the summary; errors propagate after it is written."""
     from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
 
     check_live_inputs(scenario)
+    settings = MavlinkSettings(connection=options.connect)  # a bad --connect: exit 2 here
+    check_camera_source(options.camera)
     config = scenario.follower_config()
     models = build_models(config)  # a bad checkpoint fails before anything is written
     check_models(config.perception.queries, models)
@@ -104,7 +116,7 @@ def run_live(scenario: Scenario, out: Path, options: LiveRunOptions) -> dict[str
         if options.record else None
     try:
         with open_camera(options.camera, intrinsics) as reader, \
-                MavlinkVehicle(MavlinkSettings(connection=options.connect)) as vehicle:
+                MavlinkVehicle(settings) as vehicle:
             observers = [LiveRecording(recorder, vehicle, mount)] if recorder else []
             mission = live_mission(vehicle, reader, config, mission_options, mount=mount,
                                    observers=observers, stop=options.stop, models=models)

@@ -197,6 +197,33 @@ def test_a_good_example_image_beside_the_scenario_is_accepted(
     assert len(flights) == 1
 
 
+@pytest.mark.parametrize("connect,camera,match", [
+    ("udp:127.0.0.1:14540", "0", "write udpin:127.0.0.1:14540 to listen .* or "
+                                 "udpout:127.0.0.1:14540 to send"),
+    ("udpin:127.0.0.1:99999", "0", "expected udpin:HOST:PORT with a port in 0..65535"),
+    ("udpin:127.0.0.1:14999", "missing.mp4", "--camera 'missing.mp4' does not exist"),
+])
+def test_a_bad_link_or_camera_is_refused_before_anything_is_written(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        connect: str, camera: str, match: str) -> None:
+    from fan_core.vehicle import mavlink
+    from fan_sim import hardware
+
+    def never(*args: Any, **kwargs: Any) -> Any:
+        pytest.fail("opened a camera or connected with a bad input")
+
+    monkeypatch.setattr(hardware, "open_camera", never)
+    monkeypatch.setattr(mavlink, "MavlinkVehicle", never)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    code, err = _run(capsys, "live_click", "--out", str(out), "--vehicle", "mavlink",
+                     "--connect", connect, "--camera", camera)
+    assert code == 2
+    assert re.search(match, err), err
+    assert "Traceback" not in err
+    assert not out.exists()  # fix the flag and rerun into the same --out
+
+
 @pytest.mark.parametrize("vehicle", [[], ["--vehicle", "mavlink", "--connect",
                                           "udpin:127.0.0.1:14999", "--camera", "0"]])
 def test_a_bad_checkpoint_writes_nothing(capsys: pytest.CaptureFixture[str], tmp_path: Path,
