@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import rerun.chunk as rrc
 
 REPO = Path(__file__).parents[2]
 
@@ -37,10 +38,11 @@ def test_a_signal_ends_the_run_with_its_summary_and_recording(
         env={**os.environ, "PYTHONWARNINGS": "ignore"})
     try:
         deadline = time.monotonic() + 60.0
-        while not (out / "recording.rrd").exists():  # the run has started
+        rrd = out / "recording.rrd"
+        # Following: camera frames reach the file (the scene alone is a few kB).
+        while not rrd.exists() or rrd.stat().st_size < 100_000:
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
             time.sleep(0.05)
-        time.sleep(1.5)  # following by now
         for s in signals:
             proc.send_signal(s)
             time.sleep(0.3)
@@ -55,3 +57,12 @@ def test_a_signal_ends_the_run_with_its_summary_and_recording(
     assert summary["stopped"] == signal.Signals(signals[0]).name
     assert summary["sim_duration_s"] < 60.0
     assert "verified without error" in _rerun_verify(out / "recording.rrd")
+    # The last chunk of per-frame columns is written at the stop: a pose per frame
+    # followed (30 Hz), to the end.
+    reader = rrc.RrdReader(str(out / "recording.rrd"))
+    poses = sum(len(c.to_record_batch()) for c in reader.stream(
+        store=reader.recordings()[0]).to_chunks()
+        if c.entity_path == "/world/follower" and "Transform3D:translation"
+        in c.to_record_batch().schema.names)
+    assert poses == pytest.approx(30 * summary["follow_duration_s"], abs=2), summary
+    assert poses > 10
