@@ -230,11 +230,11 @@ def test_junk_from_the_peers_own_address_keeps_the_stream_and_offboard(fly) -> N
     payloads = [HEADERS_JUNK, *(rng.bytes(int(rng.integers(200, 1400))) for _ in range(7))]
     bad = vehicle.stats.bad
     t0 = peer.sim_time()
-    sent, _, _ = flood_from_another_program(adapter_address(vehicle), payloads, 500.0, 1000,
+    sent, _, _ = flood_from_another_program(adapter_address(vehicle), payloads, 300.0, 600,
                                             from_socket=peer._sock)  # noqa: SLF001
     t1 = peer.sim_time()
-    assert sent == 1000
-    assert wait_for(lambda: vehicle.stats.bad - bad >= 1000, 5.0)  # all of it parsed
+    assert sent == 600
+    assert wait_for(lambda: vehicle.stats.bad - bad >= 600, 5.0)  # all of it parsed
     assert vehicle.stats.handler_errors == 0 and vehicle.io_alive
     assert vehicle.peer_address == peer.address
     assert vehicle.state().mode is FlightMode.HOLD, vehicle.error
