@@ -79,6 +79,7 @@ class LinkStats:
     bad: int = 0  # BAD_DATA: bad CRC, bad signature, junk
     foreign: int = 0  # valid messages from another system/component
     handler_errors: int = 0  # exceptions while handling a message (a bug: logged)
+    rounds: int = 0  # I/O rounds: each handles at most RECEIVE_BUDGET_S of input, then sends
     good_signatures: int = 0  # with signing: messages whose signature verified
     bad_signatures: int = 0  # with signing: forged, wrong key or replayed
 
@@ -243,6 +244,7 @@ class MavlinkVehicle(Vehicle):
                     if time.monotonic() >= deadline:
                         break
                 self._round()
+                self._stats.rounds += 1
                 self._progress.notify_all()
             if pending:
                 time.sleep(0)  # a caller waiting for the lock gets it before the next round

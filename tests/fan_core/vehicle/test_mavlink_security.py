@@ -244,6 +244,29 @@ def test_junk_from_the_peers_own_address_keeps_the_stream_and_offboard(fly) -> N
     assert gaps.max() < 0.5
 
 
+def test_a_backlog_is_handled_over_several_rounds_with_sends_between(
+        fly, monkeypatch) -> None:  # noqa: ANN001
+    """What one I/O round handles is bounded by time, not by what was read: with a budget
+    of zero every datagram of a backlog gets a round of its own (the setpoints due are
+    sent after each), and none is lost or reordered away."""
+    from fan_core.vehicle import mavlink
+
+    vehicle, peer = fly()
+    take_off(vehicle)
+    monkeypatch.setattr(mavlink, "RECEIVE_BUDGET_S", 0.0)
+    before = vehicle.stats
+    with vehicle._lock:  # noqa: SLF001 - hold the I/O thread while the backlog builds
+        for _ in range(40):
+            peer.inject(HEADERS_JUNK)
+        time.sleep(0.1)  # the I/O thread has read (part of) it and waits for the lock
+    assert wait_for(lambda: vehicle.stats.bad - before.bad >= 40 * 10, 5.0)  # 10 per datagram
+    after = vehicle.stats
+    assert after.datagrams - before.datagrams >= 40
+    # A round per datagram at least (the old loop handled a whole read in one round).
+    assert after.rounds - before.rounds >= 40
+    assert vehicle.state().mode is FlightMode.HOLD and vehicle.io_alive
+
+
 def test_junk_and_impostors_before_the_heartbeat_do_not_choose_the_peer(
         make_fake_px4, intruders) -> None:  # noqa: ANN001
     holder: dict[str, FakePx4] = {}
