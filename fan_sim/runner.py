@@ -165,6 +165,17 @@ def vehicle_session_factory(name: str) -> Callable[..., Any]:
     return factory
 
 
+def _preflight_vehicle(factory: Callable[..., Any] | None, options: RunOptions) -> None:
+    """A session's own check of its inputs (PX4's build folder), before --out is written."""
+    check = getattr(factory, "preflight", None)
+    if check is None:
+        return
+    try:
+        check(options.px4_build)
+    except (OSError, RuntimeError) as exc:
+        raise VehicleUnavailable(f"--vehicle {options.vehicle}: {exc}") from exc
+
+
 def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None = None
                  ) -> RunResult:
     """Fly `scenario` in closed loop; write summary.json and recording.rrd.
@@ -179,6 +190,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
     cam, queries = scenario.camera, scenario.perception.queries
     check_queries(queries, (cam.width, cam.height), _base_dir(scenario), object_queries=True)
     factory = vehicle_session_factory("px4") if options.vehicle == "px4" else None
+    _preflight_vehicle(factory, options)
     models = build_models(scenario.follower_config())  # a bad checkpoint fails here
     check_models(queries, models)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -33,7 +33,7 @@ from types import TracebackType
 
 from fan_core.vehicle.mavlink import MavlinkSettings, MavlinkVehicle
 from sitl.bridge import BridgeError, BridgeSettings, Px4Bridge
-from sitl.launcher import Px4Process
+from sitl.launcher import Px4Process, find_build_dir
 from sitl.port import SimulatorPort
 
 log = logging.getLogger(__name__)
@@ -58,6 +58,12 @@ class Px4Session:
     `run_dir` receives PX4's working directory and log; `build_dir` is the PX4 SITL build
     folder (None: $PX4_BUILD_DIR).
     """
+
+    @staticmethod
+    def preflight(build_dir: Path | str | None = None) -> None:
+        """Check the PX4 build folder before anything flies or is written: LauncherError
+        naming the missing file and the fix."""
+        find_build_dir(build_dir)
 
     def __init__(self, port: SimulatorPort, run_dir: Path, build_dir: Path | str | None = None,
                  instance: int = 0, params: Mapping[str, float | int] | None = None,

@@ -242,3 +242,14 @@ def test_px4_without_sitl_is_a_clear_error(capsys: pytest.CaptureFixture[str],
     code, err = _run(capsys, "rc_car", "--vehicle", "px4", "--out", str(tmp_path / "o"))
     assert code == 2 and "pip install -e ." in err and "fan.vehicles" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_px4_build_that_is_not_one_writes_nothing(capsys: pytest.CaptureFixture[str],
+                                                    tmp_path: Path) -> None:
+    """Found before --out is written: fix the path and rerun into the same folder."""
+    (tmp_path / "build").mkdir()
+    out = tmp_path / "o"
+    code, err = _run(capsys, "rc_car", "--vehicle", "px4", "--px4-build",
+                     str(tmp_path / "build"), "--out", str(out))
+    assert code == 2 and "bin/px4 is missing" in err and str(tmp_path / "build") in err
+    assert not out.exists()
