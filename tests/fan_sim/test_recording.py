@@ -155,6 +155,20 @@ def _feed(path: Path, frames: int, flush_every_s: float) -> tuple[Recorder, list
     return rec, pending
 
 
+def _in_time_order(columns: dict[str, dict[str, list[Any]]]) -> dict[str, dict[str, list[Any]]]:
+    """Each entity's rows sorted by simulated time (stable; static rows have none)."""
+    out: dict[str, dict[str, list[Any]]] = {}
+    for entity, cols in columns.items():
+        times = cols.get("sim_time")
+        if times is None or any(t is None for t in times):
+            out[entity] = cols
+            continue
+        order = sorted(range(len(times)), key=lambda i: times[i])
+        out[entity] = {name: [values[i] for i in order] if len(values) == len(times)
+                       else values for name, values in cols.items()}
+    return out
+
+
 def _chunks(path: Path, entity: str) -> int:
     reader = rrc.RrdReader(str(path))
     return sum(c.entity_path == entity
@@ -176,7 +190,10 @@ def test_columns_are_written_in_chunks_with_the_same_content(tmp_path: Path) -> 
     assert _chunks(tmp_path / "whole.rrd", "/world/follower") == 1 + 1
     for path in ("whole.rrd", "chunked.rrd"):
         assert "verified without error" in _rerun("verify", str(tmp_path / path))
-    whole, chunked = _columns(tmp_path / "whole.rrd"), _columns(tmp_path / "chunked.rrd")
+    # Rows in time order: rerun's batcher cuts the images' chunks by wall-clock time, so
+    # their order in the file varies from run to run.
+    whole = _in_time_order(_columns(tmp_path / "whole.rrd"))
+    chunked = _in_time_order(_columns(tmp_path / "chunked.rrd"))
     assert set(whole) == set(chunked)
     compared = 0
     for entity, cols in whole.items():
