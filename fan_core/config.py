@@ -226,6 +226,16 @@ class TrackingConfig(StrictModel):
         "(0: never look)")
     lookalike_memory_s: StrictFloat = Field(
         30.0, ge=0.0, le=3600.0, description="a look-alike not seen for this long (s) is forgotten")
+    # -- the camera's pose -------------------------------------------------------------
+    pose_at_capture: StrictBool = Field(
+        True, description="cast each frame with the vehicle's state at the frame's capture "
+        "time (its timestamp), interpolated between the states the follower read, not the "
+        "state read when perception starts on it: telemetry and processing are not in step "
+        "with the camera")
+    pose_extrapolation_s: StrictFloat = Field(
+        0.1, ge=0.0, le=1.0, description="a capture time after the newest state read (telemetry "
+        "older than the frame) is extrapolated along the velocity and the angular rate by at "
+        "most this (s)")
 
 
 class ServoConfig(StrictModel):

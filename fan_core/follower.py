@@ -45,6 +45,7 @@ from fan_core.estimation.measurement import (
     pixels_per_metre,
     project_covariance,
 )
+from fan_core.estimation.vehicle_history import VehicleHistory
 from fan_core.estimation.target_filter import (
     FilterParams,
     GroundMeasurement,
@@ -185,6 +186,7 @@ class Follower:
         self._lookalikes: list[_Lookalike] = []
         self._yaw: float | None = None
         self._hold_z = altitude_m
+        self._history: VehicleHistory | None = None
 
     @property
     def tracking(self) -> TrackingConfig:
@@ -214,7 +216,7 @@ class Follower:
 
     def poll(self) -> FollowerState:
         """Advance the states that depend on the vehicle alone (take-off, landing, failsafe)."""
-        vs = self.vehicle.state()
+        vs = self._read_state()
         if vs.mode is FlightMode.FAILSAFE:
             self.state = FollowerState.FAILSAFE
         elif self.state is FollowerState.TAKEOFF and self._reached_altitude(vs):
@@ -243,10 +245,12 @@ class Follower:
             raise RuntimeError("Follower.on_frame: no perception pipeline is set; set "
                                "`follower.perception` once the queries are encoded")
         t = frame.timestamp
-        vs = self.vehicle.state()
+        vs = self._read_state()
         # Always the vehicle's state and the mount: what hardware has (never a simulator's
-        # exact pose), so the simulated path is the flying one.
-        pose = self.mount.camera_pose(vs.position, vs.quaternion)
+        # exact pose), so the simulated path is the flying one; at the frame's capture
+        # time, not at whatever time the telemetry read happens to be.
+        at_capture = self._state_at(t) or vs
+        pose = self.mount.camera_pose(at_capture.position, at_capture.quaternion)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         pixel = _centroid(result)
@@ -263,6 +267,22 @@ class Follower:
         self.rejected_jumps += rejected
         return self._act(frame, vs, result, prior, pixel if accepted else None, accepted,
                          rejected)
+
+    # -- the vehicle's state -------------------------------------------------------------
+    def _read_state(self) -> VehicleState:
+        vs = self.vehicle.state()
+        cfg = self.tracking
+        if cfg.pose_at_capture:
+            if self._history is None:
+                self._history = VehicleHistory()
+            self._history.max_extrapolation_s = cfg.pose_extrapolation_s
+            self._history.add(vs)
+        return vs
+
+    def _state_at(self, t: float) -> VehicleState | None:
+        """The vehicle's state at the frame's capture time `t` (None: not kept)."""
+        return self._history.at(t) if self._history is not None and \
+            self.tracking.pose_at_capture else None
 
     # -- estimation --------------------------------------------------------------------
     def _new_filter(self) -> TargetFilter:
