@@ -272,6 +272,11 @@ class ServoConfig(StrictModel):
         "lead and the tilt budget's model of the vehicle")
     target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
         description="target height above ground")
+    latency_s: Literal["auto"] | Annotated[StrictFloat, Field(ge=0.0, le=2.0)] = Field(
+        "auto", description="how long after a frame's capture its command takes effect (s): "
+        "the servo acts on the target and the vehicle predicted that far ahead. auto: "
+        "perception's period as the follower sees it, the mean interval between the frames "
+        "it gets (behind a latest-frame reader, its processing time); 0: no prediction")
 
 
 class FollowerConfig(StrictModel):

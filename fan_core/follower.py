@@ -30,6 +30,7 @@ not followed. docs/tracking.md describes all of it.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -70,6 +71,8 @@ from fan_core.vehicle.base import Vehicle
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
+_LEAD_WINDOW = 15  # frames over which perception's period is averaged
+_MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
 
 
 class FollowerState(str, Enum):
@@ -187,6 +190,8 @@ class Follower:
         self._yaw: float | None = None
         self._hold_z = altitude_m
         self._history: VehicleHistory | None = None
+        self._last_frame_t: float | None = None
+        self._frame_intervals: deque[float] = deque(maxlen=_LEAD_WINDOW)
 
     @property
     def tracking(self) -> TrackingConfig:
@@ -245,6 +250,7 @@ class Follower:
             raise RuntimeError("Follower.on_frame: no perception pipeline is set; set "
                                "`follower.perception` once the queries are encoded")
         t = frame.timestamp
+        self._note_frame_time(t)
         vs = self._read_state()
         # Always the vehicle's state and the mount: what hardware has (never a simulator's
         # exact pose), so the simulated path is the flying one; at the frame's capture
@@ -483,11 +489,15 @@ class Follower:
         elif self.state is FollowerState.FOLLOW:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
-        if est is not None:
-            error = est.position - vs.position[:2]
-            ff = self._feedforward(est)
+        if est is not None and track is not None:
+            # Where the target and the vehicle will be when the command takes effect.
+            lead = self._lead_s()
+            ahead = track.filter.peek(t + lead) if lead > 0 else est
+            vehicle_xy = vs.position[:2] + vs.velocity[:2] * (t + lead - vs.timestamp)
+            error = ahead.position - vehicle_xy
+            ff = self._feedforward(ahead)
             xy = self.servo.update(error, t, feedforward=ff,
-                                   limit=self._view_limit(frame.intrinsics, vs, est))
+                                   limit=self._view_limit(frame.intrinsics, vs, ahead))
         elif track is not None and track.last_seen is not None and self._searching(t):
             # Lost in plain view or at the image's edge, the prediction spent: hover over
             # the last sighting, the centre of the search disc (a target that ran out of
@@ -537,6 +547,24 @@ class Follower:
             return False  # it left the image manoeuvring: its prediction soon says little
         ahead = est.position - track.last_seen.position
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
+
+    def _note_frame_time(self, t: float) -> None:
+        """Perception's period as the follower sees it: the interval between the frames
+        it is given (behind a latest-frame reader, its processing time)."""
+        last = self._last_frame_t
+        self._last_frame_t = t
+        if last is not None and 0.0 < t - last <= _MAX_LEAD_S:
+            self._frame_intervals.append(t - last)
+
+    def _lead_s(self) -> float:
+        """How far ahead of the frame's capture its command takes effect (s): the
+        configured `[servo] latency_s`, or (auto) perception's period as measured."""
+        cfg = self.servo_config.latency_s
+        if cfg != "auto":
+            return float(cfg)
+        if not self._frame_intervals:
+            return 0.0
+        return min(sum(self._frame_intervals) / len(self._frame_intervals), _MAX_LEAD_S)
 
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
