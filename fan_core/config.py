@@ -226,6 +226,13 @@ class TrackingConfig(StrictModel):
         "(0: never look)")
     lookalike_memory_s: StrictFloat = Field(
         30.0, ge=0.0, le=3600.0, description="a look-alike not seen for this long (s) is forgotten")
+    noise_match_rate: StrictFloat = Field(
+        0.05, ge=0.0, le=1.0, description="estimator: covariance matching, the weight of each "
+        "innovation in the running mean that sets the measurement noise the model misses (the "
+        "telemetry's pose noise); 0: off")
+    noise_match_max_m: StrictFloat = Field(
+        0.15, ge=0.0, le=10.0, description="estimator: at most this much (m, standard "
+        "deviation) is added to the measurement noise by covariance matching")
     # -- the camera's pose -------------------------------------------------------------
     pose_at_capture: StrictBool = Field(
         True, description="cast each frame with the vehicle's state at the frame's capture "

@@ -155,6 +155,11 @@ class _Track:
     size_m: float = 0.0
     noise: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
     clean: TargetFilter | None = None  # the estimate after the last complete view
+    # Covariance matching (`Follower._matched`): mean squared innovation, its expected
+    # value under the model, and the measurement variance added (m^2).
+    innovation: float = 0.0
+    expected: float = 0.0
+    extra_noise: float = 0.0
 
 
 class Follower:
@@ -330,7 +335,7 @@ class Follower:
                 if result.state is PerceptionState.TRACKING and self.perception is not None:
                     self.perception.drop()  # that track is not the target: search again
                 return False
-            track.filter.update(m)
+            track.filter.update(self._matched(track, m))
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
@@ -361,6 +366,27 @@ class Follower:
         assert track.last_seen is not None
         gap = float(np.linalg.norm(m.position - track.last_seen.position))
         return gap <= self._reach_m(track, m.timestamp)
+
+    def _matched(self, track: _Track, m: GroundMeasurement) -> GroundMeasurement:
+        """`m` with the noise its innovations show beyond the model's (covariance
+        matching): the pixel noise model knows nothing of the telemetry's position and
+        attitude noise, which enters every measurement and, differentiated, the velocity
+        and acceleration the feedforward adds. Isotropic, at most `noise_match_max_m`."""
+        cfg = self.tracking
+        if cfg.noise_match_rate <= 0:
+            return m
+        pred = track.filter.peek(m.timestamp)
+        nu = m.position - pred.position
+        a = cfg.noise_match_rate
+        expected = float(np.trace(pred.position_covariance + m.covariance)) + \
+            2.0 * track.extra_noise
+        track.innovation = (1 - a) * track.innovation + a * float(nu @ nu)
+        track.expected = (1 - a) * track.expected + a * expected
+        excess = 0.5 * (track.innovation - track.expected)
+        track.extra_noise = float(np.clip(track.extra_noise + excess, 0.0,
+                                          cfg.noise_match_max_m ** 2))
+        return GroundMeasurement(m.timestamp, m.position,
+                                 m.covariance + track.extra_noise * np.eye(2))
 
     def _gate_floor(self, track: _Track) -> FloatArray:
         """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
