@@ -4,12 +4,13 @@ against following*).
 
     python benchmarks/realism_latency_table.py [--duration S] [--jobs N]
                                                [--latencies 0,0.05,0.15,0.5,1.7]
-                                               [--winds 0,3,6]
+                                               [--winds 0,3,6] [--feedforward on,off]
 
 Each row is one closed-loop run of `rc_car` (seed 0) with one model on and every other
 off, so its effect stands alone: `[realism.latency] perception` set to the latency (the
 last rows repeat the slowest latency with the vehicle's command timeout raised above
 it), or `[world.wind]` at the speed with Dryden gusts (blowing to the north-east).
+With `--feedforward on,off` every row is flown with the servo's feedforward on and off.
 Runs are deterministic: the tables are the same on any machine.
 """
 
@@ -33,10 +34,11 @@ WINDS_MPS = (0.0, 3.0, 6.0)
 WIND_DIRECTION_DEG = 45.0
 
 
-def run(point: tuple[str, float, float | None, float | None, float]) -> dict[str, Any]:
-    controller, latency, timeout, duration, wind = point
+def run(point: tuple[str, float, float | None, float | None, float, bool]) -> dict[str, Any]:
+    controller, latency, timeout, duration, wind, feedforward = point
     sc = load_scenario("rc_car")
-    update: dict[str, Any] = {"realism": RealismSection(latency={"perception": latency})}
+    update: dict[str, Any] = {"realism": RealismSection(latency={"perception": latency}),
+                              "servo": sc.servo.model_copy(update={"feedforward": feedforward})}
     if timeout is not None:
         update["vehicle"] = sc.vehicle.model_copy(update={"command_timeout_s": timeout})
     if wind > 0.0:
@@ -49,6 +51,7 @@ def run(point: tuple[str, float, float | None, float | None, float]) -> dict[str
     s = result.summary
     passes = [o for o in s.get("occlusions", []) if o["end_s"] is not None]
     return {"controller": controller, "latency": latency, "timeout": timeout, "wind": wind,
+            "feedforward": feedforward,
             "completed": result.completed, "following": s.get("following_error_mean_m"),
             "tracking": s.get("tracking_error_mean_m"), "p95": s.get("tracking_error_p95_m"),
             "in_view": s.get("target_in_view_fraction"), "frames": s.get("frames"),
@@ -61,7 +64,8 @@ def _row(r: dict[str, Any], by: str) -> str:
         latency += f" (timeout {r['timeout']:g} s)"
     column = latency if by == "latency" else f"{r['wind']:g} m/s"
     re = ", ".join("never" if x is None else f"{x:.2f}" for x in r["reacquired"]) or "-"
-    return (f"| {r['controller'].upper()} | {column} | {r['following']:.3f} | "
+    return (f"| {r['controller'].upper()} | {'on' if r['feedforward'] else 'off'} | {column} | "
+            f"{r['following']:.3f} | "
             f"{r['tracking']:.3f} | {r['p95']:.3f} | {r['in_view']:.3f} | {r['frames']} | "
             f"{re} |")
 
@@ -76,29 +80,34 @@ def main() -> None:
     parser.add_argument("--winds", default=",".join(f"{v:g}" for v in WINDS_MPS),
                         help="comma-separated m/s, at zero latency (default: %(default)s; "
                         "empty: no wind table)")
+    parser.add_argument("--feedforward", default="on",
+                        help="on, off or on,off: the servo's feedforward (default: %(default)s)")
     args = parser.parse_args()
     latencies = [float(v) for v in args.latencies.split(",") if v]
     winds = [float(v) for v in args.winds.split(",") if v]
-    points = [(c, lat, None, args.duration, 0.0) for c in ("p", "pid") for lat in latencies]
+    ffs = [v.strip() == "on" for v in args.feedforward.split(",")]
+    servos = [(c, ff) for c in ("p", "pid") for ff in ffs]
+    points = [(c, lat, None, args.duration, 0.0, ff) for c, ff in servos for lat in latencies]
     if latencies:
-        points += [(c, max(latencies), SLOW_TIMEOUT_S, args.duration, 0.0)
-                   for c in ("p", "pid")]
-    points += [(c, 0.0, None, args.duration, w) for c in ("p", "pid") for w in winds
+        points += [(c, max(latencies), SLOW_TIMEOUT_S, args.duration, 0.0, ff)
+                   for c, ff in servos]
+    points += [(c, 0.0, None, args.duration, w, ff) for c, ff in servos for w in winds
                if w > 0.0 or 0.0 not in latencies]
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(run, points))
     header = ("following error (m) | tracking error mean (m) | p95 (m) | in view | frames | "
               "reacquired after tunnel (s) |")
     if latencies:
-        print(f"| servo | latency | {header}\n|---|---|---|---|---|---|---|---|")
+        print(f"| servo | feedforward | latency | {header}\n|---|---|---|---|---|---|---|---|---|")
         for r in sorted((r for r in rows if r["wind"] == 0.0 and r["latency"] in latencies),
-                        key=lambda r: (r["controller"], r["timeout"] is not None,
-                                       r["latency"])):
+                        key=lambda r: (r["controller"], not r["feedforward"],
+                                       r["timeout"] is not None, r["latency"])):
             print(_row(r, "latency"))
     if winds:
-        print(f"\n| servo | wind | {header}\n|---|---|---|---|---|---|---|---|")
+        print(f"\n| servo | feedforward | wind | {header}\n|---|---|---|---|---|---|---|---|---|")
         for r in sorted((r for r in rows if r["latency"] == 0.0 and r["timeout"] is None
-                         and (r["wind"] in winds)), key=lambda r: (r["controller"], r["wind"])):
+                         and (r["wind"] in winds)),
+                        key=lambda r: (r["controller"], not r["feedforward"], r["wind"])):
             print(_row(r, "wind"))
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -344,3 +345,95 @@ def test_a_shoved_target_is_found_again_where_it_stopped(distance, duration):
     assert back and back[0] - stopped < 3.0, (lost[:1], lost[-1:], back[:1])
     assert states[-1][1] is FollowerState.FOLLOW
     assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.05
+
+class StaleTelemetry(KinematicVehicle):
+    """Telemetry `lag_s` old, as an autopilot's state arrives behind the camera's frame."""
+
+    def __init__(self, lag_s: float) -> None:
+        super().__init__()
+        self.lag_s = lag_s
+        self._states: list = []
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        self._states.append(super().state())
+
+    def state(self):
+        old = [s for s in self._states if s.timestamp <= self.time - self.lag_s + 1e-9]
+        return old[-1] if old else super().state()
+
+
+class DelayedCommands(KinematicVehicle):
+    """Commands take effect `delay_s` after they are sent (perception's latency)."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__()
+        self.delay_s = delay_s
+        self._queue: list = []
+
+    def send_velocity(self, command) -> None:
+        self._queue.append((self.time + self.delay_s, command))
+
+    def step(self, dt: float) -> None:
+        while self._queue and self._queue[0][0] <= self.time + 1e-9:
+            super().send_velocity(self._queue.pop(0)[1])
+        super().step(dt)
+
+
+def _make_on(vehicle: KinematicVehicle, servo: dict | None = None, **tracking):
+    perception = ProjectingPerception(vehicle)
+    cfg = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0,
+                      **(servo or {}))
+    return perception, Follower(vehicle, perception, cfg, altitude_m=4.0,
+                                tracking=TrackingConfig(**tracking))
+
+
+@pytest.mark.parametrize("at_capture,bound", [(True, (0.0, 0.005)), (False, (0.045, 0.055))])
+def test_frames_are_cast_with_the_vehicles_state_at_capture(at_capture, bound):
+    """Telemetry 50 ms older than the frame, the vehicle following a 1 m/s target: cast
+    with the state read, the target's estimate lags by v x 50 ms; with the state
+    extrapolated to the frame's capture time, it does not."""
+    vehicle = StaleTelemetry(lag_s=0.05)
+    perception, follower = _make_on(vehicle, pose_at_capture=at_capture)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 8.0, target_velocity=(1.0, 0.0))
+    est = follower.estimate
+    assert est is not None
+    # The estimate is stamped with the last frame's time, the target has moved on by dt.
+    lag = perception.target[0] - 0.01 - est.position[0]
+    assert bound[0] <= lag <= bound[1]
+
+
+def _circle_error(vehicle: KinematicVehicle, follower: Follower,
+                  perception: ProjectingPerception, frame_every: int) -> float:
+    """RMS distance to a target driving a 2 m circle at 1 m/s, a frame every
+    `frame_every` 10 ms steps."""
+    dt, errors = 0.01, []
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    for i in range(2000):
+        vehicle.step(dt)
+        a = 0.5 * vehicle.time
+        perception.target[:2] = [2.0 * math.sin(a), 2.0 - 2.0 * math.cos(a)]
+        if i % frame_every == 0:
+            follower.on_frame(Frame(image, vehicle.time, K, None, i))
+        if i >= 1000:
+            errors.append(np.linalg.norm(perception.target[:2] - vehicle.position[:2]))
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+@pytest.mark.parametrize("period_s", [0.1, 0.3])
+def test_the_servo_acts_where_target_and_vehicle_will_be_when_the_command_lands(period_s):
+    """Each command takes effect a frame period after its frame (a busy pipeline):
+    predicting the target and the vehicle to the command's effect ("auto": perception's
+    measured period) follows a circling target closer than acting on where they were."""
+    errors = {}
+    for latency in ("auto", 0.0):
+        vehicle = DelayedCommands(delay_s=period_s)
+        perception, follower = _make_on(vehicle, servo={"latency_s": latency})
+        errors[latency] = _circle_error(vehicle, follower, perception,
+                                        round(period_s / 0.01))
+    # measured: 0.044 against 0.049 m at 0.1 s, 0.18 against 0.21 m at 0.3 s
+    assert errors["auto"] < 0.92 * errors[0.0]

@@ -7,15 +7,16 @@ shortened to the first tunnel pass (following starts at about 6 s; the car is in
 tunnel at 25.4-26.9 s).
 
 The follower as the scenario configures it (P with the target-velocity feedforward)
-does not hold the car under this profile: it swings from the first seconds and loses
-the car (seed 0: in view 0.19, tracking error 5.5 m; docs/realism.md, *The realistic
-profile*). That is the realism doing its job, and the test of it is an expected failure
-that turns into an error (strict) once the follower copes. Without the feedforward the
-same P servo follows; its bounds, from seeds 0-3 (following error 0.13-0.14 m, tracking
-error 0.61-0.73 m, in view 1.0, 94-96 % of the frames on the car):
+casts each frame with the vehicle's state at the frame's capture time, predicts the
+target and itself to when the command takes effect, and matches the measurement noise
+to its innovations (docs/tracking.md, *Latency and telemetry*). Measured over seeds 0-3
+(this branch): following error 0.20-0.28 m, tracking error 0.27-0.34 m, in view 1.0;
+without those (the follower before) it lost the car: in view 0.18-0.48, tracking error
+4.7-10 m. Without the feedforward the P servo follows too (following error 0.12-0.14 m,
+tracking error 0.61-0.73 m: it trails a 1 m/s car by v / kp = 0.67 m). Bounds:
 - following error <= 0.30 m, the ideal runs' own bound (test_closed_loop.py);
-- tracking error <= 0.9 m: a P servo at kp = 1.5 1/s trails a 1 m/s car by
-  v / kp = 0.67 m, the latency adds v x 64 ms; 0.17 m over the worst seed;
+- tracking error <= 0.5 m with the feedforward, <= 0.9 m without (the P lag, plus
+  v x 64 ms of latency);
 - in view >= 0.95, no false positive, reacquired within 1 s of the tunnel's end, and
   >= 90 % of the frames perception took on the car.
 """
@@ -33,8 +34,8 @@ TUNNEL_PASS_S = 24.0
 
 
 def _fly(out: Path, feedforward: bool, duration_s: float = TUNNEL_PASS_S,
-         land: bool = True) -> RunResult:
-    sc = apply_options(load_scenario("rc_car"), RunOptions(realism="paper_dino"))
+         land: bool = True, seed: int | None = None) -> RunResult:
+    sc = apply_options(load_scenario("rc_car"), RunOptions(realism="paper_dino", seed=seed))
     sc = sc.model_copy(update={"servo": sc.servo.model_copy(update={"feedforward": feedforward})})
     return run_scenario(sc, out, RunOptions(duration_s=duration_s, progress=False,
                                             record=False, land=land))
@@ -61,14 +62,14 @@ def test_it_still_follows(realistic: RunResult) -> None:
     _follows(realistic, tracking_bound_m=0.9)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue #12: the #10 follower's target-velocity feedforward swings and loses the car "
-    "under paper_dino on the first pass (seed 0: following error 2.80 m against the 0.30 m "
-    "bound, in view 0.19; without the feedforward 0.14 m and 1.0; the follower before #10 "
-    "gave 0.11-0.13 m): its settings are not yet tuned for 64 ms latency, lost frames and "
-    "an estimated pose (docs/realism.md, The realistic profile)"))
 def test_the_scenarios_own_follower_still_follows(tmp_path: Path) -> None:
-    _follows(_fly(tmp_path, feedforward=True), tracking_bound_m=0.9)
+    _follows(_fly(tmp_path, feedforward=True), tracking_bound_m=0.5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_scenarios_own_follower_follows_over_seeds(tmp_path: Path, seed: int) -> None:
+    _follows(_fly(tmp_path, feedforward=True, seed=seed), tracking_bound_m=0.5)
 
 
 def test_the_models_were_on(realistic: RunResult) -> None:
