@@ -39,6 +39,7 @@ from typing import Protocol
 import numpy as np
 
 from fan_core.config import ServoConfig, TrackingConfig
+from fan_core.control.mount import GimbalModel
 from fan_core.control.servo import CameraMount, Servo
 from fan_core.control.view import ViewBudget
 from fan_core.estimation.measurement import (
@@ -46,13 +47,13 @@ from fan_core.estimation.measurement import (
     pixels_per_metre,
     project_covariance,
 )
-from fan_core.estimation.vehicle_history import VehicleHistory
 from fan_core.estimation.target_filter import (
     FilterParams,
     GroundMeasurement,
     TargetEstimate,
     TargetFilter,
 )
+from fan_core.estimation.vehicle_history import VehicleHistory
 from fan_core.perception.detection.masks import describe_mask
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike, TargetPrior
@@ -195,6 +196,7 @@ class Follower:
         self._yaw: float | None = None
         self._hold_z = altitude_m
         self._history: VehicleHistory | None = None
+        self._gimbal: GimbalModel | None = None
         self._last_frame_t: float | None = None
         self._frame_intervals: deque[float] = deque(maxlen=_LEAD_WINDOW)
 
@@ -260,8 +262,7 @@ class Follower:
         # Always the vehicle's state and the mount: what hardware has (never a simulator's
         # exact pose), so the simulated path is the flying one; at the frame's capture
         # time, not at whatever time the telemetry read happens to be.
-        at_capture = self._state_at(t) or vs
-        pose = self.mount.camera_pose(at_capture.position, at_capture.quaternion)
+        pose = self._camera_pose(self._state_at(t) or vs, t)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         pixel = _centroid(result)
@@ -288,12 +289,30 @@ class Follower:
                 self._history = VehicleHistory()
             self._history.max_extrapolation_s = cfg.pose_extrapolation_s
             self._history.add(vs)
+            if self.mount.gimbal is not None:
+                if self._gimbal is None:
+                    self._gimbal = GimbalModel(self.mount.gimbal)
+                self._gimbal.advance(vs.timestamp, self._attitude_at)
         return vs
+
+    def _attitude_at(self, t: float) -> FloatArray:
+        assert self._history is not None
+        state = self._history.at(t)
+        assert state is not None
+        return state.quaternion
 
     def _state_at(self, t: float) -> VehicleState | None:
         """The vehicle's state at the frame's capture time `t` (None: not kept)."""
         return self._history.at(t) if self._history is not None and \
             self.tracking.pose_at_capture else None
+
+    def _camera_pose(self, state: VehicleState, t: float) -> Pose:
+        """The camera's pose for the vehicle at `state` at time `t`: on a gimbal, with
+        the joints' angles modelled from the attitudes read (they lag the attitude);
+        without a model, where they settle."""
+        angles = self._gimbal.angles_at(t, self._attitude_at) \
+            if self._gimbal is not None and self.tracking.pose_at_capture else None
+        return self.mount.camera_pose(state.position, state.quaternion, angles)
 
     # -- estimation --------------------------------------------------------------------
     def _new_filter(self) -> TargetFilter:

@@ -13,6 +13,8 @@ serves the simulator (fan_sim.world sets MuJoCo's camera from it) and the hardwa
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,3 +87,66 @@ class GimbalState:
         self.angles = (self.angles[0] + alpha * (target[0] - self.angles[0]),
                        self.angles[1] + alpha * (target[1] - self.angles[1]))
         return self.angles
+
+
+class GimbalModel:
+    """The joints' angles through time, modelled from the body's attitude as telemetry
+    reports it: what the follower casts a frame with when the gimbal reports no angles.
+    The joints lag the attitude (`Gimbal.time_constant_s`): where they settle is wrong
+    by the attitude's rate times the lag, which in a hard manoeuvre moves the target's
+    ground point by decimetres.
+
+    `advance(t, attitude_at)` steps the model to `t` (in steps of at most `step_s`, the
+    attitude at each step from `attitude_at`, e.g. the vehicle history's interpolation);
+    `angles_at(t, attitude_at)` answers for any time: between the steps kept (the last
+    `span_s`) linearly, after the last by stepping a copy on."""
+
+    def __init__(self, gimbal: Gimbal, step_s: float = 0.005, span_s: float = 1.0) -> None:
+        self.gimbal = gimbal
+        self.step_s = step_s
+        self.span_s = span_s
+        self._state: GimbalState | None = None
+        self._time = -math.inf
+        self._samples: deque[tuple[float, tuple[float, float]]] = deque()
+
+    def advance(self, t: float, attitude_at: Callable[[float], FloatArray]) -> None:
+        if self._state is None:
+            self._state = GimbalState(self.gimbal, attitude_at(t))
+            self._time = t
+            self._samples.append((t, self._state.angles))
+            return
+        if t <= self._time:
+            return
+        self._time = _step_to(self._state, self._time, t, self.step_s, attitude_at)
+        self._samples.append((t, self._state.angles))
+        while len(self._samples) > 2 and self._samples[1][0] < t - self.span_s:
+            self._samples.popleft()
+
+    def angles_at(self, t: float, attitude_at: Callable[[float], FloatArray]
+                  ) -> tuple[float, float] | None:
+        if self._state is None:
+            return None
+        samples = self._samples
+        if t >= self._time:
+            ahead = GimbalState(self.gimbal)
+            ahead.angles = self._state.angles
+            _step_to(ahead, self._time, t, self.step_s, attitude_at)
+            return ahead.angles
+        if t <= samples[0][0]:
+            return samples[0][1]
+        i = len(samples) - 1
+        while samples[i - 1][0] > t:
+            i -= 1
+        (t0, a0), (t1, a1) = samples[i - 1], samples[i]
+        s = (t - t0) / max(t1 - t0, 1e-9)
+        return (a0[0] + s * (a1[0] - a0[0]), a0[1] + s * (a1[1] - a0[1]))
+
+
+def _step_to(state: GimbalState, start: float, end: float, step_s: float,
+             attitude_at: Callable[[float], FloatArray]) -> float:
+    """Step `state` from `start` to `end`, the attitude held over each step at its end."""
+    n = max(1, math.ceil((end - start) / step_s - 1e-9))
+    dt = (end - start) / n
+    for k in range(1, n + 1):
+        state.step(attitude_at(start + k * dt), dt)
+    return end

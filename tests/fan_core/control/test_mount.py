@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from fan_core.control.mount import Gimbal, GimbalState
+from fan_core.control.mount import Gimbal, GimbalModel, GimbalState
 from fan_core.control.servo import CameraMount
-from fan_core.types import matrix_to_quat
+from fan_core.estimation.vehicle_history import VehicleHistory
+from fan_core.geometry import euler_to_quat
+from fan_core.types import VehicleState, matrix_to_quat
 
 
 def _attitude(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
@@ -84,3 +86,30 @@ def test_rigid_mount_ignores_angles() -> None:
 def test_bad_gimbal_is_refused(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="Gimbal"):
         Gimbal(**bad)
+
+
+def test_the_modelled_joints_lag_the_attitude_as_the_gimbal_does():
+    """A body pitching at 2 Hz (+-10 deg), the gimbal stepped at the physics rate (4 ms):
+    the model, told the attitude at 30 Hz only, gives its angles within 0.2 deg at any
+    moment; where the joints would settle is off by degrees."""
+    gimbal = Gimbal(time_constant_s=0.05)
+
+    def attitude(t: float) -> np.ndarray:
+        return euler_to_quat(0.0, math.radians(10.0) * math.sin(4 * math.pi * t), 0.5)
+
+    truth = GimbalState(gimbal, attitude(0.0))
+    history, model = VehicleHistory(), GimbalModel(gimbal)
+    worst_model = worst_settled = 0.0
+    for k in range(1, 751):  # 3 s
+        t = 0.004 * k
+        truth.step(attitude(t), 0.004)
+        if k % 8 == 0:  # a telemetry sample every 32 ms
+            history.add(VehicleState(t, np.zeros(3), np.zeros(3), attitude(t)))
+            model.advance(t, lambda s: history.at(s).quaternion)
+        if k > 250 and k % 8 == 4:  # between samples
+            got = model.angles_at(t, lambda s: history.at(s).quaternion)
+            worst_model = max(worst_model, abs(got[1] - truth.angles[1]))
+            worst_settled = max(worst_settled,
+                                abs(gimbal.command(attitude(t))[1] - truth.angles[1]))
+    assert math.degrees(worst_model) < 0.2
+    assert math.degrees(worst_settled) > 2.0

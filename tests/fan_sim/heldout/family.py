@@ -1,0 +1,205 @@
+"""A held-out family of scenarios: the classes of issue #10, at settings the shipped
+scenarios do not have (other speeds and corner radii, other stop timings, tunnels of
+3-6 m with a turn after the exit, twins crossing or parked elsewhere, a 1280x720 camera,
+altitudes 3-7 m, a flying target). They are not shipped and not tuned on: they measure
+how the follower generalises.
+
+    python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
+
+prints one row per scenario with issue #10's targets (in view >= 0.95 of the visible
+time, no false lock, reacquired <= 1.0 s, tracking error mean <= 0.3 m).
+
+Each scenario is built from a shipped one (`load_scenario`) with its fields changed, so
+the perception and servo settings are the shipped defaults a new user gets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from tempfile import TemporaryDirectory
+from typing import Any
+
+from fan_sim.runner import RunOptions, run_scenario
+from fan_sim.scenario import Scenario, load_scenario
+
+BOUNDS = {"target_in_view_fraction": ">= 0.95", "false_lock_frames": 0,
+          "tracking_error_mean_m": "<= 0.3"}
+TUNNEL_BOUNDS = {"target_in_view_fraction": ">= 0.95", "false_lock_frames": 0,
+                 "occlusion_stats": {"count": ">= 1", "reacquired_after_s_max": "<= 1.0"}}
+
+
+def rounded_rectangle(half_x: float, half_y: float, radius: float,
+                      centre: tuple[float, float] = (0.0, 0.0)) -> list[list[float]]:
+    """Waypoints of a rounded rectangle (counter-clockwise from the north side's middle):
+    each corner an arc of `radius` through three points, as the shipped loops are."""
+    cx, cy = centre
+    points: list[list[float]] = [[cx, cy + half_y]]
+    corners = [(-1, 1, 90.0), (-1, -1, 180.0), (1, -1, 270.0), (1, 1, 0.0)]
+    for sx, sy, start in corners:
+        ox, oy = cx + sx * (half_x - radius), cy + sy * (half_y - radius)
+        for k in range(3):
+            a = math.radians(start + 45.0 * k)
+            points.append([round(ox + radius * math.cos(a), 3),
+                           round(oy + radius * math.sin(a), 3)])
+        if (sx, sy) == (-1, -1):
+            points.append([cx, cy - half_y])
+    return points
+
+
+def _build(base: str, change: Callable[[dict[str, Any]], None], name: str,
+           expect: dict[str, Any]) -> Scenario:
+    data = load_scenario(base).model_dump(mode="json")
+    data.pop("source", None)
+    change(data)
+    data["scenario"]["name"] = name
+    data["expect"] = expect
+    return Scenario.model_validate(data)
+
+
+def _car_loop(speed: float, radius: float, half_x: float = 4.5, half_y: float = 2.2,
+              accel: float = 2.0) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        m = d["targets"][0]["motion"]
+        m.update(waypoints=rounded_rectangle(half_x, half_y, radius), speed_mps=speed,
+                 accel_mps2=accel, start_s=8.0, speed_profile=None)
+        d["vehicle"]["start"] = [0.0, half_y - 1.5]
+    return change
+
+
+def _stop_go(d: dict[str, Any]) -> None:
+    m = d["targets"][0]["motion"]
+    m["waypoints"] = rounded_rectangle(5.0, 2.5, 1.8)
+    m["speed_profile"] = [
+        [8.0, 0.0], [8.7, 1.8], [11.0, 1.8], [11.6, 0.0], [12.4, 0.0], [13.6, 3.0],
+        [16.0, 3.0], [17.0, 0.0], [19.5, 0.0], [20.5, 2.2], [23.0, 2.2], [23.8, 0.0],
+        [24.3, 0.0], [25.5, 2.8], [30.0, 2.8]]
+    d["vehicle"]["start"] = [0.0, 1.0]
+
+
+def _tunnel_then_turn(length: float) -> Callable[[dict[str, Any]], None]:
+    """A tunnel of `length` on the south straight of a 12 x 5 m loop, its exit close
+    before the corner: the car turns as it comes out."""
+    def change(d: dict[str, Any]) -> None:
+        m = d["targets"][0]["motion"]
+        m.update(waypoints=rounded_rectangle(6.0, 2.5, 1.5), speed_mps=1.2,
+                 accel_mps2=1.0, start_s=8.0)
+        exit_x = 6.0 - 1.5 - 0.3  # the corner's arc starts 0.3 m after the exit
+        d["tunnels"] = [{"name": "tunnel", "position": [exit_x - length / 2, -2.5],
+                         "yaw_deg": 0.0, "length_m": length, "inner_width_m": 0.6,
+                         "inner_height_m": 0.35}]
+        d["vehicle"]["start"] = [0.0, 1.0]
+    return change
+
+
+def _twin(where: str) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        if where == "crossing_straight":  # crosses the north straight, no tunnel there
+            d["targets"][1]["motion"].update(
+                waypoints=[[-2.5, 5.0], [-2.5, 1.8], [-2.5, -0.5]], start_s=8.5)
+        elif where == "crossing_corner":  # drives along beside the car, then across
+            d["targets"][1]["motion"].update(
+                waypoints=[[-7.5, 3.5], [-5.5, 1.0], [-3.5, -1.5]], start_s=11.5)
+        elif where == "parked_corner":
+            d["targets"] = d["targets"][:1]
+            d["distractors"] = [{"name": "twin", "shape": "rc_car",
+                                 "position": [-5.2, 0.3], "yaw_deg": 0.0,
+                                 "size": [0.3, 0.3, 0.3]}]
+        elif where == "parked_entrance":  # beside the tunnel's entrance
+            d["targets"] = d["targets"][:1]
+            d["distractors"] = [{"name": "twin", "shape": "rc_car",
+                                 "position": [0.2, -1.25], "yaw_deg": 0.0,
+                                 "size": [0.3, 0.3, 0.3]}]
+    return change
+
+
+def _camera(width: int, height: int) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        d["camera"].update(width=width, height=height)
+        d["perception"]["queries"][1]["pixel"] = [width / 2, height / 2]
+    return change
+
+
+def _altitude(alt: float, speed: float = 2.0) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        _car_loop(speed, 1.8)(d)
+        d["vehicle"]["altitude_m"] = alt
+    return change
+
+
+def _drone(d: dict[str, Any]) -> None:
+    m = d["targets"][0]["motion"]
+    m.update(waypoints=[[0.0, -3.5], [4.0, -3.0], [5.0, 0.5], [2.5, 3.5], [-2.0, 3.0],
+                        [-5.0, 0.0], [-3.5, -3.0]], speed_mps=2.5, height_m=2.0,
+             accel_mps2=2.0)
+    d["vehicle"]["altitude_m"] = 5.0
+    d["servo"]["target_height_m"] = 2.0
+
+
+def family() -> dict[str, tuple[Scenario, float]]:
+    """name: (scenario, seconds of following of its full run)."""
+    f: dict[str, tuple[Scenario, float]] = {}
+
+    def add(name: str, base: str, change: Callable[[dict[str, Any]], None],
+            duration: float, expect: dict[str, Any] = BOUNDS) -> None:
+        f[name] = (_build(base, change, name, expect), duration)
+
+    add("car_1p5mps_r2", "fast_car", _car_loop(1.5, 2.0), 30.0)
+    add("car_2mps_r1p2", "fast_car", _car_loop(2.0, 1.2), 30.0)
+    add("car_2p5mps_r1p5", "fast_car", _car_loop(2.5, 1.5), 30.0)
+    add("car_3mps_r3", "fast_car", _car_loop(3.0, 3.0, half_x=6.0, half_y=3.5), 30.0)
+    add("stop_go_other", "stop_go", _stop_go, 30.0)
+    add("tunnel_3m_turn", "long_tunnel", _tunnel_then_turn(3.0), 30.0, TUNNEL_BOUNDS)
+    add("tunnel_6m_turn", "long_tunnel", _tunnel_then_turn(6.0), 30.0, TUNNEL_BOUNDS)
+    add("twin_crossing_straight", "twin_crossing", _twin("crossing_straight"), 20.0,
+        {**BOUNDS, "tracking_error_mean_m": "<= 0.3"})
+    add("twin_crossing_corner", "twin_crossing", _twin("crossing_corner"), 20.0,
+        {**BOUNDS, "tracking_error_mean_m": "<= 0.3"})
+    add("twin_parked_corner", "twin_parked", _twin("parked_corner"), 30.0, TUNNEL_BOUNDS)
+    add("twin_parked_entrance", "twin_parked", _twin("parked_entrance"), 30.0,
+        TUNNEL_BOUNDS)
+    add("cam_1280x720", "rc_car", _camera(1280, 720), 30.0, TUNNEL_BOUNDS)
+    add("alt_3m_2mps", "fast_car", _altitude(3.0), 30.0)
+    add("alt_7m_2mps", "fast_car", _altitude(7.0), 30.0)
+    add("drone_2p5mps", "fast_drone", _drone, 30.0)
+    return f
+
+
+def fly(scenario: Scenario, duration: float, out: Path) -> dict[str, Any]:
+    result = run_scenario(scenario, out, RunOptions(duration_s=duration, progress=False,
+                                                    record=False))
+    return result.summary
+
+
+def row(name: str, s: dict[str, Any]) -> str:
+    reacq = [o["reacquired_after_s"] for o in s.get("occlusions", []) if o["end_s"]]
+    worst = "-" if not reacq else ("never" if None in reacq else f"{max(reacq):.2f}")
+    failed = [e["metric"] for e in s.get("expectations", []) if not e["passed"]]
+    return (f"| `{name}` | {s['tracking_error_mean_m']:.3f} | "
+            f"{s['target_in_view_fraction']:.3f} | {s.get('lost_time_s', 0.0):.1f} | "
+            f"{s.get('false_lock_frames', 0)} | {worst} | "
+            f"{'pass' if not failed else 'fail: ' + ', '.join(failed)} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("names", nargs="*")
+    parser.add_argument("--duration", type=float, default=None)
+    args = parser.parse_args()
+    fam = family()
+    print("| scenario | tracking error mean (m) | in view | lost (s) | false-lock frames | "
+          "worst reacquisition (s) | bounds |")
+    print("|---|---|---|---|---|---|---|")
+    with TemporaryDirectory() as tmp:
+        for name in args.names or fam:
+            sc, duration = fam[name]
+            t0 = time.perf_counter()
+            s = fly(sc, args.duration or duration, Path(tmp) / name)
+            print(row(name, s) + f" <!-- {time.perf_counter() - t0:.0f} s -->", flush=True)
+
+
+if __name__ == "__main__":
+    main()
