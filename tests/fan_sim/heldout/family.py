@@ -92,6 +92,9 @@ def _tunnel_then_turn(length: float) -> Callable[[dict[str, Any]], None]:
                          "yaw_deg": 0.0, "length_m": length, "inner_width_m": 0.6,
                          "inner_height_m": 0.35}]
         d["vehicle"]["start"] = [0.0, 1.0]
+        # The tunnel is out of the first view: no query clicks on it.
+        d["perception"]["queries"] = [q for q in d["perception"]["queries"]
+                                      if q.get("on") != "tunnel"]
     return change
 
 
