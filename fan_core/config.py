@@ -279,6 +279,11 @@ class ServoConfig(StrictModel):
         "lead and the tilt budget's model of the vehicle")
     target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
         description="target height above ground")
+    feedforward_lead_s: StrictFloat = Field(
+        0.55, ge=0.0, le=10.0, description="the feedforward leads the target's velocity by "
+        "its acceleration times this (s): the vehicle's whole velocity lag behind a command "
+        "(its velocity loop, velocity_time_constant_s, plus its attitude loop and the "
+        "command's low-pass), so its velocity meets the target's in a turn")
     latency_s: Literal["auto"] | Annotated[StrictFloat, Field(ge=0.0, le=2.0)] = Field(
         "auto", description="how long after a frame's capture its command takes effect (s): "
         "the servo acts on the target and the vehicle predicted that far ahead. auto: "

@@ -613,9 +613,9 @@ class Follower:
 
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
-        the velocity loop's time constant), so the vehicle's velocity meets the target's
-        in a turn rather than after it."""
-        return est.velocity + self.servo_config.velocity_time_constant_s * est.acceleration
+        `feedforward_lead_s`), so the vehicle's velocity meets the target's in a turn
+        rather than after it."""
+        return est.velocity + self.servo_config.feedforward_lead_s * est.acceleration
 
     def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
                     est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:
