@@ -1,0 +1,55 @@
+"""The held-out family (family.py) against issue #10's targets: scenarios nobody tuned
+on. One short run in the default suite (a 2 m/s car on 1.2 m corners, 15 s); `-m slow`
+flies the whole family at full length. A scenario the
+follower does not meet yet is a strict xfail with its measured values (the bounds stay
+at the issue's targets), so a fix shows up as an XPASS.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fan_sim.expect import evaluate_expectations
+from fan_sim.runner import RunOptions, run_scenario
+
+from .family import family
+
+FAMILY = family()
+
+# Measured on this branch (full length, seed 0); see docs/tracking.md, *Held out*.
+NOT_YET: dict[str, str] = {
+    "car_2p5mps_r1p5": "tracking error 0.39 m (<= 0.3): the lag in 1.5 m corners",
+    "car_3mps_r3": "tracking error 0.34 m (<= 0.3): the lag in 3 m corners at 3 m/s",
+    "stop_go_other": "tracking error 0.41 m (<= 0.3): the lag at 3 m/s pull-aways",
+    "twin_crossing_straight": "5 false-lock frames: the twin crossing the car's path "
+                              "on a straight merges with it in one mask",
+    "twin_crossing_corner": "138 false-lock frames, in view 0.947: the twin driving "
+                            "alongside, then across, takes the track",
+    "drone_2p5mps": "in view 0.55, tracking error 3.5 m: the follower lags 1.8 m as "
+                    "the drone pulls away at following's start and loses it at 3 m "
+                    "depth",
+}
+
+
+def _failed(name: str, duration: float | None, tmp: Path) -> list[str]:
+    sc, full = FAMILY[name]
+    s = run_scenario(sc, tmp, RunOptions(duration_s=duration or full, progress=False,
+                                         record=False)).summary
+    assert s["completed"]
+    return [f"{r.metric} {r.bound} measured {r.measured}"
+            for r in evaluate_expectations(sc.expectations, s) if not r.passed]
+
+
+def test_a_short_held_out_run_meets_the_targets(tmp_path: Path) -> None:
+    """15 s of following: a 2 m/s car's first corners (1.2 m radius)."""
+    assert _failed("car_2mps_r1p2", 15.0, tmp_path) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=[pytest.mark.xfail(strict=True, reason=NOT_YET[n])]
+                 if n in NOT_YET else []) for n in FAMILY])
+def test_held_out_scenario_meets_the_targets(tmp_path: Path, name: str) -> None:
+    assert _failed(name, None, tmp_path) == []
