@@ -432,8 +432,10 @@ def test_the_servo_acts_where_target_and_vehicle_will_be_when_the_command_lands(
     errors = {}
     for latency in ("auto", 0.0):
         vehicle = DelayedCommands(delay_s=period_s)
-        perception, follower = _make_on(vehicle, servo={"latency_s": latency})
+        # (the lead matched to the kinematic vehicle's 0.15 s response)
+        perception, follower = _make_on(vehicle, servo={
+            "latency_s": latency, "feedforward_lead_s": 0.15})
         errors[latency] = _circle_error(vehicle, follower, perception,
                                         round(period_s / 0.01))
-    # measured: 0.044 against 0.049 m at 0.1 s, 0.18 against 0.21 m at 0.3 s
-    assert errors["auto"] < 0.92 * errors[0.0]
+    # measured: 0.095 against 0.115 m at 0.1 s, 0.209 against 0.268 m at 0.3 s
+    assert errors["auto"] < 0.9 * errors[0.0]
