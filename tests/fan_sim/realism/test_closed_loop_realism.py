@@ -10,7 +10,7 @@ The follower as the scenario configures it (P with the target-velocity feedforwa
 casts each frame with the vehicle's state at the frame's capture time, predicts the
 target and itself to when the command takes effect, and matches the measurement noise
 to its innovations (docs/tracking.md, *Latency and telemetry*). Measured over seeds 0-3
-(this branch): following error 0.20-0.28 m, tracking error 0.27-0.34 m, in view 1.0;
+(this branch): following error 0.21-0.23 m, tracking error 0.26-0.35 m, in view 1.0;
 without those (the follower before) it lost the car: in view 0.18-0.48, tracking error
 4.7-10 m. Without the feedforward the P servo follows too (following error 0.12-0.14 m,
 tracking error 0.61-0.73 m: it trails a 1 m/s car by v / kp = 0.67 m). Bounds:
