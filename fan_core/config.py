@@ -279,6 +279,16 @@ class ServoConfig(StrictModel):
         "lead and the tilt budget's model of the vehicle")
     target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
         description="target height above ground")
+    climb_m: StrictFloat = Field(
+        0.0, ge=0.0, le=50.0, description="altitude band: climb up to this much (m) above "
+        "the follow altitude while the target is near the image's edge (climb_edge) or the "
+        "tilt budget holds the command back, to widen the view; back down when it is safe "
+        "(0: off)")
+    climb_rate_mps: StrictFloat = Field(
+        0.5, gt=0.0, le=10.0, description="altitude band: how fast it climbs and descends (m/s)")
+    climb_edge: StrictFloat = Field(
+        0.6, gt=0.0, lt=1.0, description="altitude band: the target counts as near the edge "
+        "beyond this fraction of the image's half width / height from its centre")
     feedforward_lead_s: StrictFloat = Field(
         0.55, ge=0.0, le=10.0, description="the feedforward leads the target's velocity by "
         "its acceleration times this (s): the vehicle's whole velocity lag behind a command "

@@ -195,6 +195,8 @@ class Follower:
         self._lookalikes: list[_Lookalike] = []
         self._yaw: float | None = None
         self._hold_z = altitude_m
+        self._climb = 0.0  # the altitude band's climb above _hold_z (m)
+        self._band_time: float | None = None
         self._history: VehicleHistory | None = None
         self._gimbal: GimbalModel | None = None
         self._last_frame_t: float | None = None
@@ -541,8 +543,9 @@ class Follower:
             vehicle_xy = vs.position[:2] + vs.velocity[:2] * (t + lead - vs.timestamp)
             error = ahead.position - vehicle_xy
             ff = self._feedforward(ahead)
-            xy = self.servo.update(error, t, feedforward=ff,
-                                   limit=self._view_limit(frame.intrinsics, vs, ahead))
+            limit = self._view_limit(frame.intrinsics, vs, ahead)
+            xy = self.servo.update(error, t, feedforward=ff, limit=limit)
+            self._band(t, frame.intrinsics, prior, held=self.servo.limited)
         elif track is not None and track.last_seen is not None and self._searching(t):
             # Lost in plain view or at the image's edge, the prediction spent: hover over
             # the last sighting, the centre of the search disc (a target that ran out of
@@ -633,8 +636,25 @@ class Follower:
         # The vehicle decides when its take-off is complete: it then holds (mode HOLD).
         return vs.mode is FlightMode.HOLD
 
+    def _band(self, t: float, intrinsics: CameraIntrinsics, prior: TargetPrior,
+              held: bool) -> None:
+        """The altitude band (`[servo] climb_m`): climb while the target is near the
+        image's edge or the tilt budget holds the command back, descend otherwise."""
+        cfg = self.servo_config
+        last, self._band_time = self._band_time, t
+        if cfg.climb_m <= 0 or last is None:
+            return
+        near = held
+        if prior.center_px is not None:
+            u, v = prior.center_px
+            du = abs(u - 0.5 * intrinsics.width) / (0.5 * intrinsics.width)
+            dv = abs(v - 0.5 * intrinsics.height) / (0.5 * intrinsics.height)
+            near = near or max(du, dv) > cfg.climb_edge
+        step = cfg.climb_rate_mps * max(t - last, 0.0) * (1.0 if near else -1.0)
+        self._climb = min(max(self._climb + step, 0.0), cfg.climb_m)
+
     def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray) -> VelocityCommand:
-        vz = self.altitude_gain * (self._hold_z - float(vs.position[2]))
+        vz = self.altitude_gain * (self._hold_z + self._climb - float(vs.position[2]))
         vz = float(np.clip(vz, -1.0, 1.0))
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw)

@@ -148,6 +148,7 @@ class Servo:
         self._last_time: float | None = None
         self._output = np.zeros(2)
         self._output_time: float | None = None
+        self.limited = False  # the caller's limit (the tilt budget) held the last command back
 
     @property
     def integral(self) -> FloatArray:
@@ -191,8 +192,11 @@ class Servo:
         wanted = self._filter.update(command, timestamp)
         command = _clamp_norm(wanted, cfg.max_speed_mps)
         command = self._slew(command, timestamp)
+        before_limit = command
         if limit is not None:
             command = limit(command)
+        self.limited = limit is not None and \
+            float(np.linalg.norm(command - before_limit)) > _SATURATED_MPS
         if float(np.linalg.norm(command - wanted)) > _SATURATED_MPS:
             # Anti-windup by clamping: while a limit holds the command back, the error
             # is the limit's doing, not a steady offset for the integral to learn.

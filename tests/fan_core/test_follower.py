@@ -439,3 +439,26 @@ def test_the_servo_acts_where_target_and_vehicle_will_be_when_the_command_lands(
                                         round(period_s / 0.01))
     # measured: 0.095 against 0.115 m at 0.1 s, 0.209 against 0.268 m at 0.3 s
     assert errors["auto"] < 0.9 * errors[0.0]
+
+
+@pytest.mark.parametrize("climb_m", [0.0, 1.0])
+def test_the_altitude_band_climbs_while_the_target_is_near_the_edge(climb_m):
+    """A target 1.8 m ahead (0.78 of the way to the image's top at 4 m) with `climb_m`:
+    the follower climbs while it closes in, within the band, and comes back down over
+    the target; without the band it holds its altitude."""
+    vehicle = KinematicVehicle()
+    perception, follower = _make_on(vehicle, servo={"climb_m": climb_m, "climb_rate_mps": 1.0})
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)  # take off and acquire over the origin
+    perception.target[:] = [1.8, 0.0, 0.0]  # ahead: towards the image's top
+    heights = []
+    for _ in range(40):
+        _run(follower, vehicle, perception, 0.1)
+        heights.append(vehicle.position[2])
+    _run(follower, vehicle, perception, 6.0)
+    if climb_m == 0:
+        assert max(heights) < 4.05
+    else:
+        assert 4.2 < max(heights) <= 4.0 + climb_m + 0.05
+    assert vehicle.position[2] == pytest.approx(4.0, abs=0.05)
+    np.testing.assert_allclose(vehicle.position[:2], [1.8, 0.0], atol=0.05)

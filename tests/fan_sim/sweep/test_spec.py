@@ -21,7 +21,7 @@ HEAD = '[sweep]\nname = "t"\nscenarios = ["rc_car"]\n'
       "speed_mps"]),
     ('[axes]\n"targets.truck.motion.speed_mps" = [1.0]\n',
      ["no object named 'truck' in targets", "valid names: car"]),
-    ('[axes]\n"servo.kpp" = [1.0]\n', ["no field 'kpp' at servo", "kp, max_accel_mps2"]),
+    ('[axes]\n"servo.kpp" = [1.0]\n', ["no field 'kpp' at servo", "kind, kp"]),
     ('[axes]\n"servo.kp" = 2.0\n', ["axes.servo.kp: give a list of values"]),
     ('[axes]\n"servo.kp" = { range = [3.0, 1.0] }\n', ["min 3.0 > max 1.0"]),
     ('[axes]\n"servo.kp" = { range = [1.0, 3.0] }\n', ["a grid needs the number of values",
