@@ -28,7 +28,7 @@ NOT_YET: dict[str, str] = {
     "twin_crossing_corner": "135 false-lock frames, in view 0.947: the twin driving "
                             "alongside, then across, merges with the car and takes the "
                             "track",
-    "drone_2p5mps": "in view 0.82, tracking error 1.04 m: the drone pulls away as "
+    "drone_2p5mps": "in view 0.69, tracking error 2.42 m: the drone pulls away as "
                     "following starts and, at 3 m depth (a small footprint), leaves the "
                     "view while the follower catches up",
 }
