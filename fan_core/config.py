@@ -258,7 +258,7 @@ class ServoConfig(StrictModel):
         "within this (m) only, the residual the feedforward misses, not an approach")
     feedforward: StrictBool = Field(
         True, description="add the estimated target velocity (led by the vehicle's velocity "
-        "lag, velocity_time_constant_s) to the P / PID command: a target at constant speed "
+        "lag, feedforward_lead_s) to the P / PID command: a target at constant speed "
         "is followed without lag")
     filter_cutoff_hz: StrictFloat = Field(5.0, gt=0.0, le=1e6,
         description="low-pass on the command")
@@ -275,8 +275,8 @@ class ServoConfig(StrictModel):
         "image's half width / height kept free at each edge")
     velocity_time_constant_s: StrictFloat = Field(
         0.4, gt=0.0, le=10.0, description="how fast the vehicle reaches a commanded velocity (its "
-        "velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC): the feedforward's "
-        "lead and the tilt budget's model of the vehicle")
+        "velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC): the tilt budget's "
+        "model of the vehicle (the feedforward's lead is feedforward_lead_s)")
     target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
         description="target height above ground")
     climb_m: StrictFloat = Field(
