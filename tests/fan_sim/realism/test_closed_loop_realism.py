@@ -27,6 +27,7 @@ from pathlib import Path
 
 import pytest
 
+from fan_sim.realism.config import RealismSection
 from fan_sim.runner import RunOptions, RunResult, apply_options, run_scenario
 from fan_sim.scenario import load_scenario
 
@@ -70,6 +71,24 @@ def test_the_scenarios_own_follower_still_follows(tmp_path: Path) -> None:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_the_scenarios_own_follower_follows_over_seeds(tmp_path: Path, seed: int) -> None:
     _follows(_fly(tmp_path, feedforward=True, seed=seed), tracking_bound_m=0.5)
+
+
+@pytest.mark.parametrize("latency_s,tracking_bound_m", [(0.15, 0.35), (0.5, 0.7)])
+def test_slower_pipelines_keep_the_car(tmp_path: Path, latency_s: float,
+                                       tracking_bound_m: float) -> None:
+    """Perception latency alone (every other model off), 150 ms and 500 ms, the
+    scenario's P servo with the feedforward, to the end of the first tunnel pass: the
+    car stays in view and is found again at the tunnel's exit (docs/realism.md, the
+    latency table: 0.157 and 0.325 m over the full 72 s)."""
+    sc = load_scenario("rc_car")
+    sc = sc.model_copy(update={"realism": RealismSection(latency={"perception": latency_s})})
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=TUNNEL_PASS_S, progress=False,
+                                              record=False)).summary
+    assert s["completed"]
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["tracking_error_mean_m"] <= tracking_bound_m
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
 
 
 def test_the_models_were_on(realistic: RunResult) -> None:
