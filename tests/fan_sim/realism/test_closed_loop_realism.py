@@ -79,7 +79,8 @@ def test_slower_pipelines_keep_the_car(tmp_path: Path, latency_s: float,
     """Perception latency alone (every other model off), 150 ms and 500 ms, the
     scenario's P servo with the feedforward, to the end of the first tunnel pass: the
     car stays in view and is found again at the tunnel's exit (docs/realism.md, the
-    latency table: 0.192 and 0.643 m over the full 72 s; 0.15 and 0.43 m over this run)."""
+    latency table: 0.192 and 0.643 m over the full 72 s; over this run 0.32 and 0.62 m,
+    in view 1.000 and 0.978)."""
     sc = load_scenario("rc_car")
     sc = sc.model_copy(update={"realism": RealismSection(latency={"perception": latency_s})})
     s = run_scenario(sc, tmp_path, RunOptions(duration_s=TUNNEL_PASS_S, progress=False,
