@@ -226,6 +226,23 @@ class TrackingConfig(StrictModel):
         "(0: never look)")
     lookalike_memory_s: StrictFloat = Field(
         30.0, ge=0.0, le=3600.0, description="a look-alike not seen for this long (s) is forgotten")
+    noise_match_rate: StrictFloat = Field(
+        0.05, ge=0.0, le=1.0, description="estimator: covariance matching, the weight of each "
+        "innovation in the running mean that sets the measurement noise the model misses (the "
+        "telemetry's pose noise); 0: off")
+    noise_match_max_m: StrictFloat = Field(
+        0.15, ge=0.0, le=10.0, description="estimator: at most this much (m, standard "
+        "deviation) is added to the measurement noise by covariance matching")
+    # -- the camera's pose -------------------------------------------------------------
+    pose_at_capture: StrictBool = Field(
+        True, description="cast each frame with the vehicle's state at the frame's capture "
+        "time (its timestamp), interpolated between the states the follower read, not the "
+        "state read when perception starts on it: telemetry and processing are not in step "
+        "with the camera")
+    pose_extrapolation_s: StrictFloat = Field(
+        0.1, ge=0.0, le=1.0, description="a capture time after the newest state read (telemetry "
+        "older than the frame) is extrapolated along the velocity and the angular rate by at "
+        "most this (s)")
 
 
 class ServoConfig(StrictModel):
@@ -241,7 +258,7 @@ class ServoConfig(StrictModel):
         "within this (m) only, the residual the feedforward misses, not an approach")
     feedforward: StrictBool = Field(
         True, description="add the estimated target velocity (led by the vehicle's velocity "
-        "lag, velocity_time_constant_s) to the P / PID command: a target at constant speed "
+        "lag, feedforward_lead_s) to the P / PID command: a target at constant speed "
         "is followed without lag")
     filter_cutoff_hz: StrictFloat = Field(5.0, gt=0.0, le=1e6,
         description="low-pass on the command")
@@ -258,10 +275,30 @@ class ServoConfig(StrictModel):
         "image's half width / height kept free at each edge")
     velocity_time_constant_s: StrictFloat = Field(
         0.4, gt=0.0, le=10.0, description="how fast the vehicle reaches a commanded velocity (its "
-        "velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC): the feedforward's "
-        "lead and the tilt budget's model of the vehicle")
+        "velocity loop's time constant; PX4 about 1 / MPC_XY_VEL_P_ACC): the tilt budget's "
+        "model of the vehicle (the feedforward's lead is feedforward_lead_s)")
     target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
         description="target height above ground")
+    climb_m: StrictFloat = Field(
+        0.0, ge=0.0, le=50.0, description="altitude band: climb up to this much (m) above "
+        "the follow altitude while the target is near the image's edge (climb_edge) or the "
+        "tilt budget holds the command back, to widen the view; back down when it is safe "
+        "(0: off)")
+    climb_rate_mps: StrictFloat = Field(
+        0.5, gt=0.0, le=10.0, description="altitude band: how fast it climbs and descends (m/s)")
+    climb_edge: StrictFloat = Field(
+        0.6, gt=0.0, lt=1.0, description="altitude band: the target counts as near the edge "
+        "beyond this fraction of the image's half width / height from its centre")
+    feedforward_lead_s: StrictFloat = Field(
+        0.55, ge=0.0, le=10.0, description="the feedforward leads the target's velocity by "
+        "its acceleration times this (s): the vehicle's whole velocity lag behind a command "
+        "(its velocity loop, velocity_time_constant_s, plus its attitude loop and the "
+        "command's low-pass), so its velocity meets the target's in a turn")
+    latency_s: Literal["auto"] | Annotated[StrictFloat, Field(ge=0.0, le=2.0)] = Field(
+        "auto", description="how long after a frame's capture its command takes effect (s): "
+        "the servo acts on the target and the vehicle predicted that far ahead. auto: "
+        "perception's period as the follower sees it, the mean interval between the frames "
+        "it gets (behind a latest-frame reader, its processing time); 0: no prediction")
 
 
 class FollowerConfig(StrictModel):

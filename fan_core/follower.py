@@ -30,6 +30,7 @@ not followed. docs/tracking.md describes all of it.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -38,6 +39,7 @@ from typing import Protocol
 import numpy as np
 
 from fan_core.config import ServoConfig, TrackingConfig
+from fan_core.control.mount import GimbalModel
 from fan_core.control.servo import CameraMount, Servo
 from fan_core.control.view import ViewBudget
 from fan_core.estimation.measurement import (
@@ -51,6 +53,7 @@ from fan_core.estimation.target_filter import (
     TargetEstimate,
     TargetFilter,
 )
+from fan_core.estimation.vehicle_history import VehicleHistory
 from fan_core.perception.detection.masks import describe_mask
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike, TargetPrior
@@ -69,6 +72,8 @@ from fan_core.vehicle.base import Vehicle
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
+_LEAD_WINDOW = 15  # frames over which perception's period is averaged
+_MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
 
 
 class FollowerState(str, Enum):
@@ -151,6 +156,11 @@ class _Track:
     size_m: float = 0.0
     noise: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
     clean: TargetFilter | None = None  # the estimate after the last complete view
+    # Covariance matching (`Follower._matched`): mean squared innovation, its expected
+    # value under the model, and the measurement variance added (m^2).
+    innovation: float = 0.0
+    expected: float = 0.0
+    extra_noise: float = 0.0
 
 
 class Follower:
@@ -185,6 +195,12 @@ class Follower:
         self._lookalikes: list[_Lookalike] = []
         self._yaw: float | None = None
         self._hold_z = altitude_m
+        self._climb = 0.0  # the altitude band's climb above _hold_z (m)
+        self._band_time: float | None = None
+        self._history: VehicleHistory | None = None
+        self._gimbal: GimbalModel | None = None
+        self._last_frame_t: float | None = None
+        self._frame_intervals: deque[float] = deque(maxlen=_LEAD_WINDOW)
 
     @property
     def tracking(self) -> TrackingConfig:
@@ -214,7 +230,7 @@ class Follower:
 
     def poll(self) -> FollowerState:
         """Advance the states that depend on the vehicle alone (take-off, landing, failsafe)."""
-        vs = self.vehicle.state()
+        vs = self._read_state()
         if vs.mode is FlightMode.FAILSAFE:
             self.state = FollowerState.FAILSAFE
         elif self.state is FollowerState.TAKEOFF and self._reached_altitude(vs):
@@ -243,10 +259,12 @@ class Follower:
             raise RuntimeError("Follower.on_frame: no perception pipeline is set; set "
                                "`follower.perception` once the queries are encoded")
         t = frame.timestamp
-        vs = self.vehicle.state()
+        self._note_frame_time(t)
+        vs = self._read_state()
         # Always the vehicle's state and the mount: what hardware has (never a simulator's
-        # exact pose), so the simulated path is the flying one.
-        pose = self.mount.camera_pose(vs.position, vs.quaternion)
+        # exact pose), so the simulated path is the flying one; at the frame's capture
+        # time, not at whatever time the telemetry read happens to be.
+        pose = self._camera_pose(self._state_at(t) or vs, t)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         pixel = _centroid(result)
@@ -263,6 +281,40 @@ class Follower:
         self.rejected_jumps += rejected
         return self._act(frame, vs, result, prior, pixel if accepted else None, accepted,
                          rejected)
+
+    # -- the vehicle's state -------------------------------------------------------------
+    def _read_state(self) -> VehicleState:
+        vs = self.vehicle.state()
+        cfg = self.tracking
+        if cfg.pose_at_capture:
+            if self._history is None:
+                self._history = VehicleHistory()
+            self._history.max_extrapolation_s = cfg.pose_extrapolation_s
+            self._history.add(vs)
+            if self.mount.gimbal is not None:
+                if self._gimbal is None:
+                    self._gimbal = GimbalModel(self.mount.gimbal)
+                self._gimbal.advance(vs.timestamp, self._attitude_at)
+        return vs
+
+    def _attitude_at(self, t: float) -> FloatArray:
+        assert self._history is not None
+        state = self._history.at(t)
+        assert state is not None
+        return state.quaternion
+
+    def _state_at(self, t: float) -> VehicleState | None:
+        """The vehicle's state at the frame's capture time `t` (None: not kept)."""
+        return self._history.at(t) if self._history is not None and \
+            self.tracking.pose_at_capture else None
+
+    def _camera_pose(self, state: VehicleState, t: float) -> Pose:
+        """The camera's pose for the vehicle at `state` at time `t`: on a gimbal, with
+        the joints' angles modelled from the attitudes read (they lag the attitude);
+        without a model, where they settle."""
+        angles = self._gimbal.angles_at(t, self._attitude_at) \
+            if self._gimbal is not None and self.tracking.pose_at_capture else None
+        return self.mount.camera_pose(state.position, state.quaternion, angles)
 
     # -- estimation --------------------------------------------------------------------
     def _new_filter(self) -> TargetFilter:
@@ -304,7 +356,7 @@ class Follower:
                 if result.state is PerceptionState.TRACKING and self.perception is not None:
                     self.perception.drop()  # that track is not the target: search again
                 return False
-            track.filter.update(m)
+            track.filter.update(self._matched(track, m))
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
@@ -335,6 +387,27 @@ class Follower:
         assert track.last_seen is not None
         gap = float(np.linalg.norm(m.position - track.last_seen.position))
         return gap <= self._reach_m(track, m.timestamp)
+
+    def _matched(self, track: _Track, m: GroundMeasurement) -> GroundMeasurement:
+        """`m` with the noise its innovations show beyond the model's (covariance
+        matching): the pixel noise model knows nothing of the telemetry's position and
+        attitude noise, which enters every measurement and, differentiated, the velocity
+        and acceleration the feedforward adds. Isotropic, at most `noise_match_max_m`."""
+        cfg = self.tracking
+        if cfg.noise_match_rate <= 0:
+            return m
+        pred = track.filter.peek(m.timestamp)
+        nu = m.position - pred.position
+        a = cfg.noise_match_rate
+        expected = float(np.trace(pred.position_covariance + m.covariance)) + \
+            2.0 * track.extra_noise
+        track.innovation = (1 - a) * track.innovation + a * float(nu @ nu)
+        track.expected = (1 - a) * track.expected + a * expected
+        excess = 0.5 * (track.innovation - track.expected)
+        track.extra_noise = float(np.clip(track.extra_noise + excess, 0.0,
+                                          cfg.noise_match_max_m ** 2))
+        return GroundMeasurement(m.timestamp, m.position,
+                                 m.covariance + track.extra_noise * np.eye(2))
 
     def _gate_floor(self, track: _Track) -> FloatArray:
         """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
@@ -463,11 +536,16 @@ class Follower:
         elif self.state is FollowerState.FOLLOW:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
-        if est is not None:
-            error = est.position - vs.position[:2]
-            ff = self._feedforward(est)
-            xy = self.servo.update(error, t, feedforward=ff,
-                                   limit=self._view_limit(frame.intrinsics, vs, est))
+        if est is not None and track is not None:
+            # Where the target and the vehicle will be when the command takes effect.
+            lead = self._lead_s()
+            ahead = track.filter.peek(t + lead) if lead > 0 else est
+            vehicle_xy = vs.position[:2] + vs.velocity[:2] * (t + lead - vs.timestamp)
+            error = ahead.position - vehicle_xy
+            ff = self._feedforward(ahead)
+            limit = self._view_limit(frame.intrinsics, vs, ahead)
+            xy = self.servo.update(error, t, feedforward=ff, limit=limit)
+            self._band(t, frame.intrinsics, prior, held=self.servo.limited)
         elif track is not None and track.last_seen is not None and self._searching(t):
             # Lost in plain view or at the image's edge, the prediction spent: hover over
             # the last sighting, the centre of the search disc (a target that ran out of
@@ -518,11 +596,29 @@ class Follower:
         ahead = est.position - track.last_seen.position
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
 
+    def _note_frame_time(self, t: float) -> None:
+        """Perception's period as the follower sees it: the interval between the frames
+        it is given (behind a latest-frame reader, its processing time)."""
+        last = self._last_frame_t
+        self._last_frame_t = t
+        if last is not None and 0.0 < t - last <= _MAX_LEAD_S:
+            self._frame_intervals.append(t - last)
+
+    def _lead_s(self) -> float:
+        """How far ahead of the frame's capture its command takes effect (s): the
+        configured `[servo] latency_s`, or (auto) perception's period as measured."""
+        cfg = self.servo_config.latency_s
+        if cfg != "auto":
+            return float(cfg)
+        if not self._frame_intervals:
+            return 0.0
+        return min(sum(self._frame_intervals) / len(self._frame_intervals), _MAX_LEAD_S)
+
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
-        the velocity loop's time constant), so the vehicle's velocity meets the target's
-        in a turn rather than after it."""
-        return est.velocity + self.servo_config.velocity_time_constant_s * est.acceleration
+        `feedforward_lead_s`), so the vehicle's velocity meets the target's in a turn
+        rather than after it."""
+        return est.velocity + self.servo_config.feedforward_lead_s * est.acceleration
 
     def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
                     est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:
@@ -540,8 +636,25 @@ class Follower:
         # The vehicle decides when its take-off is complete: it then holds (mode HOLD).
         return vs.mode is FlightMode.HOLD
 
+    def _band(self, t: float, intrinsics: CameraIntrinsics, prior: TargetPrior,
+              held: bool) -> None:
+        """The altitude band (`[servo] climb_m`): climb while the target is near the
+        image's edge or the tilt budget holds the command back, descend otherwise."""
+        cfg = self.servo_config
+        last, self._band_time = self._band_time, t
+        if cfg.climb_m <= 0 or last is None:
+            return
+        near = held
+        if prior.center_px is not None:
+            u, v = prior.center_px
+            du = abs(u - 0.5 * intrinsics.width) / (0.5 * intrinsics.width)
+            dv = abs(v - 0.5 * intrinsics.height) / (0.5 * intrinsics.height)
+            near = near or max(du, dv) > cfg.climb_edge
+        step = cfg.climb_rate_mps * max(t - last, 0.0) * (1.0 if near else -1.0)
+        self._climb = min(max(self._climb + step, 0.0), cfg.climb_m)
+
     def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray) -> VelocityCommand:
-        vz = self.altitude_gain * (self._hold_z - float(vs.position[2]))
+        vz = self.altitude_gain * (self._hold_z + self._climb - float(vs.position[2]))
         vz = float(np.clip(vz, -1.0, 1.0))
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw)
