@@ -161,6 +161,7 @@ class _Track:
     innovation: float = 0.0
     expected: float = 0.0
     extra_noise: float = 0.0
+    search_since: float | None = None  # when the search beyond the coast bounds began
 
 
 class Follower:
@@ -362,6 +363,7 @@ class Follower:
             track.size_m = size_px / ppm
         track.noise = m.covariance
         track.last_seen = _Sighting(m.timestamp, m.position.copy())
+        track.search_since = None
         if result.visible_fraction >= cfg.min_visible_fraction:
             track.clean = track.filter.copy()
         self._forget_lookalikes_at(m.position, track.size_m)
@@ -375,6 +377,13 @@ class Follower:
         return track is not None and track.last_seen is not None and \
             not track.filter.hidden and self.state is FollowerState.LOST and \
             not self._may_coast(t)
+
+    def _search_moves(self, track: _Track, t: float) -> bool:
+        """The search first hovers where the coast ended for `coast_s` (a target that
+        moves on is usually seen again there), then moves over the last sighting."""
+        if track.search_since is None:
+            track.search_since = t
+        return t - track.search_since >= self.tracking.coast_s
 
     def _reach_m(self, track: _Track, t: float) -> float:
         """How far the target can be from its last sighting: the gate's floor plus its
@@ -546,10 +555,11 @@ class Follower:
             limit = self._view_limit(frame.intrinsics, vs, ahead)
             xy = self.servo.update(error, t, feedforward=ff, limit=limit)
             self._band(t, frame.intrinsics, prior, held=self.servo.limited)
-        elif track is not None and track.last_seen is not None and self._searching(t):
-            # Lost in plain view or at the image's edge, the prediction spent: hover over
-            # the last sighting, the centre of the search disc (a target that ran out of
-            # the image is then back in it).
+        elif track is not None and track.last_seen is not None and self._searching(t) and \
+                self._search_moves(track, t):
+            # Lost in plain view or at the image's edge, the prediction spent, and a hover
+            # of coast_s found nothing: fly over the last sighting, the centre of the
+            # search disc (a target that stopped just out of the image is then in it).
             error = track.last_seen.position - vs.position[:2]
             xy = self.servo.update(error, t)
         else:

@@ -333,7 +333,7 @@ def test_a_shoved_target_is_found_again_where_it_stopped(distance, duration):
     _run(follower, vehicle, perception, 6.0)
     image = np.zeros((K.height, K.width, 3), np.uint8)
     t0, start, states = vehicle.time + 0.2, perception.target[0], []
-    for i in range(int(12.0 / 0.01)):
+    for i in range(int(16.0 / 0.01)):
         vehicle.step(0.01)
         perception.target[0] = start + _shove(vehicle.time, t0, distance, duration)
         if i % 3 == 0:
@@ -341,8 +341,9 @@ def test_a_shoved_target_is_found_again_where_it_stopped(distance, duration):
     stopped = t0 + duration
     lost = [t for t, s in states if s is FollowerState.LOST]
     back = [t for t, s in states if s is FollowerState.FOLLOW and lost and t > lost[-1]]
-    # Beyond the coast bounds (<= 1 s here), then a flight back at 0.5 m/s: within 3 s.
-    assert back and back[0] - stopped < 3.0, (lost[:1], lost[-1:], back[:1])
+    # Beyond the coast bounds (<= 1 s here), a hover of coast_s (3 s), then a flight back
+    # at 0.5 m/s: within 6 s.
+    assert back and back[0] - stopped < 6.0, (lost[:1], lost[-1:], back[:1])
     assert states[-1][1] is FollowerState.FOLLOW
     assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.05
 
