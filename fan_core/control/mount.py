@@ -7,7 +7,7 @@ the tilt exactly: R_wb Rx(-roll) Ry(-pitch) = Rz(yaw), the camera points where a
 body's would. The joints stop at their travel limits (the camera then tilts by the rest)
 and follow their command with a first-order lag (time constant), as a gimbal's motor loop
 does. `CameraMount` (fan_core.control.servo) carries a `Gimbal`; the same description
-serves the simulator (fan_sim.world sets MuJoCo's camera from it) and the hardware path.
+serves the simulator (fan_sim.physics aims MuJoCo's camera from it) and the hardware path.
 """
 
 from __future__ import annotations
