@@ -53,7 +53,7 @@ from fan_core.estimation.target_filter import (
     TargetEstimate,
     TargetFilter,
 )
-from fan_core.estimation.vehicle_history import VehicleHistory
+from fan_core.estimation.vehicle_history import ClockMap, VehicleHistory
 from fan_core.perception.detection.masks import describe_mask
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike, TargetPrior
@@ -199,6 +199,7 @@ class Follower:
         self._climb = 0.0  # the altitude band's climb above _hold_z (m)
         self._band_time: float | None = None
         self._history: VehicleHistory | None = None
+        self._clock = ClockMap()
         self._gimbal: GimbalModel | None = None
         self._last_frame_t: float | None = None
         self._frame_intervals: deque[float] = deque(maxlen=_LEAD_WINDOW)
@@ -262,10 +263,13 @@ class Follower:
         t = frame.timestamp
         self._note_frame_time(t)
         vs = self._read_state()
+        self._clock.observe(t, vs.timestamp)
         # Always the vehicle's state and the mount: what hardware has (never a simulator's
         # exact pose), so the simulated path is the flying one; at the frame's capture
-        # time, not at whatever time the telemetry read happens to be.
-        pose = self._camera_pose(self._state_at(t) or vs, t)
+        # time (on the vehicle's clock), not at whatever time the telemetry read happens
+        # to be.
+        tv = self._clock.to_vehicle(t)
+        pose = self._camera_pose(self._state_at(tv) or vs, tv)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         pixel = _centroid(result)
@@ -549,7 +553,8 @@ class Follower:
             # Where the target and the vehicle will be when the command takes effect.
             lead = self._lead_s()
             ahead = track.filter.peek(t + lead) if lead > 0 else est
-            vehicle_xy = vs.position[:2] + vs.velocity[:2] * (t + lead - vs.timestamp)
+            ahead_s = self._clock.to_vehicle(t) + lead - vs.timestamp
+            vehicle_xy = vs.position[:2] + vs.velocity[:2] * ahead_s
             error = ahead.position - vehicle_xy
             ff = self._feedforward(ahead)
             limit = self._view_limit(frame.intrinsics, vs, ahead)

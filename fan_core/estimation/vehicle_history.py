@@ -106,3 +106,29 @@ def _quat_exp(v: FloatArray) -> FloatArray:
         return np.array([1.0, 0.5 * v[0], 0.5 * v[1], 0.5 * v[2]])
     axis = v / angle
     return np.concatenate(([math.cos(0.5 * angle)], math.sin(0.5 * angle) * axis))
+
+
+class ClockMap:
+    """Frame times onto the vehicle's clock. In simulation both are simulated time;
+    PX4's states carry its boot time (4 s ahead of the world's in lockstep), a live
+    camera its own clock. When the vehicle's newest state and the frame differ by more
+    than `same_within_s`, the clocks are taken to differ by the largest difference seen
+    over the last `window` frames (the freshest state: the least telemetry age), which
+    puts the frame at most one telemetry period and the processing delay late; else they
+    are one clock (offset 0)."""
+
+    def __init__(self, same_within_s: float = 0.5, window: int = 30) -> None:
+        self.same_within_s = same_within_s
+        self.window = window
+        self._gaps: list[float] = []
+        self.offset_s = 0.0
+
+    def observe(self, frame_time: float, vehicle_time: float) -> None:
+        self._gaps.append(vehicle_time - frame_time)
+        del self._gaps[:-self.window]
+        gap = max(self._gaps)
+        self.offset_s = gap if abs(gap) > self.same_within_s else 0.0
+
+    def to_vehicle(self, frame_time: float) -> float:
+        return frame_time + self.offset_s
+

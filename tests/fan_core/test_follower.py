@@ -463,3 +463,32 @@ def test_the_altitude_band_climbs_while_the_target_is_near_the_edge(climb_m):
         assert 4.2 < max(heights) <= 4.0 + climb_m + 0.05
     assert vehicle.position[2] == pytest.approx(4.0, abs=0.05)
     np.testing.assert_allclose(vehicle.position[:2], [1.8, 0.0], atol=0.05)
+
+
+class OffsetClockVehicle(KinematicVehicle):
+    """A vehicle whose states carry its own clock (PX4's boot time): `offset` s ahead."""
+
+    def __init__(self, offset: float) -> None:
+        super().__init__()
+        self.offset = offset
+
+    def state(self):
+        from dataclasses import replace
+        vs = super().state()
+        return replace(vs, timestamp=vs.timestamp + self.offset)
+
+
+@pytest.mark.parametrize("offset", [0.0, 4.1, -250.0])
+def test_a_vehicle_on_its_own_clock_is_followed_alike(offset):
+    """Frames on the simulator's (or camera's) clock, states on the vehicle's: the pose
+    at capture time and the command lead must not mix them (a 4 s gap under PX4 cast
+    every frame with the oldest state kept and led the vehicle 4 s backwards)."""
+    vehicle = OffsetClockVehicle(offset)
+    perception = ProjectingPerception(vehicle)
+    servo = ServoConfig(kind="p", kp=1.2, max_speed_mps=3.0)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 10.0, target_velocity=(1.0, 0.0))
+    assert abs(perception.target[0] - vehicle.position[0]) < 0.05
+    np.testing.assert_allclose(follower.estimate.velocity, [1.0, 0.0], atol=0.02)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fan_core.estimation.vehicle_history import VehicleHistory
+from fan_core.estimation.vehicle_history import ClockMap, VehicleHistory
 from fan_core.geometry import euler_to_quat, quat_multiply, quat_to_euler
 from fan_core.types import VehicleState
 
@@ -75,3 +75,27 @@ def test_interpolation_takes_the_short_way_round() -> None:
     assert mid is not None
     turn = quat_multiply(np.array([mid.quaternion[0], *-mid.quaternion[1:]]), a.quaternion)
     assert 2 * math.acos(min(abs(turn[0]), 1.0)) == pytest.approx(0.05, abs=1e-6)
+
+
+@pytest.mark.parametrize("offset,ages,expected", [
+    (0.0, [0.0, 0.02, 0.01], 0.0),      # one clock (simulation), telemetry a little old
+    (0.0, [0.3, 0.1], 0.0),             # a lag under same_within_s is not a clock
+    (4.1, [0.02, 0.0, 0.01], 4.1),      # PX4's boot time: the freshest state's gap
+    (-1234.5, [0.05, 0.01], -1234.51),  # a camera's own clock, far ahead of the vehicle's
+])
+def test_clock_map_puts_frames_on_the_vehicle_clock(offset, ages, expected) -> None:
+    clock = ClockMap()
+    for k, age in enumerate(ages):
+        t = 10.0 + k / 30
+        clock.observe(t, t + offset - age)
+    assert clock.offset_s == pytest.approx(expected, abs=1e-9)
+    assert clock.to_vehicle(20.0) == pytest.approx(20.0 + expected, abs=1e-9)
+
+
+def test_clock_map_forgets_old_gaps() -> None:
+    clock = ClockMap(window=3)
+    for k in range(3):
+        clock.observe(float(k), k + 5.0)
+    for k in range(3, 6):
+        clock.observe(float(k), k + 2.0)  # the vehicle rebooted: its clock jumped back
+    assert clock.offset_s == pytest.approx(2.0)
