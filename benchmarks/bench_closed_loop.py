@@ -27,7 +27,7 @@ import fan_sim  # noqa: F401 - sets MUJOCO_GL before mujoco loads
 from fan_core.mission import Mission
 from fan_core.perception.pipeline import TargetPipeline
 from fan_sim import runner
-from fan_sim.scenario import DEFAULT_SCENARIO, load_scenario
+from fan_sim.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from fan_sim.world import World
 
 PAPER_DINO_SOLO_FPS_320 = 15.67
@@ -43,9 +43,12 @@ def _timed(table: dict[str, float], key: str, fn: Callable[..., Any]) -> Callabl
     return wrapper
 
 
-def run_once(scenario_name: str, duration: float, record: bool
+def run_once(scenario: str | Scenario, duration: float, record: bool
              ) -> tuple[dict[str, Any], dict[str, float], int]:
-    """One run with the loop's stages wrapped in timers; the wrappers are removed after."""
+    """One run (a scenario or its name) with the loop's stages wrapped in timers; the
+    wrappers are removed after."""
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario)
     spent: dict[str, float] = defaultdict(float)
     patched = [(World, "step_until", "physics+control"), (World, "render", "render"),
                (TargetPipeline, "process", "perception"),
@@ -57,7 +60,7 @@ def run_once(scenario_name: str, duration: float, record: bool
         with tempfile.TemporaryDirectory() as tmp:
             options = runner.RunOptions(duration_s=duration, record=record, progress=False,
                                         land=False)
-            result = runner.run_scenario(load_scenario(scenario_name), Path(tmp), options)
+            result = runner.run_scenario(scenario, Path(tmp), options)
     finally:
         for cls, name, fn in originals:
             setattr(cls, name, fn)

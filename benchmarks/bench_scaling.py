@@ -22,18 +22,14 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
-from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from bench_closed_loop import run_once  # noqa: E402 - the loop's timers
 from bench_sim import closed_sim, with_camera  # noqa: E402 - the world-alone figure
 
-from fan_core.mission import Mission  # noqa: E402
-from fan_sim import runner  # noqa: E402
 from fan_sim.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
 
 RESOLUTIONS = ((320, 240), (640, 480), (1280, 720))
@@ -56,25 +52,8 @@ def with_extra_targets(scenario: Scenario, extra: int) -> Scenario:
 
 def loop_rtf(scenario: Scenario, seconds: float) -> float:
     """Real-time factor of the following loop alone (take-off excluded), recording on."""
-    spent = [0.0]
-    original = Mission._follow
-
-    def timed(self: Mission, *args: Any, **kwargs: Any) -> Any:
-        started = time.perf_counter()
-        try:
-            return original(self, *args, **kwargs)
-        finally:
-            spent[0] += time.perf_counter() - started
-
-    Mission._follow = timed  # type: ignore[method-assign]
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            options = runner.RunOptions(duration_s=seconds, record=True, progress=False,
-                                        land=False)
-            runner.run_scenario(scenario, Path(tmp), options)
-    finally:
-        Mission._follow = original  # type: ignore[method-assign]
-    return seconds / spent[0]
+    _, spent, _ = run_once(scenario, seconds, record=True)
+    return seconds / spent["follow loop"]
 
 
 def row(label: str, scenario: Scenario, seconds: float) -> None:

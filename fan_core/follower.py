@@ -509,6 +509,8 @@ class Follower:
         """Known look-alikes projected into the frame: (u, v, radius), the radius half
         their size plus their uncertainty, at most their size. Beyond the coast bounds
         (the prediction no longer trusted) only the sure ones."""
+        if not self._lookalikes:
+            return ()  # the common case: no prediction to check
         h = self.servo_config.target_height_m
         # A target lost in plain view (pushed, or manoeuvring past its gate) is as
         # untrusted beyond the bounds as a hidden one: else the target itself, once

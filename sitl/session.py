@@ -143,19 +143,15 @@ class Px4Session:
             # PX4's local origin is where its estimator started: the vehicle's start.
             origin_enu=(float(start[0]), float(start[1]), float(start[2])))
         self._vehicle = MavlinkVehicle(settings, clock=bridge.px4_clock)
-        if self.process is not None:
-            self.process.start()
-        try:
-            bridge.accept(self.connect_timeout_s)
-        except BridgeError as exc:
-            raise self._failure(str(exc)) from exc
+        self._serve(bridge)
         self._warm_up()
         self.port.reset()
         bridge.rebase()
         log.info("PX4 SITL ready after %.1f s of simulated warm-up", bridge.time_offset)
 
     def _serve(self, bridge: Px4Bridge) -> None:
-        """adapter=False: start PX4 (or not) and accept its connection; nothing else."""
+        """Start PX4 (unless it was started elsewhere) and accept its connection; with
+        adapter=False that is all."""
         if self.process is not None:
             self.process.start()
         try:

@@ -119,13 +119,11 @@ class ClockMap:
 
     def __init__(self, same_within_s: float = 0.5, window: int = 30) -> None:
         self.same_within_s = same_within_s
-        self.window = window
-        self._gaps: list[float] = []
+        self._gaps: deque[float] = deque(maxlen=window)
         self.offset_s = 0.0
 
     def observe(self, frame_time: float, vehicle_time: float) -> None:
         self._gaps.append(vehicle_time - frame_time)
-        del self._gaps[:-self.window]
         gap = max(self._gaps)
         self.offset_s = gap if abs(gap) > self.same_within_s else 0.0
 
