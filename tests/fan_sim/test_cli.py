@@ -16,6 +16,7 @@ import pytest
 from fan_core.config import DescriptorName, DetectorName, PerceptionConfig
 from fan_sim import cli, runner
 from fan_sim.runner import RunOptions, RunResult
+from fan_testing.cli import run_fan as _run
 
 
 @pytest.fixture
@@ -32,14 +33,6 @@ def flights(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, Path, RunOptions
 
     monkeypatch.setattr(cli, "run_scenario", fake_run)
     return calls
-
-
-def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
-    try:
-        code = cli.main(["run", *args])
-    except SystemExit as exc:  # argparse
-        code = int(exc.code or 0)
-    return code, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("args,flag", [

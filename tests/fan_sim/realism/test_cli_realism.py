@@ -11,6 +11,7 @@ import pytest
 
 from fan_sim import cli, runner
 from fan_sim.runner import RunOptions, RunResult
+from fan_testing.cli import run_fan as _run
 
 
 @pytest.fixture
@@ -25,14 +26,6 @@ def flights(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, Path, RunOptions
 
     monkeypatch.setattr(cli, "run_scenario", fake_run)
     return calls
-
-
-def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
-    try:
-        code = cli.main(["run", *args])
-    except SystemExit as exc:  # argparse
-        code = int(exc.code or 0)
-    return code, capsys.readouterr().err
 
 
 def test_the_profile_reaches_the_run(capsys: pytest.CaptureFixture[str], flights: list,
