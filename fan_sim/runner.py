@@ -223,7 +223,7 @@ class _SimRun:
         self.options = options
         self.out_dir = out_dir
         self.metrics = MetricsRecorder(target_name=scenario.target_name)
-        self.trace = TraceRecorder.for_scenario(scenario)
+        self.trace = TraceRecorder.for_scenario(scenario, out_dir / TRACE_FILE)
         self.world: World | None = None
         self.mission: Mission | None = None
         self.operator: SimulatedOperator | None = None

@@ -4,8 +4,10 @@
 frame appends one row (the follower's and the target's positions, the target's
 occlusion and visibility, the follower's state, servo error, command and the tracker's
 confidence) to typed column arrays, and `write(path)` stores them as `trace.parquet`
-in the run folder. A row is ~25 numbers: an hour at 30 Hz is a few MB, so memory stays
-bounded without streaming.
+in the run folder. Given the file's path up front, the recorder streams: every
+`row_group_rows` rows go to the file (still `trace.parquet.tmp`) as one Parquet row group
+and leave memory, so a run of any length keeps at most one row group (~150 bytes a row)
+in memory; `write` adds the last rows and moves the file into place.
 
 The Parquet file's metadata (key b"fan") holds what the plots need besides the rows:
 the followed target's name and the tunnels' and distractors' footprints.
@@ -30,6 +32,7 @@ if TYPE_CHECKING:
 
 TRACE_FILE = "trace.parquet"
 METADATA_KEY = b"fan"
+ROW_GROUP_ROWS = 4096  # ~2.3 min at 30 Hz, ~0.6 MB in memory at most
 
 # Float columns in file order; `state` (a string) is stored beside them.
 FLOAT_COLUMNS = (
@@ -49,14 +52,22 @@ STATES = tuple(s.value for s in FollowerState)
 class TraceRecorder:
     """Collects one row per frame of the followed target `target` (see module doc)."""
 
-    def __init__(self, target: str, metadata: dict[str, Any] | None = None) -> None:
+    def __init__(self, target: str, metadata: dict[str, Any] | None = None,
+                 path: Path | None = None, row_group_rows: int = ROW_GROUP_ROWS) -> None:
+        if row_group_rows < 1:
+            raise ValueError(f"TraceRecorder: row_group_rows must be >= 1, got {row_group_rows}")
         self.target = target
         self.metadata = {"target": target, **(metadata or {})}
+        self.path = path
+        self.row_group_rows = row_group_rows
         self._floats = {name: array("d") for name in FLOAT_COLUMNS}
         self._states = array("b")
+        self._writer: Any = None  # a pyarrow ParquetWriter on path.tmp, once rows flow
+        self._written = 0
+        self._finished = False  # the streamed file is in place; later writes keep it
 
     @classmethod
-    def for_scenario(cls, scenario: Scenario) -> TraceRecorder:
+    def for_scenario(cls, scenario: Scenario, path: Path | None = None) -> TraceRecorder:
         """A recorder for the scenario's followed target, with its obstacles' footprints."""
         tunnels = [{"name": t.name, "x": t.position[0], "y": t.position[1],
                     "yaw_deg": t.yaw_deg, "length_m": t.length_m,
@@ -66,10 +77,10 @@ class TraceRecorder:
         return cls(scenario.target_name, {
             "scenario": scenario.scenario.name, "controller": scenario.servo.kind,
             "camera_rate_hz": scenario.camera.rate_hz, "tunnels": tunnels,
-            "distractors": distractors})
+            "distractors": distractors}, path=path)
 
     def __len__(self) -> int:
-        return len(self._states)
+        return self._written + len(self._states)
 
     def on_frame(self, sim: SimFrame, step: FollowerStep, vehicle_pose: Pose) -> None:
         truth = sim.truth_of(self.target)
@@ -92,26 +103,63 @@ class TraceRecorder:
         for name, value in zip(FLOAT_COLUMNS, row, strict=True):
             self._floats[name].append(float(value))
         self._states.append(STATES.index(step.state.value))
+        if self.path is not None and len(self._states) >= self.row_group_rows:
+            self._flush_row_group()
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The rows so far, column by column (`state` as strings)."""
+        """The rows held in memory (those not yet streamed), column by column (`state` as
+        strings)."""
         # Copies: a numpy view would pin the arrays' buffers and block further appends.
         out = {k: np.array(a, dtype=np.float64) for k, a in self._floats.items()}
         out["state"] = np.array(STATES, dtype=object)[np.array(self._states, dtype=np.int64)]
         return out
 
-    def write(self, path: Path) -> Path:
-        """Write the trace as Parquet (atomically: a partial file never replaces a good one)."""
+    def _table(self) -> Any:
         import pyarrow as pa  # rerun-sdk depends on pyarrow, so the base install has it
+
+        table = pa.table({k: pa.array(v) for k, v in self.columns().items()})
+        return table.replace_schema_metadata({METADATA_KEY: json.dumps(self.metadata)})
+
+    def _flush_row_group(self) -> None:
+        """Move the rows in memory to the file being streamed, as one row group."""
         import pyarrow.parquet as pq
 
-        cols = self.columns()
-        table = pa.table({k: pa.array(v) for k, v in cols.items()})
-        table = table.replace_schema_metadata({METADATA_KEY: json.dumps(self.metadata)})
-        tmp = path.with_name(path.name + ".tmp")
-        pq.write_table(table, tmp)
-        tmp.replace(path)
+        assert self.path is not None
+        table = self._table()
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(_tmp(self.path), table.schema)
+        self._writer.write_table(table)
+        self._written += len(self._states)
+        self._floats = {name: array("d") for name in FLOAT_COLUMNS}
+        self._states = array("b")
+
+    def write(self, path: Path | None = None) -> Path:
+        """Write the trace as Parquet to `path` (default: the streaming path), atomically:
+        a partial file never replaces a good one. Streamed row groups end up there too;
+        once the streamed file is in place, writing it again changes nothing."""
+        import pyarrow.parquet as pq
+
+        path = path if path is not None else self.path
+        if path is None:
+            raise ValueError("TraceRecorder.write: no path given and none to stream to")
+        if self._writer is not None and path != self.path:
+            raise ValueError(f"TraceRecorder.write: rows already stream to {self.path}, "
+                             f"not {path}")
+        if self._finished and path == self.path:
+            return path
+        if self._writer is None:
+            pq.write_table(self._table(), _tmp(path))
+        else:
+            if len(self._states):
+                self._flush_row_group()
+            self._writer.close()
+        _tmp(path).replace(path)
+        self._finished = path == self.path
         return path
+
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(path.name + ".tmp")
 
 
 def read_trace(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

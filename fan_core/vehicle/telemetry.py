@@ -18,6 +18,11 @@ from fan_core.vehicle.frames import euler_to_quat
 from fan_core.vehicle.px4 import ESTIMATOR_BAD, ESTIMATOR_READY
 
 _REBOOT_JUMP_S = 5.0  # vehicle time going back more than this: the autopilot rebooted
+# Streams are not ordered with each other, but not by this much: telemetry this far behind
+# the clock, _RESYNC_AFTER messages in a row, means the clock was pushed ahead by a stray
+# stamp (garbled, or a spoofer on the peer's address) and the streams are right.
+_DISORDER_S = 0.25
+_RESYNC_AFTER = 5
 _FRESH_S = 0.5  # position and attitude older than this (vehicle time) are not "ready"
 
 
@@ -75,6 +80,9 @@ class Telemetry:
     acked_armed: bool = False
     acked_until: float = -1e9
     dropped: int = 0  # messages refused for a non-finite value
+    resyncs: int = 0  # times the clock went back to the streams after a stray stamp
+    _behind: int = 0  # messages in a row stamped over _DISORDER_S behind the clock
+    _behind_latest: float = 0.0  # the newest of their stamps
 
     def vehicle_now(self, now: float) -> float:
         """Vehicle time, extrapolated a little with the adapter's clock between messages."""
@@ -153,8 +161,23 @@ class Telemetry:
     def _advance_vehicle_time(self, time_boot_ms: int, now: float) -> None:
         t = time_boot_ms / 1000.0
         # Telemetry streams are not ordered with each other: keep the clock monotonic,
-        # except after an autopilot reboot (a jump back of more than a few seconds).
-        if (self.vehicle_time is None or t > self.vehicle_time
-                or t < self.vehicle_time - _REBOOT_JUMP_S):
-            self.vehicle_time = t
-            self.clock_at_vehicle_time = now
+        # except after an autopilot reboot (a jump back of more than a few seconds) or
+        # when the streams agree that one stamp ahead of them was wrong.
+        if self.vehicle_time is None or t >= self.vehicle_time - _DISORDER_S:
+            self._behind = 0
+            if self.vehicle_time is None or t > self.vehicle_time:
+                self._set_vehicle_time(t, now)
+            return
+        if t < self.vehicle_time - _REBOOT_JUMP_S:
+            self._set_vehicle_time(t, now)
+            return
+        self._behind_latest = max(t, self._behind_latest) if self._behind else t
+        self._behind += 1
+        if self._behind >= _RESYNC_AFTER:
+            self.resyncs += 1
+            self._set_vehicle_time(self._behind_latest, now)
+
+    def _set_vehicle_time(self, t: float, now: float) -> None:
+        self.vehicle_time = t
+        self.clock_at_vehicle_time = now
+        self._behind = 0

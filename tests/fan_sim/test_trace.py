@@ -44,3 +44,45 @@ def test_trace_rows_match_the_summary(car_run: Path) -> None:
     assert meta["target"] == "car" and meta["controller"] == "p"
     assert meta["tunnels"] == [{"name": "tunnel", "x": 1.5, "y": -1.8, "yaw_deg": 0.0,
                                 "length_m": 1.5, "width_m": pytest.approx(0.72)}]
+
+
+def _pose(x: float, y: float, z: float) -> object:
+    from fan_core.types import Pose
+
+    return Pose(np.array([x, y, z]), np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+def _fake_frame(t: float) -> tuple[object, object]:
+    """The parts of a SimFrame and a FollowerStep that the trace reads."""
+    from types import SimpleNamespace
+
+    from fan_core.follower import FollowerState
+
+    truth = SimpleNamespace(pose=_pose(t, 0.0, 0.0), occluded=False,
+                            in_view=True, pixel_count=100)
+    sim = SimpleNamespace(frame=SimpleNamespace(timestamp=t), truth_of=lambda _n: truth)
+    step = SimpleNamespace(error=None, command=None, perception=None, target_pixel=None,
+                           state=FollowerState.FOLLOW)
+    return sim, step
+
+
+def test_a_long_trace_streams_in_row_groups_and_reads_back_whole(tmp_path: Path) -> None:
+    from fan_sim.trace import TraceRecorder
+
+    path = tmp_path / TRACE_FILE
+    trace = TraceRecorder("car", {"scenario": "s"}, path=path, row_group_rows=100)
+    vehicle = _pose(0.0, 0.0, 4.0)
+    for k in range(1050):
+        trace.on_frame(*_fake_frame(k / 30), vehicle)  # type: ignore[arg-type]
+        assert len(trace.columns()["t"]) <= 100  # memory holds one row group at most
+    assert len(trace) == 1050
+    assert not path.exists()  # still streaming to the .tmp until written
+    assert trace.write() == path
+    import pyarrow.parquet as pq
+
+    assert pq.ParquetFile(path).num_row_groups == 11
+    cols, meta = read_trace(path)
+    np.testing.assert_allclose(cols["t"], np.arange(1050) / 30)
+    np.testing.assert_allclose(cols["tracking_error_m"], np.arange(1050) / 30)
+    assert meta == {"target": "car", "scenario": "s"}
+    assert trace.write(path) == path and len(read_trace(path)[0]["t"]) == 1050  # idempotent

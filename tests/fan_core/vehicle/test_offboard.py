@@ -203,19 +203,23 @@ def test_wall_clock_extrapolation_is_capped_while_vehicle_time_stands() -> None:
     assert 5 <= len(loop.px4.setpoints) - count <= 6
 
 
-@pytest.mark.parametrize("jump_s", [2000.0, 6.0])
+@pytest.mark.parametrize("jump_s", [2000.0, 6.0, 3.0, 1.0, 0.4])
 def test_a_stamp_ahead_of_the_vehicle_clock_does_not_stop_the_stream(jump_s: float) -> None:
-    """One ATTITUDE stamped far ahead (garbled, or a spoofer on the peer's address) moves
-    the vehicle clock forward until the next telemetry takes it back as a reboot would:
-    the setpoint schedule follows it back instead of waiting for the future stamp (the
-    adapter's fuzz test found the stream stopped and PX4 leaving OFFBOARD)."""
+    """One ATTITUDE stamped ahead (garbled, or a spoofer on the peer's address) moves the
+    vehicle clock forward until the next telemetry takes it back: at once beyond the reboot
+    threshold (5 s), after a few messages that agree below it. The setpoint schedule
+    follows it back instead of waiting for the future stamp (the adapter's fuzz test found
+    the stream stopped and PX4 leaving OFFBOARD; a stamp 1-5 s ahead froze the clock
+    until real time caught up)."""
     loop = Loop()
     loop.take_off()
     ahead = int(round((loop.px4.t + jump_s) * 1000))
     loop.tick(inject=[mavlink2.MAVLink_attitude_message(ahead, 0.0, 0.0, 0.0, 0, 0, 0)])
     assert loop.tel.vehicle_time == ahead / 1000
     t0 = loop.px4.t
-    loop.run(2.0)
+    loop.run(0.2)
+    assert loop.tel.vehicle_time == pytest.approx(loop.px4.t, abs=0.03)  # back on the streams
+    loop.run(1.8)
     times = np.array([t for t, _ in loop.setpoints(since=t0)])
     assert len(times) == pytest.approx(2.0 * 50.0, abs=1)
     assert np.max(np.diff(times)) <= 0.02 + DT + 1e-9
