@@ -18,9 +18,14 @@ The rendered image stands for the scene's light on the sensor; a frame goes thro
    Applied with the exposure gain, before the noise (a camera applies it after; the
    noise's scaling by a few per cent of colour gain is neglected). The gains and the blur
    commute (a per-channel scale and a spatial filter), so the code scales first.
-5. 8-bit quantisation (rounding, saturating), then JPEG at a quality (OpenCV). H.264 at
-   a bitrate is not modelled: its inter-frame coding needs every camera frame encoded in order, i.e.
-   rendering the frames the latest-frame reader drops, which costs more than the loop.
+5. 8-bit quantisation (rounding, saturating), then JPEG at a quality (OpenCV), or H.264
+   at a bitrate (libx264 through PyAV, with the camera stream's settings: ultrafast,
+   zerolatency, no B-frames, a key frame every `h264_gop` frames) and decoding. The
+   encoder sees the frames that are rendered, stamped with their camera frame index, so
+   its rate control spends the bitrate over the camera's time; when the latest-frame
+   reader drops frames (latency), those are not rendered and each P-frame predicts across
+   the gap: more residual in the same bits, i.e. somewhat worse artefacts than the
+   camera's own stream (a conservative approximation; exact with every frame rendered).
 
 Every random draw is seeded from the scenario's seed: the processes advance once per
 camera frame (whether it is rendered or not), so a frame's exposure depends on its
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import cv2
 import numpy as np
@@ -221,6 +227,50 @@ def jpeg(image: ImageU8, quality: int) -> ImageU8:
     return np.ascontiguousarray(cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
+class H264Codec:
+    """Frames through an H.264 encoder and decoder, as a camera link would carry them."""
+
+    def __init__(self, width: int, height: int, bitrate_kbps: int, gop: int,
+                 rate_hz: float) -> None:
+        from fan_core.io.stream import StreamError, require_av
+
+        if width % 2 or height % 2:
+            raise StreamError(f"H.264 (yuv420p) needs an even frame size; the camera is "
+                              f"{width}x{height}: change [camera] width/height")
+        self._av = av = require_av()
+        enc = av.CodecContext.create("libx264", "w")
+        enc.width, enc.height, enc.pix_fmt = width, height, "yuv420p"
+        enc.framerate = Fraction(rate_hz).limit_denominator(1001)
+        enc.time_base = 1 / enc.framerate  # pts counts camera frames
+        enc.bit_rate = bitrate_kbps * 1000
+        enc.thread_count = 1  # one thread: the same bits on every run
+        # A one-second VBV buffer: the rate a link of that bitrate sustains.
+        enc.options = {"preset": "ultrafast", "tune": "zerolatency", "bf": "0",
+                       "g": str(gop), "x264-params": f"keyint={gop}:min-keyint={gop}:"
+                       f"vbv-maxrate={bitrate_kbps}:vbv-bufsize={bitrate_kbps}"}
+        enc.open()
+        self._encoder = enc
+        self._decoder = av.CodecContext.create("h264", "r")
+        self._decoder.thread_count = 1
+        self._last_k = -1
+        self.bytes = 0  # encoded bytes so far
+
+    def apply(self, image: ImageU8, k: int) -> ImageU8:
+        """Camera frame k (RGB) after encoding and decoding."""
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+        frame.pts = k if k > self._last_k else self._last_k + 1  # pts must increase
+        self._last_k = frame.pts
+        decoded = None
+        for packet in self._encoder.encode(frame):
+            self.bytes += packet.size
+            for out in self._decoder.decode(packet):
+                decoded = out
+        if decoded is None:  # zerolatency, no B-frames: every frame comes out at once
+            raise RuntimeError("the H.264 encoder held a frame back; it should not with "
+                               "tune=zerolatency and no B-frames")
+        return np.ascontiguousarray(decoded.to_ndarray(format="rgb24"), dtype=np.uint8)
+
+
 class CameraFaults:
     """Every fault of `[realism.camera]` on one frame (`apply`); None when all are off
     (see `needed`)."""
@@ -235,6 +285,9 @@ class CameraFaults:
         self.noise = SensorNoise(cfg.read_noise_dn, cfg.full_well_e, intrinsics.height,
                                  intrinsics.width, noise_rng)
         self.blurred = 0  # frames that got a blur kernel
+        self.h264 = (H264Codec(intrinsics.width, intrinsics.height, cfg.h264_bitrate_kbps,
+                               cfg.h264_gop, 1.0 / period_s)
+                     if cfg.h264_bitrate_kbps is not None else None)
 
     @staticmethod
     def _drifts(cfg: CameraFaultsSection) -> bool:
@@ -244,7 +297,8 @@ class CameraFaults:
     @staticmethod
     def needed(cfg: CameraFaultsSection) -> bool:
         return (cfg.exposure_s > 0 or CameraFaults._drifts(cfg) or cfg.read_noise_dn > 0
-                or cfg.full_well_e is not None or cfg.jpeg_quality is not None)
+                or cfg.full_well_e is not None or cfg.jpeg_quality is not None
+                or cfg.h264_bitrate_kbps is not None)
 
     @property
     def wants_motion(self) -> bool:
@@ -270,4 +324,6 @@ class CameraFaults:
             result = np.asarray(cv2.convertScaleAbs(out), dtype=np.uint8)  # >= 0: rounds
         if self.cfg.jpeg_quality is not None:
             result = jpeg(result, self.cfg.jpeg_quality)
+        if self.h264 is not None:
+            result = self.h264.apply(result, k)
         return result

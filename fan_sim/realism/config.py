@@ -136,6 +136,21 @@ class CameraFaultsSection(StrictModel):
     jpeg_quality: Annotated[StrictInt, Field(ge=1, le=100)] | None = Field(
         None, description="JPEG-compress each frame at this quality (OpenCV); none = no "
         "compression")
+    h264_bitrate_kbps: Annotated[StrictInt, Field(ge=20, le=100_000)] | None = Field(
+        None, description="H.264-encode the frames at this bitrate (libx264 through PyAV, "
+        "`pip install 'fan[stream]'`; ultrafast, zerolatency, no B-frames, the stream's "
+        "settings) and decode them; none = no H.264; not with jpeg_quality")
+    h264_gop: StrictInt = Field(
+        15, ge=1, le=300,
+        description="H.264: frames from one key frame to the next (a lost or poor key "
+        "frame shows for at most this many)")
+
+    @model_validator(mode="after")
+    def _one_codec(self) -> CameraFaultsSection:
+        if self.jpeg_quality is not None and self.h264_bitrate_kbps is not None:
+            raise ValueError("a camera link carries one codec: set jpeg_quality or "
+                             "h264_bitrate_kbps, not both")
+        return self
 
 
 class EstimatorSection(StrictModel):

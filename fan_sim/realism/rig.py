@@ -89,9 +89,18 @@ def build_rig(scenario: Scenario, world: World, vehicle: Vehicle, *, px4: bool =
             "latency_mean_s": round(mean, 6),
             **source.counts(),
             "frames_blurred": faults.blurred if faults is not None else 0,
+            **_codec_summary(faults, world.time),
             "commands_delivered": follower_vehicle.delivered,
             # Wall time in the models (not deterministic, like the run's wall_time_s).
             "wall_time_s": round(meter.total_s, 4),
         }
 
     return Rig(follower_vehicle, source, TimelineClock(timeline), summary)
+
+
+def _codec_summary(faults: CameraFaults | None, t: float) -> dict[str, Any]:
+    """The H.264 link's setting and the bitrate its encoder spent over the run."""
+    if faults is None or faults.h264 is None or t <= 0:
+        return {}
+    return {"h264_bitrate_kbps": faults.cfg.h264_bitrate_kbps,
+            "h264_spent_kbps": round(faults.h264.bytes * 8 / t / 1000, 1)}

@@ -143,6 +143,48 @@ def test_jpeg_psnr_grows_with_quality(world: World) -> None:
     assert low <= 34.0 and high >= 38.0
 
 
+def _moving_view(world: World, frames: int) -> list[np.ndarray]:
+    """The rendered scene while the vehicle drifts 0.5 m/s over it (so that P-frames code
+    motion, not a still image)."""
+    images = []
+    for k in range(frames):
+        world.place_vehicle((1.5 + 0.5 * k * PERIOD, 0.3, 4.0), yaw=math.pi / 2)
+        images.append(world.render(segmentation=False).frame.image)
+    return images
+
+
+def test_h264_spends_its_bitrate_and_psnr_grows_with_it(world: World) -> None:
+    pytest.importorskip("av")
+    from fan_sim.realism.camera import H264Codec
+
+    images = _moving_view(world, 60)  # 2 s at 30 Hz
+
+    def run(kbps: int) -> tuple[float, float]:
+        codec = H264Codec(320, 240, kbps, 15, 30.0)
+        errors = [codec.apply(img, k).astype(float) - img for k, img in enumerate(images)]
+        psnr = float(np.mean([10 * math.log10(255 ** 2 / (e ** 2).mean()) for e in errors]))
+        return psnr, codec.bytes * 8 / 2.0 / 1000  # dB, kbit/s
+
+    (low, low_rate), (high, high_rate) = run(60), run(1500)
+    assert 40 <= low_rate <= 80 and 1000 <= high_rate <= 1500 * 1.3  # the link's rate
+    assert 20.0 <= low < high and high - low >= 4.0
+
+
+def test_h264_gives_the_same_bits_on_every_run(world: World) -> None:
+    pytest.importorskip("av")
+    from fan_sim.realism.camera import H264Codec
+
+    images = _moving_view(world, 20)
+    a, b = H264Codec(320, 240, 200, 15, 30.0), H264Codec(320, 240, 200, 15, 30.0)
+    for k, img in enumerate(images):
+        assert np.array_equal(a.apply(img, k), b.apply(img, k))
+
+
+def test_one_codec_per_camera_link() -> None:
+    with pytest.raises(ValueError, match="not both"):
+        CameraFaultsSection(jpeg_quality=50, h264_bitrate_kbps=500)
+
+
 def test_exposure_drift_is_mean_reverting_with_its_std_and_time() -> None:
     """Ornstein-Uhlenbeck in stops: stationary std as set, autocorrelation e^-1 after tau."""
     cfg = CameraFaultsSection(exposure_std_ev=0.3, exposure_tau_s=0.3, white_balance_std=0.05,

@@ -116,3 +116,20 @@ def test_the_realistic_run_is_deterministic(tmp_path: Path) -> None:
     b["realism"].pop("wall_time_s")
     assert a == b
     assert a["frames"] == pytest.approx(3.0 * 15.67, abs=2)
+
+
+def test_a_low_bitrate_h264_link_keeps_the_car(tmp_path: Path) -> None:
+    """H.264 at 100 kbit/s (blocky, smeared: ~36 dB on this scene) and nothing else, to
+    the end of the first tunnel pass: measured 0.126 m, in view 1.000, no false positive
+    (2000 kbit/s: 0.127 m; 50 kbit/s: 0.154 m and 2 false positives)."""
+    pytest.importorskip("av")
+    sc = load_scenario("rc_car")
+    sc = sc.model_copy(update={"realism": RealismSection(camera={"h264_bitrate_kbps": 100})})
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=TUNNEL_PASS_S, progress=False,
+                                              record=False)).summary
+    assert s["completed"] and s["realism"]["h264_bitrate_kbps"] == 100
+    assert 40 <= s["realism"]["h264_spent_kbps"] <= 130
+    assert s["tracking_error_mean_m"] <= 0.2
+    assert s["target_in_view_fraction"] >= 0.95 and s["detection_fp"] == 0
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
