@@ -101,6 +101,7 @@ EVENT_LEVELS = {"lost": rr.TextLogLevel.WARN, "false_lock": rr.TextLogLevel.WARN
 # run's length (issue #9) while rerun still gets one call per series per chunk.
 FLUSH_EVERY_S = 10.0
 FLUSH_EVERY_FRAMES = 1024
+IMAGE_BATCH_FRAMES = 30  # logged camera frames per column chunk (~0.3 MB of JPEGs)
 
 
 # ---------------------------------------------------------------------------- the scene
@@ -528,35 +529,16 @@ class Recorder:
         self._queue.put((frame.timestamp, frame.image, predicted, ground_truth_mask))
 
     def _write_images(self) -> None:
-        rec = self._rec
+        batch = _ImageBatch()
         params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
         while (item := self._queue.get()) is not None:
             t, image, predicted, truth = item
-            rec.set_time(TIMELINE, duration=t)  # the time context is per thread
             ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params)
-            if ok:
-                rec.log("world/camera/image",
-                        rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg",
-                                        opacity=1.0, draw_order=0.0))
-            if predicted is not None:
-                mask, box, label = predicted
-                rec.log("world/camera/image/predicted",
-                        rr.SegmentationImage(mask.view(np.uint8) * PREDICTED_CLASS,
-                                             opacity=1.0, draw_order=2.0))
-                rec.log("world/camera/image/box",
-                        rr.Boxes2D(array=box, array_format=rr.Box2DFormat.XYXY,
-                                   labels=[label], colors=[BOX_COLOR], radii=[1.0],
-                                   show_labels=True))
-            else:
-                rec.log("world/camera/image/predicted", rr.Clear(recursive=False))
-                rec.log("world/camera/image/box", rr.Clear(recursive=False))
-            if truth is not None:
-                rec.log("world/camera/image/ground_truth",
-                        rr.SegmentationImage(truth.view(np.uint8) * GROUND_TRUTH_CLASS,
-                                             opacity=1.0, draw_order=1.0))
-                # Its outline too: where both masks agree, the tints blend into one
-                # colour, and the outline still shows where the truth ends.
-                rec.log("world/camera/image/ground_truth/outline", _outline(truth))
+            batch.add(t, jpeg.tobytes() if ok else None, predicted, truth)
+            if len(batch) >= IMAGE_BATCH_FRAMES:
+                batch.send(self._rec)
+                batch = _ImageBatch()
+        batch.send(self._rec)
 
     def _flush_columns(self) -> None:
         """Write the chunk collected since the last flush and start a new one."""
@@ -625,10 +607,103 @@ class Recorder:
             self._rec.disconnect()
 
 
-def _outline(mask: BoolArray) -> rr.LineStrips2D | rr.Clear:
+class _ImageBatch:
+    """Camera frames, masks, boxes and outlines of up to IMAGE_BATCH_FRAMES frames, sent as
+    one column chunk per entity (and one of clears where a frame has none). One rerun
+    call per entity and batch instead of five log calls a frame: rerun keeps memory for
+    every chunk it writes (rerun-io/rerun#12623), and the batcher's wall-clock ticks made
+    a chunk of nearly every logged frame, so a long recorded run grew without bound."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self.jpegs: list[tuple[float, bytes]] = []
+        self.predicted: list[tuple[float, BoolArray, FloatArray, str]] = []
+        self.truth: list[tuple[float, BoolArray, list[FloatArray]]] = []
+        self.no_target: list[float] = []  # frames without a prediction: clear it
+        self.no_outline: list[float] = []  # truth masks without an outline: clear it
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def add(self, t: float, jpeg: bytes | None, predicted: tuple | None,
+            truth: BoolArray | None) -> None:
+        self.times.append(t)
+        if jpeg is not None:
+            self.jpegs.append((t, jpeg))
+        if predicted is not None:
+            mask, box, label = predicted
+            self.predicted.append((t, mask, np.asarray(box, float)[0], label))
+        else:
+            self.no_target.append(t)
+        if truth is not None:
+            strips = _outline(truth)
+            self.truth.append((t, truth, strips))
+            if not strips:
+                self.no_outline.append(t)
+
+    def send(self, rec: rr.RecordingStream) -> None:
+        if self.jpegs:
+            n = len(self.jpegs)
+            rec.send_columns("world/camera/image", indexes=[_times(self.jpegs)],
+                             columns=rr.EncodedImage.columns(
+                                 blob=[j for _, j in self.jpegs], media_type=["image/jpeg"] * n,
+                                 opacity=[1.0] * n, draw_order=[0.0] * n))
+        if self.predicted:
+            rows = self.predicted
+            _send_masks(rec, "world/camera/image/predicted", [(t, m) for t, m, _, _ in rows],
+                        PREDICTED_CLASS, draw_order=2.0)
+            boxes = np.array([b for _, _, b, _ in rows])
+            n = len(rows)
+            rec.send_columns("world/camera/image/box", indexes=[_times(rows)],
+                             columns=rr.Boxes2D.columns(
+                                 centers=(boxes[:, :2] + boxes[:, 2:]) / 2,
+                                 half_sizes=(boxes[:, 2:] - boxes[:, :2]) / 2,
+                                 labels=[lb for *_, lb in rows], colors=[BOX_COLOR] * n,
+                                 radii=[1.0] * n, show_labels=[True] * n))
+        for entity in ("world/camera/image/predicted", "world/camera/image/box"):
+            _send_clears(rec, entity, self.no_target)
+        if self.truth:
+            _send_masks(rec, "world/camera/image/ground_truth",
+                        [(t, m) for t, m, _ in self.truth], GROUND_TRUTH_CLASS, draw_order=1.0)
+            # Its outline too: where both masks agree, the tints blend into one colour,
+            # and the outline still shows where the truth ends.
+            outlined = [(t, strips) for t, _, strips in self.truth if strips]
+            if outlined:
+                counts = [len(strips) for _, strips in outlined]
+                per_strip = rr.LineStrips2D.columns(
+                    strips=[s for _, strips in outlined for s in strips],
+                    colors=[OUTLINE_COLOR] * sum(counts), radii=[0.4] * sum(counts))
+                per_frame = rr.LineStrips2D.columns(draw_order=[3.0] * len(outlined))
+                rec.send_columns("world/camera/image/ground_truth/outline",
+                                 indexes=[_times(outlined)],
+                                 columns=[*per_strip.partition(counts), *per_frame])
+            _send_clears(rec, "world/camera/image/ground_truth/outline", self.no_outline)
+
+
+def _times(rows: Sequence[tuple]) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, duration=[r[0] for r in rows])
+
+
+def _send_masks(rec: rr.RecordingStream, entity: str, rows: list[tuple[float, BoolArray]],
+                class_id: int, draw_order: float) -> None:
+    from rerun.encodings import ChannelDatatype, ImageFormat
+
+    h, w = rows[0][1].shape
+    fmt = ImageFormat(width=w, height=h, channel_datatype=ChannelDatatype.U8)
+    n = len(rows)
+    rec.send_columns(entity, indexes=[_times(rows)], columns=rr.SegmentationImage.columns(
+        buffer=[(m.view(np.uint8) * class_id).reshape(-1) for _, m in rows], format=[fmt] * n,
+        opacity=[1.0] * n, draw_order=[draw_order] * n))
+
+
+def _send_clears(rec: rr.RecordingStream, entity: str, times: list[float]) -> None:
+    if times:
+        rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                         columns=rr.Clear.columns(is_recursive=[False] * len(times)))
+
+
+def _outline(mask: BoolArray) -> list[FloatArray]:
+    """The mask's outer contours as closed pixel strips (pixel centres)."""
     contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
-    strips = [np.vstack([c[:, 0, :], c[:1, 0, :]]) + 0.5 for c in contours if len(c) > 1]
-    if not strips:
-        return rr.Clear(recursive=False)
-    return rr.LineStrips2D(strips, colors=[OUTLINE_COLOR], radii=[0.4], draw_order=3.0)
+    return [np.vstack([c[:, 0, :], c[:1, 0, :]]) + 0.5 for c in contours if len(c) > 1]

@@ -107,6 +107,52 @@ def test_recording_has_trajectories_frames_masks_and_series(tmp_path: Path) -> N
     assert cols["/world/camera/image/box"]["Boxes2D:labels"][0] == ["car 0.90"]
 
 
+def test_frames_go_in_column_chunks_and_a_lost_target_is_cleared(tmp_path: Path) -> None:
+    """100 frames, the target lost in frames 40-59: every image entity gets one chunk per
+    30 frames (plus one of clears), not one per frame (rerun keeps memory for every
+    chunk: a long run grew ~100 KB a simulated second); the predicted mask and box are
+    cleared exactly at the lost frames, and the masks read back pixel for pixel."""
+    from fan_sim.recording import IMAGE_BATCH_FRAMES
+
+    path = tmp_path / "run.rrd"
+    rec = Recorder(path, "test")
+    mask = np.zeros((1, 48, 64), bool)
+    mask[0, 10:20, 10:30] = True
+    target = Detections.from_masks(mask, np.array([0.9]), np.array([0]), ("car",))
+    image = np.zeros((48, 64, 3), np.uint8)
+    lost = range(40, 60)
+    for k in range(100):
+        frame = Frame(image, k / 30, K, Pose(np.array([0.0, 0.0, 4.0]), DOWN), k)
+        rec.log_step(frame, np.zeros(3), {}, "follow", {},
+                     None if k in lost else target, mask[0])
+    rec.close()
+    assert "verified without error" in _rerun("verify", str(path))
+    reader = rrc.RrdReader(str(path))
+    chunks: dict[str, int] = defaultdict(int)  # temporal chunks (the static ones aside)
+    for chunk in reader.stream(store=reader.recordings()[0]).to_chunks():
+        if "sim_time" in chunk.to_record_batch().schema.names:
+            chunks[chunk.entity_path] += 1
+    batches = -(-100 // IMAGE_BATCH_FRAMES)  # 4
+    assert chunks["/world/camera/image"] == batches
+    assert chunks["/world/camera/image/ground_truth"] == batches
+    assert chunks["/world/camera/image/predicted"] <= 2 * batches
+    cols = _columns(path)
+    assert sum(1 for v in cols["/world/camera/image/box"]["Boxes2D:labels"] if v) == 80
+    cleared: dict[str, list[int]] = defaultdict(list)  # entity -> frames of its clears
+    for chunk in reader.stream(store=reader.recordings()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        if "Clear:is_recursive" in batch.schema.names:
+            frames = [round(t.total_seconds() * 30) for t in batch.column("sim_time").to_pylist()]
+            cleared[chunk.entity_path] += frames
+    assert sorted(cleared["/world/camera/image/box"]) == list(lost)
+    assert sorted(cleared["/world/camera/image/predicted"]) == list(lost)
+    buffers = [b for b in cols["/world/camera/image/ground_truth"]["SegmentationImage:buffer"]
+               if b]
+    assert len(buffers) == 100
+    np.testing.assert_array_equal(np.array(buffers[0][0], np.uint8).reshape(48, 64),
+                                  mask[0] * GROUND_TRUTH_CLASS)
+
+
 @pytest.mark.parametrize("argument,expected_z", [(True, 7.0), (False, 4.0)])
 def test_camera_pose_argument_comes_before_the_frames(tmp_path: Path, argument: bool,
                                                       expected_z: float) -> None:
