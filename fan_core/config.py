@@ -294,6 +294,11 @@ class ServoConfig(StrictModel):
         "its acceleration times this (s): the vehicle's whole velocity lag behind a command "
         "(its velocity loop, velocity_time_constant_s, plus its attitude loop and the "
         "command's low-pass), so its velocity meets the target's in a turn")
+    feedforward_turn_s: StrictFloat = Field(
+        0.4, ge=0.0, le=2.0, description="in a turn, the feedforward is turned by the "
+        "target's turn rate (normal acceleration / speed) times this (s): the command's delay "
+        "and the estimate's lag behind the turn, led along the curved path, not the chord "
+        "(0: the straight lead only)")
     latency_s: Literal["auto"] | Annotated[StrictFloat, Field(ge=0.0, le=2.0)] = Field(
         "auto", description="how long after a frame's capture its command takes effect (s): "
         "the servo acts on the target and the vehicle predicted that far ahead. auto: "

@@ -40,7 +40,7 @@ import numpy as np
 
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.mount import GimbalModel
-from fan_core.control.servo import CameraMount, Servo
+from fan_core.control.servo import CameraMount, Servo, turn_feedforward
 from fan_core.control.view import ViewBudget
 from fan_core.estimation.measurement import (
     ground_measurement,
@@ -633,9 +633,11 @@ class Follower:
 
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
-        `feedforward_lead_s`), so the vehicle's velocity meets the target's in a turn
-        rather than after it."""
-        return est.velocity + self.servo_config.feedforward_lead_s * est.acceleration
+        `feedforward_lead_s`) and turned along its turn (`feedforward_turn_s`), so the
+        vehicle's velocity meets the target's in a turn rather than after it."""
+        cfg = self.servo_config
+        return turn_feedforward(est.velocity, est.acceleration, cfg.feedforward_lead_s,
+                                cfg.feedforward_turn_s)
 
     def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
                     est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:

@@ -10,7 +10,8 @@ are then in 1/s and do not depend on altitude or focal length.
 A P (or PID) term on the offset alone lags a moving target by v / kp. With
 `feedforward`, the target's estimated velocity (fan_core.estimation) is added to the
 command, so a target at constant speed is followed without lag and the P / PID term
-only corrects what the estimate misses.
+only corrects what the estimate misses. `turn_feedforward` leads that velocity by the
+vehicle's lag: along the target's acceleration, and, in a turn, around it.
 """
 
 from __future__ import annotations
@@ -99,6 +100,42 @@ class CameraMount:
         r_wb = quat_to_matrix(quaternion)
         r_wc = r_wb @ self.rotation_in_body(quaternion, angles)
         return Pose(position=position + r_wb @ self.offset, quaternion=matrix_to_quat(r_wc))
+
+
+_TURN_MIN_SPEED_MPS = 1.0  # below this the turn rate fades out (noise over a slow speed)
+_TURN_MAX_RAD = 1.0  # a noisy acceleration never turns the feedforward further
+
+
+def turn_feedforward(velocity: FloatArray, acceleration: FloatArray, lead_s: float,
+                     turn_s: float) -> FloatArray:
+    """The target's velocity as the vehicle should be commanded it, world xy (m/s):
+    `velocity + lead_s x acceleration`, of which up to `turn_s` of the lead across the
+    path is taken as a turn, by the target's turn rate x `turn_s`.
+
+    The straight lead makes up the vehicle's velocity lag along a start or a brake. In a
+    turn it is not enough: the target keeps turning while the command waits and the
+    vehicle responds, and the estimate's acceleration itself lags the turn, so the
+    vehicle turns late and swings wide (0.6 m outside a 1.5 m corner at 2.5 m/s). A turn
+    at a constant rate omega = (v x a) / |v|^2 carries the velocity round by omega x
+    turn_s in turn_s: the lead along the curved path, where the straight lead cuts the
+    chord and overshoots the speed (|v + lead a| > |v|); in a gentle turn the two agree
+    to first order. Below _TURN_MIN_SPEED_MPS the
+    rate is scaled down with the speed, so a target at rest is not turned by noise.
+    """
+    v = np.asarray(velocity, dtype=float)
+    a = np.asarray(acceleration, dtype=float)
+    if turn_s <= 0.0:
+        return v + lead_s * a
+    speed2 = max(float(v @ v), _TURN_MIN_SPEED_MPS ** 2)
+    rate = float(v[0] * a[1] - v[1] * a[0]) / speed2
+    # The turn takes over turn_s of the lead across the path: in a gentle turn the
+    # command is the straight lead's (v + lead a to first order), in a tight one the
+    # speed is not overshot.
+    normal = rate * np.array([-v[1], v[0]])  # the acceleration's part across the path
+    led = v + lead_s * a - min(turn_s, lead_s) * normal
+    angle = float(np.clip(rate * turn_s, -_TURN_MAX_RAD, _TURN_MAX_RAD))
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * led[0] - s * led[1], s * led[0] + c * led[1]])
 
 
 class LowPassFilter:

@@ -48,11 +48,10 @@ FULL = [*SHORT, "rc_car"]
 # (strict: an XPASS fails the suite, so the mark must then go). The bounds stay at the
 # issue's targets.
 NOT_YET_SHORT: dict[str, str] = {
-    "fast_car": "measured target_in_view_fraction 0.55 (>= 0.95), tracking_error_mean_m "
-                "3.67 m (<= 0.3) over the short run (rigid camera; with a gimbal 1.000 and "
+    "fast_car": "measured target_in_view_fraction 0.73 (>= 0.95), tracking_error_mean_m "
+                "1.63 m (<= 0.3) over the short run (rigid camera; with a gimbal 1.000 and "
                 "0.83 m, docs/tracking.md, Limits)",
-    "stop_go": "measured tracking_error_mean_m 0.315 m (<= 0.3) over the short run",
-    "rc_car_640": "measured tracking_error_mean_m 0.265 m (<= 0.15) over the short run",
+    "rc_car_640": "measured tracking_error_mean_m 0.273 m (<= 0.15) over the short run",
 }
 NOT_YET_FULL: dict[str, str] = {
     "fast_car": "measured target_in_view_fraction 0.13 (>= 0.95), tracking_error_mean_m "

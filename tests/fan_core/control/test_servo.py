@@ -14,7 +14,9 @@ from fan_core.control.servo import (
     Servo,
     ground_offset,
     ground_offset_untilted,
+    turn_feedforward,
 )
+from fan_core.estimation.target_filter import FilterParams, GroundMeasurement, TargetFilter
 from fan_core.types import CameraIntrinsics, Pose, matrix_to_quat, quat_to_matrix
 
 K = CameraIntrinsics.from_fovy(60.0, 320, 240)
@@ -190,3 +192,74 @@ def test_with_feedforward_the_integral_learns_only_small_errors():
     for k in range(20, 40):  # a residual within the band is learnt
         with_ff.update(np.array([0.2, 0.0]), 0.05 * k, feedforward=ff)
     assert with_ff.integral[0] == pytest.approx(0.2 * 0.05 * 20)
+
+
+def test_turn_feedforward_turns_the_led_velocity_by_the_turn_rate():
+    v, a = np.array([2.0, 0.0]), np.array([0.0, 4.0])  # a left turn at 2 rad/s
+    straight = turn_feedforward(v, a, lead_s=0.5, turn_s=0.0)
+    np.testing.assert_allclose(straight, [2.0, 2.0])  # velocity + lead x acceleration
+    turned = turn_feedforward(v, a, lead_s=0.5, turn_s=0.25)
+    # 0.25 s of the lead across the path is taken by the turn: (2, 2 - 0.25 x 4), turned
+    # by 2 rad/s x 0.25 s
+    c, s = math.cos(0.5), math.sin(0.5)
+    np.testing.assert_allclose(turned, [2.0 * c - 1.0 * s, 2.0 * s + 1.0 * c], atol=1e-12)
+    # in a gentle turn it is the straight lead, to first order in the turn rate
+    gentle = np.array([0.0, 0.1])
+    np.testing.assert_allclose(turn_feedforward(v, gentle, 0.5, 0.25), v + 0.5 * gentle,
+                               atol=1e-3)
+    # along a straight (acceleration along the velocity) nothing is turned
+    np.testing.assert_allclose(turn_feedforward(v, np.array([3.0, 0.0]), 0.5, 0.4), [3.5, 0.0])
+    # at rest, a noisy acceleration turns almost nothing (the rate fades out with speed)
+    slow = turn_feedforward(np.array([0.05, 0.0]), np.array([0.0, 0.5]), 0.5, 0.4)
+    np.testing.assert_allclose(slow, [0.05, 0.25], atol=0.02)
+
+
+def _circle_error(turn_s: float, speed: float, radius: float, noise: float = 0.03) -> float:
+    """Mean ground distance to a target circling at `speed`, followed through the
+    estimator (30 Hz, `noise` m of measurement noise) and a P servo (kp 1.5) by a
+    vehicle that answers a command 0.1 s late, critically damped at 6 rad/s (the
+    simulated quadrotor's velocity response, fitted to its closed-loop trace on a 2.5 m/s
+    car), from 3 s to 12 s."""
+    rng = np.random.default_rng(0)
+    f = TargetFilter(FilterParams())
+    servo = Servo(ServoConfig(kp=1.5, max_speed_mps=4.0))
+    lead_s = servo.config.feedforward_lead_s
+    rate, dt, delay, wn = speed / radius, 0.005, 0.1, 6.0
+    p, v = np.array([radius, 0.0]), np.array([0.0, speed])  # start on the target
+    dv = np.zeros(2)
+    sent: list[tuple[float, np.ndarray]] = [(-1.0, v.copy())]
+    errors = []
+    for k in range(int(12.0 / dt)):
+        t = k * dt
+        x = radius * np.array([math.cos(rate * t), math.sin(rate * t)])
+        if k % round(1 / (30 * dt)) == 0:
+            m = GroundMeasurement(t, x + rng.normal(0.0, noise, 2), noise ** 2 * np.eye(2))
+            if f.initialized:
+                f.update(m)
+            else:
+                f.initialize(m, velocity=v)
+            est = f.estimate()
+            ff = turn_feedforward(est.velocity, est.acceleration, lead_s, turn_s)
+            sent.append((t, servo.update(est.position - p, t, feedforward=ff)))
+        command = [c for tc, c in sent if tc <= t - delay][-1]
+        dv = dv + (wn * wn * (command - v) - 2.0 * wn * dv) * dt
+        v = v + dv * dt
+        p = p + v * dt
+        if t >= 3.0:
+            errors.append(float(np.linalg.norm(x - p)))
+    return float(np.mean(errors))
+
+
+@pytest.mark.parametrize("speed,radius,bound_m", [(3.0, 2.0, 0.8), (3.0, 3.0, 0.5),
+                                                  (2.5, 1.5, 0.85)])
+def test_the_feedforward_led_along_the_turn_keeps_a_circling_target(speed, radius, bound_m):
+    """A target circling at 2.5-3 m/s: with the straight lead alone (turn_s = 0) the
+    vehicle turns late and flies a wider circle; led along the turn (the default 0.4 s)
+    it stays closer. Measured (m, straight -> turned): 3 m/s on 2 m 0.91 -> 0.75, on 3 m
+    0.54 -> 0.44, 2.5 m/s on 1.5 m 0.93 -> 0.79 (the closed loop gains more:
+    docs/tracking.md, *Feedforward*)."""
+    turn_s = 0.4
+    straight, turned = _circle_error(0.0, speed, radius), _circle_error(turn_s, speed, radius)
+    assert straight > bound_m  # the mechanism, not the set-up, meets the bound
+    assert turned < bound_m
+    assert turned < 0.87 * straight
