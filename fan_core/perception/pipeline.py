@@ -24,12 +24,13 @@ import time
 from dataclasses import dataclass, field
 from enum import Enum
 
+import cv2
 import numpy as np
 
 from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.base import DescriptorBackend, DescriptorMap
 from fan_core.perception.detection.base import Detector, grid_components, similarity
-from fan_core.perception.detection.masks import describe_mask, frame_mask
+from fan_core.perception.detection.masks import FrameMask, describe_mask, frame_mask
 from fan_core.perception.prior import Lookalike, TargetPrior
 from fan_core.perception.query import (
     QuerySet,
@@ -40,7 +41,7 @@ from fan_core.perception.query import (
 )
 from fan_core.perception.redetection import DescriptorMemory
 from fan_core.perception.segmentation.base import Segmenter
-from fan_core.perception.tracking import MaskTracker, TrackerParams
+from fan_core.perception.tracking import MaskTracker, Parts, TrackerParams
 from fan_core.types import BoolArray, Detections, FloatArray, Frame, ImageU8
 
 
@@ -223,20 +224,28 @@ class TargetPipeline:
         det = det[det.areas >= self._min_area(redetecting, prior)] if len(det) else det
         if len(det) == 0:
             return
-        centroids = [describe_mask(m).centroid for m in det.masks]
+        described = [describe_mask(m) for m in det.masks]
+        centroids = [d.centroid for d in described]
         keep = list(range(len(det)))
         if redetecting and self.tracking.auto_search == "gated":
             keep = self._gated(keep, centroids, t, prior)
         elif prior is not None:
             keep = [i for i in keep if not prior.avoided(centroids[i])]
+        parts = self._split_refused(described, keep, t, prior) if redetecting else {}
+        keep = sorted(keep + list(parts))
         refused = [i for i in range(len(det)) if i not in keep]
-        out.lookalikes = tuple(Lookalike(centroids[i], float(det.areas[i])) for i in refused)
+        out.lookalikes = tuple(Lookalike(centroids[i], float(det.areas[i])) for i in refused) \
+            + tuple(Lookalike(p.rest.centroid, float(p.rest.area)) for p in parts.values()
+                    if p.rest.area >= self._min_area(True, prior))
         # A jump refused: the best-looking candidate was not the target's motion.
         out.rejected = int(bool(refused) and refused[0] == 0)
         if not keep:
             return
         k = keep[0]
         mask, box, score = det.masks[k], det.boxes[k], float(det.scores[k])
+        if k in parts:
+            target = parts[k].target
+            mask, box, centroids[k] = target.mask, target.box, target.centroid
         # A re-detected target is often a sliver (coming out of a tunnel): its appearance
         # is the memory's clean mean, not the sliver's edge-mixed descriptor.
         appearance = queries.target_vector if redetecting else None
@@ -254,6 +263,30 @@ class TargetPipeline:
             return float(self.min_area_px)
         return max(float(self.min_area_px),
                    self.tracking.redetect_min_area * self.tracker.expected_area_for(prior))
+
+    def _split_refused(self, described: list[FrameMask], keep: list[int], t: float,
+                       prior: TargetPrior | None) -> dict[int, Parts]:
+        """Refused candidates that are a look-alike merged with the target (much larger
+        than it; their centroid lies between the two): split by the target's last shape
+        near the prediction, those whose target part is inside the motion gate."""
+        if not self.tracker.full_area_px or (prior is not None and not prior.positioned):
+            return {}
+        pred = prior.center_px if prior is not None else self.tracker.predict(t)
+        assert pred is not None
+        parts: dict[int, Parts] = {}
+        for i, fm in enumerate(described):
+            if i in keep:
+                continue
+            split = self.tracker.separate(fm, pred, prior)
+            if split is None:
+                continue
+            if prior is not None:
+                inside = prior.accepts_split(split.target.centroid, split.rest.centroid)
+            else:
+                inside = bool(self._gated([0], [split.target.centroid], t, None))
+            if inside:
+                parts[i] = split
+        return parts
 
     def _gated(self, keep: list[int], centroids: list[tuple[float, float]], t: float,
                prior: TargetPrior | None) -> list[int]:
@@ -300,7 +333,14 @@ class TargetPipeline:
         target = out.target.masks[0]
         found = []
         for mask, area in zip(det.masks, det.areas, strict=True):
-            if area < min_area or (mask & target).sum() > 0.2 * area:
+            if area < min_area:
+                continue
+            if (mask & target).sum() > 0.2 * area:
+                # The target's own detection, or the target and a look-alike touching it
+                # (one mask): what lies off the target's grown mask is the look-alike.
+                rest = _largest(mask & ~_grown(target, out.size_px))
+                if rest.area >= max(min_area, 0.5 * self.tracker.full_area_px):
+                    found.append(Lookalike(rest.centroid, float(rest.area)))
                 continue
             found.append(Lookalike(describe_mask(mask).centroid, float(area)))
         out.lookalikes = tuple(found)
@@ -413,6 +453,22 @@ class TargetPipeline:
         else:
             grid = comp == comp[row, col]
         return frame_mask(grid, dmap, image if self.refine_masks else None).mask
+
+
+def _grown(mask: BoolArray, size_px: float) -> BoolArray:
+    """`mask` grown by a tenth of the target's size (at least 2 pixels): its edge pixels
+    that a detection's refinement drew differently are not a look-alike."""
+    r = max(2, int(round(0.1 * size_px)))
+    return cv2.dilate(mask.view(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool)
+
+
+def _largest(mask: BoolArray) -> FrameMask:
+    """The largest connected part of a mask: scattered bits are not one object."""
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    if n <= 2:
+        return describe_mask(mask)
+    return describe_mask(comp == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])))
 
 
 def _ms(t0: float) -> float:

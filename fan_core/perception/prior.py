@@ -72,3 +72,16 @@ class TargetPrior:
     def accepts(self, point: tuple[float, float] | FloatArray) -> bool:
         """Inside the gate and not on a known look-alike."""
         return self.contains(point) and not self.avoided(point)
+
+    def accepts_split(self, part: tuple[float, float], rest: tuple[float, float]) -> bool:
+        """A merged mask split in two (the target's part and a look-alike's, touching):
+        the part inside the gate, and no known look-alike on it that is nearer to it than
+        to the rest. A look-alike's remembered place, learnt while the two were one mask,
+        may cover both; it is the rest's when nearer to it."""
+        if not self.contains(part):
+            return False
+        for a, b, r in self.avoid_px:
+            d_part = math.hypot(part[0] - a, part[1] - b)
+            if d_part <= r and d_part < math.hypot(rest[0] - a, rest[1] - b):
+                return False
+        return True

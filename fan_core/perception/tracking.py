@@ -34,10 +34,11 @@ import numpy as np
 from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.base import DescriptorMap, F32Array, normalize
 from fan_core.perception.detection.base import cell_area_px, close_gaps, grid_components
-from fan_core.perception.detection.masks import FrameMask, frame_mask
+from fan_core.perception.detection.masks import FrameMask, describe_mask, frame_mask
 from fan_core.perception.linalg import rows_matmul
 from fan_core.perception.prior import TargetPrior
 from fan_core.perception.query import QuerySet
+from fan_core.perception.split import Template, split_merged
 from fan_core.types import BoolArray, FloatArray, ImageU8
 
 _Gate = Callable[[tuple[float, float] | FloatArray], bool]  # is a centroid the target's?
@@ -61,6 +62,8 @@ class TrackerParams:
     area_rate: float = 0.2
     velocity_smoothing: float = 0.5
     partial_s: float = 0.3
+    split_ratio: float = 1.3
+    split_search: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,14 @@ class TrackResult:
     @property
     def centroid(self) -> tuple[float, float] | None:
         return self.found.centroid if self.found is not None else None
+
+
+@dataclass(frozen=True)
+class Parts:
+    """A merged mask split (MaskTracker.separate): the target's part and the rest."""
+
+    target: FrameMask
+    rest: FrameMask
 
 
 @dataclass
@@ -124,6 +135,7 @@ class MaskTracker:
         self._visible = 1.0
         self._px_per_m: float | None = None  # ground scale when the area was learnt
         self._partial: tuple[float, float] | None = None  # since when, at what area
+        self._template: Template | None = None  # the target's shape, last confirmed
 
     # -- state ------------------------------------------------------------------------
 
@@ -169,6 +181,7 @@ class MaskTracker:
         self._visible = min(1.0, len(xs) / self._full_area)
         self._px_per_m = px_per_m
         self._partial = None
+        self._template = Template.of(mask)
         self._t_last = timestamp
         self._weak_frames = 0
         self._active, self._lost = True, False
@@ -177,6 +190,7 @@ class MaskTracker:
         """Forget the target (the next call must be start())."""
         self._active = self._lost = False
         self.appearance = self._anchor = self._grid_mask = None
+        self._template = None
         self._weak_frames = 0
 
     @property
@@ -219,17 +233,23 @@ class MaskTracker:
             raise RuntimeError("MaskTracker.update: not tracking; call start() first")
         pred, radius, gate = self._gate(timestamp, prior)
         comps = self._components(dmap, queries, pred, radius)
-        chosen, rejected = self._associate(comps, np.array(pred), radius, gate, dmap)
+        chosen, rejected, merged = self._associate(comps, np.array(pred), radius, gate, dmap)
         if not chosen:
             return self._weak(None, 0.0, 0.0, pred, timestamp, rejected)
         grid_mask = np.isin(chosen[0].labels, [c.index for c in chosen])
         score = sum(c.score * c.area_px for c in chosen) / sum(c.area_px for c in chosen)
         fm = frame_mask(grid_mask, dmap, image if self.params.refine else None,
                         chosen[0].background)
-        ratio = fm.area / max(self._expected_area, 1.0)
         # Cut by the image border, the object is not hidden but partly out of view: its
         # visible area says nothing about occlusion (nor its centroid about its motion).
         at_border = fm.area > 0 and _touches_border(fm.box, dmap.image_size)
+        part = None if at_border else self.separate(fm, pred, prior)
+        if part is not None:
+            fm, grid_mask = part.target, dmap.grid_mask(part.target.mask)
+        if merged and (part is None or not _split_gated(part, gate, prior)):
+            # Taken only to be split: unsplit (or split off the gate) it is a jump.
+            return self._weak(None, 0.0, 0.0, pred, timestamp, 1)
+        ratio = fm.area / max(self._expected_area, 1.0)
         confidence = float(score * (1.0 if at_border else min(1.0, ratio)))
         if fm.area == 0 or confidence < self.params.tracking.min_confidence:
             return self._weak(fm if fm.area else None, score, confidence, pred, timestamp,
@@ -285,6 +305,21 @@ class MaskTracker:
         return self._expected_area_for(prior)
 
     # -- internals --------------------------------------------------------------------
+
+    def separate(self, fm: FrameMask, pred: tuple[float, float],
+                 prior: TargetPrior | None) -> Parts | None:
+        """A mask much larger than the target (a look-alike touching it: one component)
+        split into the target's part, placed by the target's last shape near `pred`, and
+        the rest; None when the mask is not that large or nothing outside that shape is
+        look-alike-sized (split.py)."""
+        p = self.params
+        if self._template is None or fm.area <= p.split_ratio * self._expected_area_for(prior):
+            return None
+        split = split_merged(fm.mask, self._template, pred, p.split_search * self.size_px)
+        if split is None:
+            return None
+        target, rest = describe_mask(split.target), describe_mask(split.rest)
+        return Parts(target, rest) if target.area else None
 
     def _components(self, dmap: DescriptorMap, queries: QuerySet | None,
                     centre: tuple[float, float], radius: float) -> list[_Component]:
@@ -353,12 +388,15 @@ class MaskTracker:
 
     def _associate(self, comps: list[_Component], pred: np.ndarray, radius: float,
                    gate: _Gate, dmap: DescriptorMap
-                   ) -> tuple[list[_Component], int]:
+                   ) -> tuple[list[_Component], int, bool]:
         """Components overlapping the previous mask moved to the prediction (one cell of
         slack), else the best gated one by score, size and distance. Also counts a jump
-        the gate refused: nothing inside it, a target-sized component outside."""
+        the gate refused: nothing inside it, a target-sized component outside. The flag:
+        a component much larger than the target, overlapping the prediction but centred
+        outside the gate, was taken - a look-alike merged with the target, to be split
+        (its centroid lies between them)."""
         if not comps:
-            return [], 0
+            return [], 0, False
         assert self._grid_mask is not None
         moved = _shift(self._grid_mask, pred - self._centroid, dmap)
         moved = cv2.dilate(moved.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
@@ -366,17 +404,21 @@ class MaskTracker:
         gated = [c for c in comps if gate(c.centroid)]
         overlapping = [c for c in gated if c.index in hit]
         if overlapping:
-            return overlapping, 0
+            return overlapping, 0, False
+        merged = self.params.split_ratio * max(self._full_area, 1.0)
+        oversize = [c for c in comps if c.index in hit and c.area_px > merged]
+        if oversize and self._template is not None:
+            return oversize, 0, True
         expected = max(self._expected_area, 1.0)
         if not gated:
             big = [c for c in comps if c.area_px >= 0.5 * expected]
-            return [], int(bool(big))
+            return [], int(bool(big)), False
 
         def merit(c: _Component) -> float:
             d = np.linalg.norm(c.centroid - pred) / max(radius, 1.0)
             return c.score * min(1.0, c.area_px / expected) * float(np.exp(-d * d))
 
-        return [max(gated, key=merit)], 0
+        return [max(gated, key=merit)], 0, False
 
     def _confirm(self, fm: FrameMask, grid_mask: BoolArray, dmap: DescriptorMap,
                  ratio: float, timestamp: float) -> None:
@@ -402,6 +444,7 @@ class MaskTracker:
         if float(observed @ self._anchor) >= p.alpha:
             self.appearance = normalize((1 - rate) * self.appearance + rate * observed)
         self._grid_mask = grid_mask
+        self._template = Template.of(fm.mask, fm.box)
         self._centroid = centroid
         self._t_last = timestamp
         self._weak_frames = 0
@@ -437,6 +480,13 @@ class MaskTracker:
             self._lost = True
             self._t_lost = timestamp
         return TrackResult(fm, float(score), float(confidence), pred, self._lost, rejected)
+
+
+def _split_gated(part: Parts, gate: _Gate, prior: TargetPrior | None) -> bool:
+    """Is a split's target part the target's (TargetPrior.accepts_split with a prior)?"""
+    if prior is not None and prior.positioned:
+        return prior.accepts_split(part.target.centroid, part.rest.centroid)
+    return gate(part.target.centroid)
 
 
 def _within(centre: tuple[float, float], radius: float) -> _Gate:

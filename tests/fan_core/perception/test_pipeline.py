@@ -265,3 +265,38 @@ def test_visible_fraction_falls_as_the_car_slides_under_the_tunnel(scene, click_
     assert fractions[0][1] == pytest.approx(1.0, abs=0.05)
     partly = [(truth, got) for truth, got in fractions if truth < 0.8]
     assert partly and all(abs(got - truth) < 0.15 for truth, got in partly)
+
+
+def test_redetection_splits_the_car_off_a_twin_touching_it(scene, click_specs) -> None:
+    """The car comes back with a twin touching it alongside: one detection, centred
+    between the two (7 px off the car, outside an 8 px gate's middle) and twice its
+    size. Split by the car's last shape at the prediction, the car's part is taken (its
+    centroid within 1 px) and the twin's part reported as a look-alike."""
+    twin = Blob("twin", TWIN_RGB, (133.0, 133.0), (24.0, 12.0), 0.0)
+    pipe = _pipeline(scene, click_specs, seed=True)
+    i = _lose(pipe, scene, 0)
+    image, masks = scene(car_x=130.0, tunnel=False, extra=(twin,))
+    prior = _gate(130.0, 120.0, sigma_px=1.5)
+    out = pipe.process(as_frame(image, i), prior=prior)
+    assert out.state is T and out.centroid is not None
+    ys, xs = np.nonzero(masks["car"])
+    np.testing.assert_allclose(out.centroid, (xs.mean() + 0.5, ys.mean() + 0.5), atol=1.0)
+    assert (out.target.masks[0] & masks["twin"]).sum() <= 0.02 * masks["car"].sum()
+    assert len(out.lookalikes) == 1
+    np.testing.assert_allclose(out.lookalikes[0].centroid, (133.5, 133.5), atol=1.5)
+
+
+def test_a_twin_touching_the_car_is_reported_while_tracking(scene, click_specs) -> None:
+    """Tracking the car with a twin touching it alongside (one detection over both): the
+    look-alike check reports the twin's part, where the twin is."""
+    twin = Blob("twin", TWIN_RGB, (63.0, 133.0), (24.0, 12.0), 0.0)
+    pipe = _pipeline(scene, click_specs, seed=True, lookalike_check_s=0.2)
+    for k in range(6):  # closing in from 150 (checked at frame 0) to 135
+        image, masks = scene(car_x=60.0, extra=(Blob("twin", TWIN_RGB, (63.0, 150.0 - 3 * k),
+                                                     (24.0, 12.0), 0.0),))
+        pipe.process(as_frame(image, k), prior=_gate(60.0, 120.0))
+    image, masks = scene(car_x=60.0, extra=(twin,))
+    out = pipe.process(as_frame(image, 6), prior=_gate(60.0, 120.0))  # checked again
+    assert (out.target.masks[0] & masks["twin"]).sum() <= 0.02 * masks["car"].sum()
+    assert len(out.lookalikes) == 1
+    np.testing.assert_allclose(out.lookalikes[0].centroid, (63.5, 133.5), atol=2.0)

@@ -8,6 +8,7 @@ import pytest
 from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.color import ColorDescriptor
 from fan_core.perception.detection import PixelDetector
+from fan_core.perception.prior import TargetPrior
 from fan_core.perception.query import encode_queries
 from fan_core.perception.tracking import MaskTracker, TrackerParams
 from fan_core.types import mask_iou
@@ -120,3 +121,33 @@ def test_update_before_start_is_an_error(scene, backend) -> None:
         MaskTracker().update(image, backend.describe(image), None, 0.0)
     with pytest.raises(ValueError, match="empty"):
         MaskTracker().start(np.zeros((240, 320), bool), backend.describe(image), 0.0)
+
+
+def _centroid(mask: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.mean() + 0.5, ys.mean() + 0.5])
+
+
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_a_twin_touching_the_target_is_split_off_its_mask(scene, backend, click_specs,
+                                                           with_prior: bool) -> None:
+    """A same-coloured twin closes in from below, drives alongside touching the car
+    (one component on the grid from 2 px apart) and leaves: the reported mask stays the
+    car's, its centroid within 1 px of the car's (the merged mask's lies 6.7-7.7 px off,
+    half-way to the twin), with at most 2 % of it on the twin (the merged one: half)."""
+    tracker, queries = _start(scene, backend, click_specs)
+    touching = 0
+    for i in range(1, 40):
+        x = 60.0 + 2 * i
+        gap = max(0.0, abs(i - 20) - 8.0)  # touching (13 px apart) from i = 12 to 28
+        twin = Blob("twin", (200, 40, 40), (x + 3.0, 133.0 + gap), (24.0, 12.0), 0.0)
+        image, masks = scene(car_x=x, extra=(twin,))
+        prior = TargetPrior((x, 120.0), np.diag([9.0, 9.0]), px_per_m=60.0) \
+            if with_prior else None
+        res = tracker.update(image, backend.describe(image), queries, i / 30, prior)
+        assert res.found is not None and not res.lost
+        touching += gap == 0.0
+        err = np.linalg.norm(_centroid(res.mask) - _centroid(masks["car"]))
+        assert err < 1.0, (i, err)
+        assert (res.mask & masks["twin"]).sum() <= 0.02 * res.mask.sum(), i
+    assert touching == 17

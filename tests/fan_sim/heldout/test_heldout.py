@@ -23,11 +23,6 @@ NOT_YET: dict[str, str] = {
     "car_2p5mps_r1p5": "tracking error 0.39 m (<= 0.3): the lag in 1.5 m corners",
     "car_3mps_r3": "tracking error 0.34 m (<= 0.3): the lag in 3 m corners at 3 m/s",
     "stop_go_other": "tracking error 0.41 m (<= 0.3): the lag at 3 m/s pull-aways",
-    "twin_crossing_straight": "1 false-lock frame: the twin crossing the car's path on "
-                              "a straight merges with it in one mask",
-    "twin_crossing_corner": "135 false-lock frames, in view 0.947: the twin driving "
-                            "alongside, then across, merges with the car and takes the "
-                            "track",
     "drone_2p5mps": "in view 0.69, tracking error 2.42 m: the drone pulls away as "
                     "following starts and, at 3 m depth (a small footprint), leaves the "
                     "view while the follower catches up",
