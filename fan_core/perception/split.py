@@ -77,25 +77,53 @@ def split_merged(merged: BoolArray, template: Template, predicted: tuple[float, 
     t_area = template.area
     if t_area == 0 or not merged.any():
         return None
+    ring = max(2, int(round(0.1 * np.sqrt(t_area)))) if edge_px is None else max(1, edge_px)
+    shape = np.pad(template.mask, ring).astype(np.uint8)
+    placed = _place(merged, shape, template, predicted, search_px, ring)
+    if placed is None:
+        return None
+    (top, left), centroid = placed
+    # Divide on the bounding crop of the merged mask and the placed shape only.
+    big_h, big_w = merged.shape
+    rows = np.flatnonzero(merged.any(axis=1))
+    cols = np.flatnonzero(merged.any(axis=0))
+    r0 = max(min(int(rows[0]), top) - ring - 1, 0)
+    r1 = min(max(int(rows[-1]) + 1, top + shape.shape[0]) + ring + 1, big_h)
+    c0 = max(min(int(cols[0]), left) - ring - 1, 0)
+    c1 = min(max(int(cols[-1]) + 1, left + shape.shape[1]) + ring + 1, big_w)
+    on_crop = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+    _paste(on_crop, shape, top - r0, left - c0)
+    part = _divide(np.ascontiguousarray(merged[r0:r1, c0:c1]), on_crop.astype(bool), ring,
+                   min_rest * t_area)
+    if part is None:
+        return None
+    target = np.zeros_like(merged)
+    target[r0:r1, c0:c1] = part
+    return Split(target, merged & ~target, centroid)
+
+
+def _place(merged: BoolArray, shape: np.ndarray, template: Template,
+           predicted: tuple[float, float], search_px: float, ring: int
+           ) -> tuple[tuple[int, int], tuple[float, float]] | None:
+    """Where the hat kernel of `shape` (the template padded by `ring`) scores best on
+    `merged` with the template's centroid within search_px of `predicted`: the padded
+    shape's top-left (row, col) in the frame and the centroid (u, v); None when no
+    placement is that near."""
     th, tw = template.mask.shape
     search = max(1, int(np.ceil(search_px)))
-    ring = max(2, int(round(0.1 * np.sqrt(t_area)))) if edge_px is None else max(1, edge_px)
     # The crop: the search window around the prediction, with room for the kernel.
     half_w, half_h = tw / 2.0 + ring + search + 1, th / 2.0 + ring + search + 1
     big_h, big_w = merged.shape
     x0, x1 = int(np.floor(predicted[0] - half_w)), int(np.ceil(predicted[0] + half_w))
     y0, y1 = int(np.floor(predicted[1] - half_h)), int(np.ceil(predicted[1] + half_h))
-    crop = np.zeros((y1 - y0, x1 - x0), dtype=np.float32)
     cx0, cx1, cy0, cy1 = max(x0, 0), min(x1, big_w), max(y0, 0), min(y1, big_h)
     if cx1 <= cx0 or cy1 <= cy0:
         return None
+    crop = np.zeros((y1 - y0, x1 - x0), dtype=np.float32)
     crop[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0] = merged[cy0:cy1, cx0:cx1]
-    shape = np.pad(template.mask, ring).astype(np.uint8)
     size = 2 * ring + 1
     grown = cv2.dilate(shape, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
     kernel = shape.astype(np.float32) - (grown & ~shape.astype(bool)).astype(np.float32)
-    if kernel.shape[0] > crop.shape[0] or kernel.shape[1] > crop.shape[1]:
-        return None
     response = cv2.matchTemplate(crop, kernel, cv2.TM_CCORR)
     # Kernel top-left (i, j) puts the template's centroid at (j + ring + cu, i + ring + cv).
     ii, jj = np.mgrid[0:response.shape[0], 0:response.shape[1]]
@@ -108,23 +136,7 @@ def split_merged(merged: BoolArray, template: Template, predicted: tuple[float, 
     # Ties (a symmetric shape, a wide plateau) go to the placement nearest the prediction.
     merit = np.where(allowed, response - 1e-3 * dist, -np.inf)
     i, j = np.unravel_index(int(np.argmax(merit)), merit.shape)
-    # Divide on the bounding crop of the merged mask and the placed shape only.
-    top, left = int(i) + y0, int(j) + x0
-    rows = np.flatnonzero(merged.any(axis=1))
-    cols = np.flatnonzero(merged.any(axis=0))
-    r0 = max(min(int(rows[0]), top) - ring - 1, 0)
-    r1 = min(max(int(rows[-1]) + 1, top + shape.shape[0]) + ring + 1, big_h)
-    c0 = max(min(int(cols[0]), left) - ring - 1, 0)
-    c1 = min(max(int(cols[-1]) + 1, left + shape.shape[1]) + ring + 1, big_w)
-    placed = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
-    _paste(placed, shape, top - r0, left - c0)
-    part = _divide(np.ascontiguousarray(merged[r0:r1, c0:c1]), placed.astype(bool), ring,
-                   min_rest * t_area)
-    if part is None:
-        return None
-    target = np.zeros_like(merged)
-    target[r0:r1, c0:c1] = part
-    return Split(target, merged & ~target, (float(cu[i, j]), float(cv_[i, j])))
+    return (int(i) + y0, int(j) + x0), (float(cu[i, j]), float(cv_[i, j]))
 
 
 def _paste(dst: np.ndarray, src: np.ndarray, top: int, left: int) -> None:

@@ -21,6 +21,12 @@ track. Without a prior (perception on its own) the motion model lives in image
 coordinates (pixels, pixels/s, timestamps of the frames) and the gate is sized in target
 sizes (the square root of its expected area), so it scales with the image and the
 altitude; it widens while the target is lost.
+
+A look-alike touching the target is one component with it, centred between the two.
+A component much larger than the target (`split_ratio` times its whole area, or its
+largest view) that overlaps the prediction is split by the target's last shape placed
+near the prediction (split.py); the target's part is what is tracked and reported, and
+the motion gate is applied to it, not to the pair.
 """
 
 from __future__ import annotations
@@ -136,6 +142,7 @@ class MaskTracker:
         self._px_per_m: float | None = None  # ground scale when the area was learnt
         self._partial: tuple[float, float] | None = None  # since when, at what area
         self._template: Template | None = None  # the target's shape, last confirmed
+        self._peak: tuple[float, float | None] = (0.0, None)  # largest whole area, its scale
 
     # -- state ------------------------------------------------------------------------
 
@@ -182,6 +189,7 @@ class MaskTracker:
         self._px_per_m = px_per_m
         self._partial = None
         self._template = Template.of(mask)
+        self._peak = (self._full_area, px_per_m)
         self._t_last = timestamp
         self._weak_frames = 0
         self._active, self._lost = True, False
@@ -233,7 +241,8 @@ class MaskTracker:
             raise RuntimeError("MaskTracker.update: not tracking; call start() first")
         pred, radius, gate = self._gate(timestamp, prior)
         comps = self._components(dmap, queries, pred, radius)
-        chosen, rejected, merged = self._associate(comps, np.array(pred), radius, gate, dmap)
+        chosen, rejected, merged = self._associate(comps, np.array(pred), radius, gate, dmap,
+                                                   self._split_floor(prior))
         if not chosen:
             return self._weak(None, 0.0, 0.0, pred, timestamp, rejected)
         grid_mask = np.isin(chosen[0].labels, [c.index for c in chosen])
@@ -304,8 +313,6 @@ class MaskTracker:
         (the altitude may have changed since it was last seen)."""
         return self._expected_area_for(prior)
 
-    # -- internals --------------------------------------------------------------------
-
     def separate(self, fm: FrameMask, pred: tuple[float, float],
                  prior: TargetPrior | None) -> Parts | None:
         """A mask much larger than the target (a look-alike touching it: one component)
@@ -313,13 +320,15 @@ class MaskTracker:
         the rest; None when the mask is not that large or nothing outside that shape is
         look-alike-sized (split.py)."""
         p = self.params
-        if self._template is None or fm.area <= p.split_ratio * self._expected_area_for(prior):
+        if self._template is None or fm.area <= self._split_floor(prior):
             return None
         split = split_merged(fm.mask, self._template, pred, p.split_search * self.size_px)
         if split is None:
             return None
         target, rest = describe_mask(split.target), describe_mask(split.rest)
         return Parts(target, rest) if target.area else None
+
+    # -- internals --------------------------------------------------------------------
 
     def _components(self, dmap: DescriptorMap, queries: QuerySet | None,
                     centre: tuple[float, float], radius: float) -> list[_Component]:
@@ -386,8 +395,20 @@ class MaskTracker:
             return self._full_area
         return self._full_area * (prior.px_per_m / self._px_per_m) ** 2
 
+    def _split_floor(self, prior: TargetPrior | None) -> float:
+        """The area above which a mask is the target merged with something: split_ratio
+        times the target's whole area, or its largest whole view (a target half hidden for
+        a while has learnt the half as its size; coming out, it grows back, not merges)."""
+        scale = prior.px_per_m if prior is not None else None
+        return self.params.split_ratio * max(self._expected_area_for(prior),
+                                             self._peak_at(scale), 1.0)
+
+    def _peak_at(self, px_per_m: float | None) -> float:
+        area, scale = self._peak
+        return area if px_per_m is None or scale is None else area * (px_per_m / scale) ** 2
+
     def _associate(self, comps: list[_Component], pred: np.ndarray, radius: float,
-                   gate: _Gate, dmap: DescriptorMap
+                   gate: _Gate, dmap: DescriptorMap, merged_area: float
                    ) -> tuple[list[_Component], int, bool]:
         """Components overlapping the previous mask moved to the prediction (one cell of
         slack), else the best gated one by score, size and distance. Also counts a jump
@@ -405,8 +426,7 @@ class MaskTracker:
         overlapping = [c for c in gated if c.index in hit]
         if overlapping:
             return overlapping, 0, False
-        merged = self.params.split_ratio * max(self._full_area, 1.0)
-        oversize = [c for c in comps if c.index in hit and c.area_px > merged]
+        oversize = [c for c in comps if c.index in hit and c.area_px > merged_area]
         if oversize and self._template is not None:
             return oversize, 0, True
         expected = max(self._expected_area, 1.0)
@@ -437,6 +457,8 @@ class MaskTracker:
                                                   - self._expected_area)
         if ratio > 0.0:  # not cut by the border: the whole target's area may be learnt
             self._learn_full_area(float(fm.area), timestamp, max(dt, 0.0))
+            if self._full_area > self._peak_at(self._px_per_m):
+                self._peak = (self._full_area, self._px_per_m)
         self._visible = min(1.0, fm.area / max(self._full_area, 1.0))
         observed = dmap.pool(grid_mask)
         assert self.appearance is not None and self._anchor is not None

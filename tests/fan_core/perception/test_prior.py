@@ -24,3 +24,16 @@ def test_without_a_position_everything_is_inside_but_look_alikes_are_refused():
     assert prior.contains((1e4, -1e4)) and prior.distance((3.0, 4.0)) == 0.0
     assert prior.avoided((13.0, 14.0)) and not prior.avoided((16.0, 10.0))
     assert not prior.accepts((12.0, 12.0)) and prior.accepts((40.0, 40.0))
+
+
+def test_a_split_part_is_refused_only_by_a_look_alike_nearer_to_it_than_to_the_rest():
+    """The twin's remembered place (learnt while the two were one mask) lies between the
+    car's part (100, 50) and the twin's (100, 63), nearer the twin: its 12 px disc covers
+    both, and the car's part is still accepted, as a lone centroid there is not."""
+    prior = TargetPrior((100.0, 50.0), np.eye(2) * 16.0, gate_sigma=4.0,
+                        avoid_px=((100.0, 58.0, 12.0),))
+    assert not prior.accepts((100.0, 50.0))
+    assert prior.accepts_split((100.0, 50.0), (100.0, 63.0))
+    # Nearer the part than the rest: the part is the look-alike.
+    assert not prior.accepts_split((100.0, 56.0), (100.0, 70.0))
+    assert not prior.accepts_split((100.0, 70.0), (100.0, 63.0))  # outside the gate

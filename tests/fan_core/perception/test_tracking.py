@@ -151,3 +151,18 @@ def test_a_twin_touching_the_target_is_split_off_its_mask(scene, backend, click_
         assert err < 1.0, (i, err)
         assert (res.mask & masks["twin"]).sum() <= 0.02 * res.mask.sum(), i
     assert touching == 17
+
+
+def test_a_target_coming_out_fast_after_waiting_half_hidden_is_not_split(
+        scene, backend, click_specs) -> None:
+    """The car waits half under the tunnel (0.5 s: the half is learnt as its size), then
+    backs out at 10 px a frame: its mask grows to 1.8x that size in one frame. That is
+    the car seen whole again (as large as it was before), not a look-alike touching it:
+    the mask stays the whole car (IoU >= 0.95; split by the half's shape, 0.36-0.55)."""
+    tracker, queries = _start(scene, backend, click_specs, x=130.0)
+    xs = [130.0 + 2 * i for i in range(1, 16)] + [160.0] * 15 + [150.0, 140.0, 130.0]
+    for i, x in enumerate(xs, 1):
+        image, masks = scene(car_x=x)
+        res = tracker.update(image, backend.describe(image), queries, i / 30)
+        if i > 30:
+            assert res.found is not None and mask_iou(res.mask, masks["car"]) >= 0.95, i
