@@ -30,9 +30,15 @@ def _check_reached(world: World, t: float, what: str) -> None:
     further behind, MuJoCo has reset the simulation (it does so on unstable physics)."""
     if world.time >= t - 1.5 * world.physics_dt:
         return
-    resets = int(world.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+    # MuJoCo resets the data when a position, velocity or acceleration is NaN, inf or
+    # huge (mj_checkPos / Vel / Acc); which check fires depends on the bad input.
+    warning = world.data.warning
+    resets = sum(int(warning[w].number) for w in (
+        mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADQACC))
     why = (f"MuJoCo reset the simulation {resets} time(s) because its physics became "
-           f"unstable (bad accelerations)" if resets else "the world did not step")
+           f"unstable (NaN, inf or huge positions, velocities or accelerations)"
+           if resets else "the world did not step")
     raise SimulationStuck(
         f"simulated time stopped advancing while {what}: the world is at t = "
         f"{world.time:.4f} s after stepping to {t:.4f} s ({why}); check the scenario's "

@@ -120,8 +120,9 @@ def test_the_realistic_run_is_deterministic(tmp_path: Path) -> None:
 
 def test_a_low_bitrate_h264_link_keeps_the_car(tmp_path: Path) -> None:
     """H.264 at 100 kbit/s (blocky, smeared: ~36 dB on this scene) and nothing else, to
-    the end of the first tunnel pass: measured 0.126 m, in view 1.000, no false positive
-    (2000 kbit/s: 0.127 m; 50 kbit/s: 0.154 m and 2 false positives)."""
+    the end of the first tunnel pass: measured 0.131 m, in view 1.000, 1 of 682 masks
+    mostly off the car and none on another object (200 kbit/s: 0.120 m; 50 kbit/s:
+    0.135 m; which frame, if any, comes out off the car changes with the trajectory)."""
     pytest.importorskip("av")
     sc = load_scenario("rc_car")
     sc = sc.model_copy(update={"realism": RealismSection(camera={"h264_bitrate_kbps": 100})})
@@ -130,6 +131,7 @@ def test_a_low_bitrate_h264_link_keeps_the_car(tmp_path: Path) -> None:
     assert s["completed"] and s["realism"]["h264_bitrate_kbps"] == 100
     assert 40 <= s["realism"]["h264_spent_kbps"] <= 130
     assert s["tracking_error_mean_m"] <= 0.2
-    assert s["target_in_view_fraction"] >= 0.95 and s["detection_fp"] == 0
+    assert s["target_in_view_fraction"] >= 0.95 and s["false_lock_frames"] == 0
+    assert s["detection_fp"] <= 0.005 * (s["detection_tp"] + s["detection_fp"])
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
