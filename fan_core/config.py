@@ -280,7 +280,7 @@ class ServoConfig(StrictModel):
     target_height_m: StrictFloat = Field(0.0, ge=0.0, le=100.0,
         description="target height above ground")
     climb_m: StrictFloat = Field(
-        0.0, ge=0.0, le=50.0, description="altitude band: climb up to this much (m) above "
+        3.0, ge=0.0, le=50.0, description="altitude band: climb up to this much (m) above "
         "the follow altitude while the target is near the image's edge (climb_edge) or the "
         "tilt budget holds the command back, to widen the view; back down when it is safe "
         "(0: off)")

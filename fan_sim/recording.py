@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.encodings import ChannelDatatype, ImageFormat
 
 from fan_core.geometry import matrix_to_quat, rotate
 from fan_core.types import BoolArray, CameraIntrinsics, Detections, FloatArray, Frame, Pose
@@ -609,10 +610,11 @@ class Recorder:
 
 class _ImageBatch:
     """Camera frames, masks, boxes and outlines of up to IMAGE_BATCH_FRAMES frames, sent as
-    one column chunk per entity (and one of clears where a frame has none). One rerun
-    call per entity and batch instead of five log calls a frame: rerun keeps memory for
-    every chunk it writes (rerun-io/rerun#12623), and the batcher's wall-clock ticks made
-    a chunk of nearly every logged frame, so a long recorded run grew without bound."""
+    one column chunk per entity (and one of clears where a frame has none): one rerun
+    call per entity and batch instead of five log calls a frame, and ~30x fewer chunks in
+    the file (the batcher's wall-clock ticks made a chunk of nearly every logged frame).
+    Measured on a 300 s soak, it does not change the process's memory growth
+    (docs/recording.md, *Memory on long runs*)."""
 
     def __init__(self) -> None:
         self.times: list[float] = []
@@ -686,8 +688,6 @@ def _times(rows: Sequence[tuple]) -> rr.TimeColumn:
 
 def _send_masks(rec: rr.RecordingStream, entity: str, rows: list[tuple[float, BoolArray]],
                 class_id: int, draw_order: float) -> None:
-    from rerun.encodings import ChannelDatatype, ImageFormat
-
     h, w = rows[0][1].shape
     fmt = ImageFormat(width=w, height=h, channel_datatype=ChannelDatatype.U8)
     n = len(rows)
@@ -706,4 +706,5 @@ def _outline(mask: BoolArray) -> list[FloatArray]:
     """The mask's outer contours as closed pixel strips (pixel centres)."""
     contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
-    return [np.vstack([c[:, 0, :], c[:1, 0, :]]) + 0.5 for c in contours if len(c) > 1]
+    return [np.vstack([c[:, 0, :], c[:1, 0, :]]).astype(np.float64) + 0.5
+            for c in contours if len(c) > 1]

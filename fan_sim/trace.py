@@ -65,6 +65,11 @@ class TraceRecorder:
         self._writer: Any = None  # a pyarrow ParquetWriter on path.tmp, once rows flow
         self._written = 0
         self._finished = False  # the streamed file is in place; later writes keep it
+        if path is not None:
+            # pyarrow's first conversion imports pandas and its compute kernels (~50 MB
+            # of RSS): done now, not when the first row group goes out minutes into a
+            # run, where it reads as a leak.
+            self._table()
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, path: Path | None = None) -> TraceRecorder:
@@ -117,8 +122,12 @@ class TraceRecorder:
     def _table(self) -> Any:
         import pyarrow as pa  # rerun-sdk depends on pyarrow, so the base install has it
 
-        table = pa.table({k: pa.array(v) for k, v in self.columns().items()})
-        return table.replace_schema_metadata({METADATA_KEY: json.dumps(self.metadata)})
+        columns = self.columns()
+        schema = pa.schema([*((name, pa.float64()) for name in FLOAT_COLUMNS),
+                            ("state", pa.string())],
+                           metadata={METADATA_KEY: json.dumps(self.metadata)})
+        return pa.Table.from_arrays([pa.array(columns[f.name], type=f.type) for f in schema],
+                                    schema=schema)
 
     def _flush_row_group(self) -> None:
         """Move the rows in memory to the file being streamed, as one row group."""
