@@ -34,9 +34,11 @@ def test_trace_rows_match_the_summary(car_run: Path) -> None:
                                                             abs=1e-9)
     states, counts = np.unique(cols["state"], return_counts=True)
     assert dict(zip(states, counts.tolist(), strict=True)) == summary["follower_states"]
-    # The car waits at its start (1.5, 1.8) until 8 s; the drone holds 4 m above ground.
+    # The car waits at its start (1.5, 1.8) until 8 s; the drone flies at 4 m, the
+    # altitude band climbing at 0.5 m/s while the car is off the image's centre.
     np.testing.assert_allclose(cols["target_x"], 1.5, atol=1e-6)
-    assert np.all(np.abs(cols["vehicle_z"] - 4.0) < 0.3)
+    assert np.all(cols["vehicle_z"] > 3.7)
+    assert np.all(cols["vehicle_z"] - 4.0 < 0.3 + 0.5 * (cols["t"] - cols["t"][0]))
     follow = cols["state"] == "follow"
     assert np.isfinite(cols["command_vx"][follow]).all()
     confidence = cols["confidence"][follow]  # NaN: a frame the tracker missed
