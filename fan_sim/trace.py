@@ -62,14 +62,17 @@ class TraceRecorder:
         self.row_group_rows = row_group_rows
         self._floats = {name: array("d") for name in FLOAT_COLUMNS}
         self._states = array("b")
-        self._writer: Any = None  # a pyarrow ParquetWriter on path.tmp, once rows flow
+        self._writer: Any = None  # a pyarrow ParquetWriter on path.tmp while streaming
         self._written = 0
         self._finished = False  # the streamed file is in place; later writes keep it
         if path is not None:
-            # pyarrow's first conversion imports pandas and its compute kernels (~50 MB
-            # of RSS): done now, not when the first row group goes out minutes into a
-            # run, where it reads as a leak.
-            self._table()
+            # Opened now, not when the first row group goes out 2 minutes into a run:
+            # pyarrow's first conversion imports pandas (~50 MB of RSS) and the Parquet
+            # writer sets up its buffers (~17 MB), a step that reads as a leak mid-run.
+            import pyarrow.parquet as pq
+
+            table = self._table()
+            self._writer = pq.ParquetWriter(_tmp(path), table.schema)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, path: Path | None = None) -> TraceRecorder:
@@ -137,7 +140,8 @@ class TraceRecorder:
         table = self._table()
         if self._writer is None:
             self._writer = pq.ParquetWriter(_tmp(self.path), table.schema)
-        self._writer.write_table(table)
+        if table.num_rows:
+            self._writer.write_table(table)
         self._written += len(self._states)
         self._floats = {name: array("d") for name in FLOAT_COLUMNS}
         self._states = array("b")

@@ -258,6 +258,11 @@ class MaskTracker:
         if merged and (part is None or not _split_gated(part, gate, prior)):
             # Taken only to be split: unsplit (or split off the gate) it is a jump.
             return self._weak(None, 0.0, 0.0, pred, timestamp, 1)
+        if part is None and not at_border and fm.area and not gate(fm.centroid):
+            # The gate passed the grid component, not what refinement kept of it: of a
+            # component bridging the target and a look-alike, the refined mask keeps the
+            # parts touching its eroded core, which can be the look-alike's alone.
+            return self._weak(None, 0.0, 0.0, pred, timestamp, 1)
         ratio = fm.area / max(self._expected_area, 1.0)
         confidence = float(score * (1.0 if at_border else min(1.0, ratio)))
         if fm.area == 0 or confidence < self.params.tracking.min_confidence:

@@ -166,3 +166,31 @@ def test_a_target_coming_out_fast_after_waiting_half_hidden_is_not_split(
         res = tracker.update(image, backend.describe(image), queries, i / 30)
         if i > 30:
             assert res.found is not None and mask_iou(res.mask, masks["car"]) >= 0.95, i
+
+
+def test_a_refined_mask_that_leaves_the_gate_is_not_reported(
+        scene, backend, click_specs, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The gate passes a grid component, but refinement keeps only the parts touching its
+    eroded core: of a component bridging the car and a twin, that can be the twin's part
+    alone (seen on a held-out twin crossing: the whole mask on the twin, 25 px from the
+    prediction). Such a mask is a jump, not the target: that frame reports nothing
+    (one rejection), and the next, refined as usual, is the car again. (The twin stands
+    beyond the gate, 80 px off; refinement is made to return its mask.)"""
+    import fan_core.perception.tracking as tracking
+
+    tracker, queries = _start(scene, backend, click_specs)
+    for i in range(1, 6):
+        image, _ = scene(car_x=60.0 + 2 * i)
+        tracker.update(image, backend.describe(image), queries, i / 30)
+    twin = Blob("twin", (200, 40, 40), (72.0, 200.0), (24.0, 12.0), 0.0)  # 80 px below
+    image, masks = scene(car_x=72.0, extra=(twin,))
+    real = tracking.frame_mask
+    monkeypatch.setattr(tracking, "frame_mask",
+                        lambda grid, dmap, img=None, bg=None: real(dmap.grid_mask(masks["twin"]),
+                                                                   dmap))
+    res = tracker.update(image, backend.describe(image), queries, 6 / 30)
+    assert res.found is None and res.rejected == 1
+    monkeypatch.setattr(tracking, "frame_mask", real)
+    image, masks = scene(car_x=74.0, extra=(twin,))
+    res = tracker.update(image, backend.describe(image), queries, 7 / 30)
+    assert res.found is not None and mask_iou(res.mask, masks["car"]) >= 0.8

@@ -23,9 +23,6 @@ NOT_YET: dict[str, str] = {
     "car_2p5mps_r1p5": "tracking error 0.34 m (<= 0.3): the lag in 1.5 m corners",
     "car_3mps_r3": "tracking error 0.31 m (<= 0.3): the lag in 3 m corners at 3 m/s",
     "stop_go_other": "tracking error 0.36 m (<= 0.3): the lag at 3 m/s pull-aways",
-    "twin_crossing_straight": "2 false-lock frames: the twin crossing the car's path "
-                              "merges with it, the track is lost for 0.6 s and re-detection "
-                              "takes the twin for two frames (0 without the altitude band)",
     "drone_2p5mps": "in view 0.93, tracking error 1.39 m: the drone pulls away as "
                     "following starts and, at 3 m depth (a small footprint), leaves the "
                     "view while the follower catches up (the altitude band's climb brings "
