@@ -32,7 +32,9 @@ if TYPE_CHECKING:
 
 TRACE_FILE = "trace.parquet"
 METADATA_KEY = b"fan"
-ROW_GROUP_ROWS = 4096  # ~2.3 min at 30 Hz, ~0.6 MB in memory at most
+# ~34 s at 30 Hz, ~150 KB in memory at most; the first goes out within a soak's first
+# minute, so the Parquet writer's own buffers (~7 MB) are not read as growth later.
+ROW_GROUP_ROWS = 1024
 
 # Float columns in file order; `state` (a string) is stored beside them.
 FLOAT_COLUMNS = (
