@@ -617,7 +617,7 @@ class _ImageBatch:
     (docs/recording.md, *Memory on long runs*)."""
 
     def __init__(self) -> None:
-        self.times: list[float] = []
+        self.frames = 0
         self.jpegs: list[tuple[float, bytes]] = []
         self.predicted: list[tuple[float, BoolArray, FloatArray, str]] = []
         self.truth: list[tuple[float, BoolArray, list[FloatArray]]] = []
@@ -625,11 +625,11 @@ class _ImageBatch:
         self.no_outline: list[float] = []  # truth masks without an outline: clear it
 
     def __len__(self) -> int:
-        return len(self.times)
+        return self.frames
 
     def add(self, t: float, jpeg: bytes | None, predicted: tuple | None,
             truth: BoolArray | None) -> None:
-        self.times.append(t)
+        self.frames += 1
         if jpeg is not None:
             self.jpegs.append((t, jpeg))
         if predicted is not None:

@@ -73,8 +73,7 @@ class TraceRecorder:
             # writer sets up its buffers (~17 MB), a step that reads as a leak mid-run.
             import pyarrow.parquet as pq
 
-            table = self._table()
-            self._writer = pq.ParquetWriter(_tmp(path), table.schema)
+            self._writer = pq.ParquetWriter(_tmp(path), self._table().schema)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, path: Path | None = None) -> TraceRecorder:
@@ -136,14 +135,8 @@ class TraceRecorder:
 
     def _flush_row_group(self) -> None:
         """Move the rows in memory to the file being streamed, as one row group."""
-        import pyarrow.parquet as pq
-
-        assert self.path is not None
-        table = self._table()
-        if self._writer is None:
-            self._writer = pq.ParquetWriter(_tmp(self.path), table.schema)
-        if table.num_rows:
-            self._writer.write_table(table)
+        assert self._writer is not None
+        self._writer.write_table(self._table())
         self._written += len(self._states)
         self._floats = {name: array("d") for name in FLOAT_COLUMNS}
         self._states = array("b")

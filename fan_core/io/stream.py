@@ -327,6 +327,31 @@ class RtpDepacketizer:
 # ---------------------------------------------------------------------- sender
 
 
+def open_h264_encoder(av: Any, width: int, height: int, fps: float, gop: int,
+                      time_base: Fraction, rate: dict[str, str], x264_params: str = "",
+                      bit_rate: int | None = None) -> Any:
+    """An open libx264 encoder as a camera link runs it: ultrafast, zerolatency, no
+    B-frames (every frame comes out at once), a key frame every `gop` frames, one thread
+    (sliced or frame threads add latency, and one thread gives the same bits on every
+    run). The rate control: `rate` options (`crf`), or `bit_rate` (bit/s) with the VBV
+    settings in `x264_params`."""
+    if width % 2 or height % 2 or width < 16 or height < 16:
+        raise StreamError(f"H.264 (yuv420p) needs an even frame size of at least 16x16; "
+                          f"the camera is {width}x{height}: change [camera] width/height")
+    ctx = av.CodecContext.create("libx264", "w")
+    ctx.width, ctx.height, ctx.pix_fmt = width, height, "yuv420p"
+    ctx.time_base = time_base
+    ctx.framerate = Fraction(fps).limit_denominator(1001)
+    if bit_rate is not None:
+        ctx.bit_rate = bit_rate
+    ctx.thread_count = 1
+    params = f"keyint={gop}" + (f":{x264_params}" if x264_params else "")
+    ctx.options = {"preset": "ultrafast", "tune": "zerolatency", "g": str(gop), "bf": "0",
+                   **rate, "x264-params": params}
+    ctx.open()
+    return ctx
+
+
 class StreamSender:
     """Encodes RGB frames (H, W, 3 uint8) and sends them to `settings.host:port`.
 
@@ -335,9 +360,6 @@ class StreamSender:
     """
 
     def __init__(self, settings: StreamSettings, width: int, height: int) -> None:
-        if width % 2 or height % 2 or width < 16 or height < 16:
-            raise StreamError(f"H.264 (yuv420p) needs an even frame size of at least 16x16; "
-                              f"the camera is {width}x{height}: change [camera] width/height")
         self.settings = settings
         self.width, self.height = width, height
         self.frames = 0
@@ -345,16 +367,9 @@ class StreamSender:
         self.packets_sent = 0
         self.encode_s = 0.0  # CPU time spent encoding (process time, all threads)
         self._av = require_av()
-        ctx = self._av.CodecContext.create("libx264", "w")
-        ctx.width, ctx.height, ctx.pix_fmt = width, height, "yuv420p"
-        ctx.time_base = Fraction(1, CLOCK_RATE)
-        ctx.framerate = Fraction(settings.fps).limit_denominator(1001)
-        ctx.thread_count = 1  # sliced/frame threads add latency; one frame is small
-        ctx.options = {"preset": "ultrafast", "tune": "zerolatency", "crf": str(settings.crf),
-                       "g": str(settings.gop), "bf": "0",
-                       "x264-params": f"repeat-headers=1:keyint={settings.gop}"}
-        ctx.open()
-        self._ctx = ctx
+        self._ctx = open_h264_encoder(self._av, width, height, settings.fps, settings.gop,
+                                      Fraction(1, CLOCK_RATE), {"crf": str(settings.crf)},
+                                      "repeat-headers=1")
         self._packetizer = RtpPacketizer(settings.mtu)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._dest = (settings.host, settings.port)

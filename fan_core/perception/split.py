@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from fan_core.perception.detection.masks import describe_mask
 from fan_core.types import BoolArray, FloatArray
 
 
@@ -38,11 +39,7 @@ class Template:
     def of(mask: BoolArray, box: FloatArray | None = None) -> Template | None:
         """The template of a frame mask (None: empty); box: its xyxy box, when known."""
         if box is None:
-            rows = np.flatnonzero(mask.any(axis=1))
-            cols = np.flatnonzero(mask.any(axis=0))
-            if len(rows) == 0:
-                return None
-            box = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=float)
+            box = describe_mask(mask).box
         x0, y0, x1, y1 = (int(b) for b in box)
         if x1 <= x0 or y1 <= y0:
             return None

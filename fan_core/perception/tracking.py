@@ -255,13 +255,7 @@ class MaskTracker:
         part = None if at_border else self.separate(fm, pred, prior)
         if part is not None:
             fm, grid_mask = part.target, dmap.grid_mask(part.target.mask)
-        if merged and (part is None or not _split_gated(part, gate, prior)):
-            # Taken only to be split: unsplit (or split off the gate) it is a jump.
-            return self._weak(None, 0.0, 0.0, pred, timestamp, 1)
-        if part is None and not at_border and fm.area and not gate(fm.centroid):
-            # The gate passed the grid component, not what refinement kept of it: of a
-            # component bridging the target and a look-alike, the refined mask keeps the
-            # parts touching its eroded core, which can be the look-alike's alone.
+        if _jumped(fm, part, merged, at_border, gate, prior):
             return self._weak(None, 0.0, 0.0, pred, timestamp, 1)
         ratio = fm.area / max(self._expected_area, 1.0)
         confidence = float(score * (1.0 if at_border else min(1.0, ratio)))
@@ -507,6 +501,18 @@ class MaskTracker:
             self._lost = True
             self._t_lost = timestamp
         return TrackResult(fm, float(score), float(confidence), pred, self._lost, rejected)
+
+
+def _jumped(fm: FrameMask, part: Parts | None, merged: bool, at_border: bool, gate: _Gate,
+            prior: TargetPrior | None) -> bool:
+    """Is what would be reported outside the motion gate? A merged component taken only to
+    be split is a jump unless split with its target part inside the gate. Otherwise the
+    gate passed the grid component, not what refinement kept of it: of a component
+    bridging the target and a look-alike, the refined mask keeps the parts touching its
+    eroded core, which can be the look-alike's alone."""
+    if merged:
+        return part is None or not _split_gated(part, gate, prior)
+    return part is None and not at_border and fm.area > 0 and not gate(fm.centroid)
 
 
 def _split_gated(part: Parts, gate: _Gate, prior: TargetPrior | None) -> bool:

@@ -232,24 +232,16 @@ class H264Codec:
 
     def __init__(self, width: int, height: int, bitrate_kbps: int, gop: int,
                  rate_hz: float) -> None:
-        from fan_core.io.stream import StreamError, require_av
+        from fan_core.io.stream import open_h264_encoder, require_av
 
-        if width % 2 or height % 2:
-            raise StreamError(f"H.264 (yuv420p) needs an even frame size; the camera is "
-                              f"{width}x{height}: change [camera] width/height")
         self._av = av = require_av()
-        enc = av.CodecContext.create("libx264", "w")
-        enc.width, enc.height, enc.pix_fmt = width, height, "yuv420p"
-        enc.framerate = Fraction(rate_hz).limit_denominator(1001)
-        enc.time_base = 1 / enc.framerate  # pts counts camera frames
-        enc.bit_rate = bitrate_kbps * 1000
-        enc.thread_count = 1  # one thread: the same bits on every run
-        # A one-second VBV buffer: the rate a link of that bitrate sustains.
-        enc.options = {"preset": "ultrafast", "tune": "zerolatency", "bf": "0",
-                       "g": str(gop), "x264-params": f"keyint={gop}:min-keyint={gop}:"
-                       f"vbv-maxrate={bitrate_kbps}:vbv-bufsize={bitrate_kbps}"}
-        enc.open()
-        self._encoder = enc
+        # pts counts camera frames; a one-second VBV buffer: the rate a link of that
+        # bitrate sustains.
+        framerate = Fraction(rate_hz).limit_denominator(1001)
+        self._encoder = open_h264_encoder(
+            av, width, height, rate_hz, gop, 1 / framerate, {},
+            f"min-keyint={gop}:vbv-maxrate={bitrate_kbps}:vbv-bufsize={bitrate_kbps}",
+            bit_rate=bitrate_kbps * 1000)
         self._decoder = av.CodecContext.create("h264", "r")
         self._decoder.thread_count = 1
         self._last_k = -1
