@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from fan_core.types import FloatArray
 _POS, _VEL, _ACC = (0, 1), (2, 3), (4, 5)
 _MAX_STEP_S = 0.1  # prediction step (frames are shorter; coasting and searching are not)
 _MAX_STEPS = 50
+_MATRIX_CACHE = 16  # step lengths whose transition matrices a filter keeps
 
 
 @dataclass(frozen=True)
@@ -95,7 +97,7 @@ class TargetFilter:
         self._t = 0.0
         self._initialized = False
         self._hidden = False
-        self._matrices: tuple[tuple[float, float], tuple[FloatArray, FloatArray]] | None = None
+        self._matrices: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
 
     @property
     def hidden(self) -> bool:
@@ -115,6 +117,7 @@ class TargetFilter:
         other = TargetFilter(self.params)
         other._x, other._p, other._t = self._x.copy(), self._p.copy(), self._t
         other._initialized, other._hidden = self._initialized, self._hidden
+        other._matrices = self._matrices.copy()  # the matrices are never written to
         return other
 
     def reset(self) -> None:
@@ -209,10 +212,14 @@ class TargetFilter:
         accel = p.hidden_accel_std_mps2 if self._hidden else p.accel_std_mps2
         steps = min(math.ceil(dt / _MAX_STEP_S), _MAX_STEPS)
         key = (round(dt / steps, 9), accel)  # to the nanosecond: frame times differ in ulps
-        if self._matrices is None or self._matrices[0] != key:
-            # Frames come at a steady rate: the same step's matrices, again and again.
-            self._matrices = (key, singer_matrices(key[0], accel, p.accel_time_s))
-        f, q = self._matrices[1]
+        matrices = self._matrices.get(key)
+        if matrices is None:
+            # Frames come at a steady rate: the same few steps (a frame's interval, the
+            # command's lead) again and again.
+            if len(self._matrices) >= _MATRIX_CACHE:
+                self._matrices.clear()
+            matrices = self._matrices[key] = singer_matrices(key[0], accel, p.accel_time_s)
+        f, q = matrices
         for _ in range(steps):
             x = f @ x
             cov = _bound_velocity(f @ cov @ f.T + q, p.max_speed_mps)
@@ -246,7 +253,7 @@ def _singer_q(dt: float, tau: float) -> FloatArray:
     b = 1.0 / tau
     x = dt * b
     if x < 0.5:
-        nodes, weights = np.polynomial.legendre.leggauss(8)
+        nodes, weights = _gauss_legendre(8)
         s = 0.5 * dt * (nodes + 1.0)
         e = np.expm1(-s * b)  # e^{-s/tau} - 1
         phi = np.stack([tau * tau * (s * b + e), -tau * e, e + 1.0])  # (3, 8)
@@ -259,6 +266,17 @@ def _singer_q(dt: float, tau: float) -> FloatArray:
     q23 = (e2 + 1 - 2 * e1) / (2 * b * b)
     q33 = (1 - e2) / (2 * b)
     return np.array([[q11, q12, q13], [q12, q22, q23], [q13, q23, q33]])
+
+
+@cache
+def _gauss_legendre(n: int) -> tuple[FloatArray, FloatArray]:
+    """Nodes and weights of n-point Gauss-Legendre quadrature on [-1, 1], computed once:
+    the prediction's step changes with every frame's lead, so its matrices are rebuilt
+    about once a frame, and numpy's leggauss was most of that cost."""
+    nodes, weights = np.polynomial.legendre.leggauss(n)
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
 
 
 def _bound_velocity(p: FloatArray, max_speed: float) -> FloatArray:
