@@ -50,12 +50,7 @@ def project_ground(point_xy: FloatArray, intrinsics: CameraIntrinsics, pose: Pos
                    plane_height: float = 0.0) -> tuple[float, float] | None:
     """Pixel (u, v) of the world point (x, y, plane_height), anywhere on the image plane
     (inside the image or not); None when it lies behind the camera."""
-    p_w = np.array([point_xy[0], point_xy[1], plane_height])
-    p_cam = pose.rotation().T @ (p_w - pose.position)
-    if p_cam[2] <= 1e-6:
-        return None
-    uv = intrinsics.project(p_cam[None])[0]
-    return float(uv[0]), float(uv[1])
+    return _GroundProjector(intrinsics, pose, plane_height)(point_xy)
 
 
 def project_covariance(point_xy: FloatArray, covariance: FloatArray,
@@ -63,18 +58,38 @@ def project_covariance(point_xy: FloatArray, covariance: FloatArray,
                        ) -> tuple[tuple[float, float], FloatArray] | None:
     """Pixel of a ground point and its 2x2 covariance (pixels^2) from the point's world
     covariance (m^2); None when the point or its neighbourhood is behind the camera."""
-    centre = project_ground(point_xy, intrinsics, pose, plane_height)
+    project = _GroundProjector(intrinsics, pose, plane_height)
+    centre = project(point_xy)
     if centre is None:
         return None
     cols = []
     for d in (np.array([_DX_M, 0.0]), np.array([0.0, _DX_M])):
-        a = project_ground(point_xy + d, intrinsics, pose, plane_height)
-        b = project_ground(point_xy - d, intrinsics, pose, plane_height)
+        a = project(point_xy + d)
+        b = project(point_xy - d)
         if a is None or b is None:
             return None
         cols.append((np.array(a) - np.array(b)) / (2.0 * _DX_M))
     jac = np.stack(cols, axis=1)  # d(u, v) / d(x, y), pixels per metre
     return centre, jac @ covariance @ jac.T
+
+
+class _GroundProjector:
+    """Points of the plane z = plane_height to pixels for one camera pose: the rotation
+    is taken from the quaternion once for the five points of a Jacobian."""
+
+    def __init__(self, intrinsics: CameraIntrinsics, pose: Pose, plane_height: float) -> None:
+        self._k = intrinsics
+        self._r_cw = pose.rotation().T
+        self._position = pose.position
+        self._z = plane_height
+
+    def __call__(self, point_xy: FloatArray) -> tuple[float, float] | None:
+        p_w = np.array([point_xy[0], point_xy[1], self._z])
+        x, y, z = (self._r_cw @ (p_w - self._position)).tolist()
+        if z <= 1e-6:
+            return None
+        k = self._k
+        return k.fx * x / z + k.cx, k.fy * y / z + k.cy
 
 
 def pixels_per_metre(point_xy: FloatArray, intrinsics: CameraIntrinsics, pose: Pose,
