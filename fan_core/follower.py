@@ -295,6 +295,8 @@ class Follower:
             if self._history is None:
                 self._history = VehicleHistory()
             self._history.max_extrapolation_s = cfg.pose_extrapolation_s
+            for sample in self.vehicle.states_since(self._history.newest_time):
+                self._history.add(sample)
             self._history.add(vs)
             if self.mount.gimbal is not None:
                 if self._gimbal is None:

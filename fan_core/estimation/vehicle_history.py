@@ -8,7 +8,8 @@ change times the altitude (1 degree at 4 m: 7 cm), and while the vehicle tilts t
 accelerate that error follows the vehicle's own motion: the target estimate's velocity
 then carries the vehicle's manoeuvre, which the feedforward feeds back.
 
-`VehicleHistory` keeps the states the follower read over the last `span_s` and answers
+`VehicleHistory` keeps the states the follower read (and every telemetry sample the
+adapter kept in between, `Vehicle.states_since`) over the last `span_s` and answers
 `at(t)`: between two samples, position and velocity linearly and the attitude by slerp;
 after the newest, extrapolated by at most `max_extrapolation_s` (position along the
 velocity, attitude at the angular rate of the last two samples); before the oldest, the
@@ -40,6 +41,11 @@ class VehicleHistory:
 
     def __len__(self) -> int:
         return len(self._states)
+
+    @property
+    def newest_time(self) -> float:
+        """The newest sample's time (-inf while empty)."""
+        return self._states[-1].timestamp if self._states else -math.inf
 
     def add(self, state: VehicleState) -> None:
         """Keep `state` (a sample not newer than the newest kept one is ignored: the same

@@ -83,6 +83,16 @@ class Vehicle(ABC):
         adapter's initial state, mode DISARMED.
         """
 
+
+    def states_since(self, t: float) -> list[VehicleState]:
+        """The telemetry samples stamped after `t` (vehicle clock), oldest first: what the
+        vehicle reported between two reads, so that the pose at a frame's capture time is
+        interpolated between samples a telemetry period apart, not between two reads a
+        perception period apart. An adapter without a telemetry stream (its state is exact
+        whenever it is read) gives its current state."""
+        now = self.state()
+        return [now] if now.timestamp > t else []
+
     @abstractmethod
     def takeoff(self, altitude_m: float) -> None:
         """Arm and climb to `altitude_m` above the take-off point, then hold (mode HOLD).

@@ -66,6 +66,10 @@ log = logging.getLogger(__name__)
 # otherwise hold the setpoints back until all of it was parsed. What is left over waits,
 # in arrival order, for the next round; the socket is read again once it is gone.
 RECEIVE_BUDGET_S = 0.002
+# Telemetry samples kept for `states_since`: one per attitude or position message, about
+# 2 s of PX4's default streams (ATTITUDE and LOCAL_POSITION_NED at 50-250 Hz each).
+_SAMPLED = ("ATTITUDE", "LOCAL_POSITION_NED")
+_SAMPLES_KEPT = 512
 
 
 @dataclass
@@ -103,6 +107,7 @@ class MavlinkVehicle(Vehicle):
         self._telemetry = Telemetry(extrapolate_s=s.extrapolate_s)
         self._machine = OffboardMachine(s)
         self._stats = LinkStats()
+        self._samples: deque[VehicleState] = deque(maxlen=_SAMPLES_KEPT)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mavlink-vehicle", daemon=True)
         self._thread.start()
@@ -184,14 +189,29 @@ class MavlinkVehicle(Vehicle):
 
     def state(self) -> VehicleState:
         with self._lock:
-            tel = self._telemetry
-            return VehicleState(
-                timestamp=tel.vehicle_time or 0.0,
-                position=self._machine.position_enu(tel),
-                velocity=ned_to_enu(tel.velocity_ned),
-                quaternion=quat_ned_frd_to_enu_flu(tel.quaternion_ned_frd),
-                mode=self._machine.mode(tel),
-            )
+            return self._state()
+
+    def states_since(self, t: float) -> list[VehicleState]:
+        with self._lock:
+            return [s for s in self._samples if s.timestamp > t]
+
+    def _state(self) -> VehicleState:
+        tel = self._telemetry
+        return VehicleState(
+            timestamp=tel.vehicle_time or 0.0,
+            position=self._machine.position_enu(tel),
+            velocity=ned_to_enu(tel.velocity_ned),
+            quaternion=quat_ned_frd_to_enu_flu(tel.quaternion_ned_frd),
+            mode=self._machine.mode(tel),
+        )
+
+    def _sample(self) -> None:
+        """Keep the state after an attitude or position message (`states_since`)."""
+        if self._telemetry.vehicle_time is None:
+            return
+        sample = self._state()
+        if not self._samples or sample.timestamp > self._samples[-1].timestamp:
+            self._samples.append(sample)
 
     def takeoff(self, altitude_m: float) -> None:
         with self._lock:
@@ -292,6 +312,8 @@ class MavlinkVehicle(Vehicle):
         try:
             self._telemetry.update(msg, now)
             self._machine.receive(msg, now, self._telemetry)
+            if kind in _SAMPLED:
+                self._sample()
         except Exception:  # noqa: BLE001 - the I/O thread must keep streaming; tests count these
             stats.handler_errors += 1
             log.exception("MAVLink: error while handling %s", kind)

@@ -11,7 +11,8 @@ To the adapter it is PX4's onboard MAVLink (the scripted `FakePx4`'s protocol: m
 arming, offboard that needs a setpoint stream, Hold after 1 s without setpoints, land
 and disarm on touchdown), with telemetry from the same ground truth: HEARTBEAT 1 Hz,
 ATTITUDE and LOCAL_POSITION_NED (origin where it first saw the vehicle, as PX4's EKF
-origin is) about 50 Hz, ESTIMATOR_STATUS 2 Hz, all stamped with the simulator's clock.
+origin is) at 50 Hz as each ground-truth state arrives, stamped with its time,
+ESTIMATOR_STATUS 2 Hz; the clock is the simulator's (PX4's time since the first sensors).
 
 What it is not: an estimator (telemetry is the truth, rounded as MAVLink carries it) or
 PX4's position controller (Hold and Land are a proportional position loop here).
@@ -114,6 +115,9 @@ class StandInAutopilot(FakePx4):
             self._euler = _euler(np.asarray(msg.attitude_quaternion, dtype=float))
             if self._origin is None:
                 self._origin = self._truth[0].copy()
+            if self._t0_usec is not None:
+                with self._lock:
+                    self._send_state(int(msg.time_usec))
         elif kind == "HIL_SENSOR":
             with self._lock:
                 controls = self._control(msg)
@@ -136,7 +140,7 @@ class StandInAutopilot(FakePx4):
         if self._truth is None or self._origin is None:
             return [0.0] * 4
         position, velocity, quaternion = self._truth
-        self._telemetry(position - self._origin, velocity, quaternion)
+        self._status()
         s = self.state
         if s.custom_mode == OFFBOARD and self.t - s.last_setpoint_t > 1.0:
             s.custom_mode = AUTO_LOITER  # offboard loss -> Hold
@@ -174,16 +178,22 @@ class StandInAutopilot(FakePx4):
     def _step(self) -> None:
         """Time is the simulator's here: FakePx4's own clock does not run."""
 
-    def _telemetry(self, local_enu: np.ndarray, velocity_enu: np.ndarray,
-                   quaternion: np.ndarray) -> None:
+    def _send_state(self, usec: int) -> None:
+        """ATTITUDE and LOCAL_POSITION_NED of the ground truth just received, stamped with
+        its own time (as PX4 stamps its estimate): 50 Hz, the bridge's state rate."""
+        assert self._truth is not None and self._origin is not None
+        assert self._t0_usec is not None
+        position, velocity, _ = self._truth
+        local = position - self._origin
+        ms = int(round((usec - self._t0_usec) * 1e-3))
+        self.mav.attitude_send(ms, *self._euler, 0.0, 0.0, 0.0)
+        self.mav.local_position_ned_send(
+            ms, float(local[1]), float(local[0]), float(-local[2]),
+            float(velocity[1]), float(velocity[0]), float(-velocity[2]))
+
+    def _status(self) -> None:
+        """ESTIMATOR_STATUS at 2 Hz and HEARTBEAT at 1 Hz of PX4's 250 Hz sensor ticks."""
         n, s = self._step_count, self.state
-        ms = int(round(self.t * 1000))
-        if n % 5 == 0:  # 50 Hz at PX4's 250 Hz IMU
-            roll, pitch, yaw = self._euler
-            self.mav.attitude_send(ms, roll, pitch, yaw, 0.0, 0.0, 0.0)
-            p = (local_enu[1], local_enu[0], -local_enu[2])
-            v = (velocity_enu[1], velocity_enu[0], -velocity_enu[2])
-            self.mav.local_position_ned_send(ms, *map(float, p), *map(float, v))
         if n % 125 == 0:
             self.mav.estimator_status_send(int(self.t * 1e6), self.estimator_flags,
                                            0, 0, 0, 0, 0, 0, 0, 0)

@@ -288,16 +288,13 @@ def test_live_follower_flies_fan_sim_through_a_standin_autopilot(tmp_path: Path)
     heights = [r["vehicle"]["position"][2] for r in read_truth(sim_out / "truth.jsonl")]
     assert 3.3 < max(heights) < 7.0
     assert heights[-1] == pytest.approx(heights[0], abs=0.05)
-    # Followed the brick, scored on ground truth: the live path's open problem (docs/px4.md,
-    # "Figures: the live follower against fan sim"). Six runs on this 2-core machine:
-    # two followed (in view 0.90 / 0.97, following error 0.69 / 0.84 m), four lost the
-    # brick while it was still and flew off at up to 1.5 m/s (following error 2.1-3.3 m,
-    # tracked_fraction 0.21-0.34), as PX4 runs did.
-    assert follower["tracked_fraction"] > 0.05
-    error, in_view = summary["following_error_mean_m"], summary["target_in_view_fraction"]
-    if error >= 1.5 or in_view <= 0.6:
-        pytest.xfail(f"the live follower lost the brick: following error {error:.2f} m "
-                     f"(bound 1.5), target in view {in_view:.2f} (bound 0.6)")
+    # Followed the brick, scored on ground truth. Measured on this 2-core machine (five
+    # runs, one beside a CPU hog): following error 0.075-0.100 m, tracking error
+    # 0.15-0.21 m (p95 0.51-0.60 m), in view 1.000, tracked_fraction 1.00, 18.6 fps.
+    assert follower["tracked_fraction"] > 0.9
+    assert summary["following_error_mean_m"] < 0.3
+    assert summary["tracking_error_mean_m"] < 0.5
+    assert summary["target_in_view_fraction"] > 0.95
 
 
 def _record(t: float, vehicle: tuple[float, float, float], target: tuple[float, float],

@@ -76,6 +76,31 @@ def test_telemetry_is_enu_flu_in_the_vehicle_clock(fly) -> None:
     assert abs(state.timestamp - peer.sim_time()) < 0.1
 
 
+def test_telemetry_samples_between_reads_are_kept(fly) -> None:
+    """`states_since` gives every attitude / position sample since a time, in order, so
+    the follower interpolates the pose at a frame's capture between samples a telemetry
+    period apart (the fake sends ATTITUDE at 100 Hz), not between its own reads."""
+    vehicle, peer = fly()
+    with peer._lock:  # flying offboard east at 1 m/s (its setpoint stream never ends)
+        peer.state.armed, peer.state.custom_mode = True, CUSTOM_MODE_OFFBOARD
+        peer.state.last_setpoint_t = 1e9
+        peer.state.velocity_ned = np.array([0.0, 1.0, 0.0])
+        peer.state.position_ned = np.array([0.0, 0.0, -2.0])
+    assert wait_for(lambda: vehicle.state().timestamp > 1.0)
+    t = vehicle.state().timestamp
+    assert wait_for(lambda: vehicle.state().timestamp > t + 0.5)
+    samples = vehicle.states_since(t)
+    times = np.array([s.timestamp for s in samples])
+    assert times[0] > t and np.all(np.diff(times) > 0)
+    assert len(samples) >= 40  # >= 0.5 s at 100 Hz, less what the fake's pacing loses
+    assert np.median(np.diff(times)) == pytest.approx(0.01, abs=0.002)
+    # Each sample is the state of its time: the east position grows at 1 m/s.
+    east = np.array([s.position[0] for s in samples])
+    slope = np.polyfit(times, east, 1)[0]
+    assert slope == pytest.approx(1.0, abs=0.05)
+    assert all(s.timestamp > times[-1] for s in vehicle.states_since(times[-1]))
+
+
 def test_speed_limit_and_geofence(fly) -> None:
     vehicle, peer = fly(geofence_radius=1.0, max_speed_xy=3.0)
     take_off(vehicle)
