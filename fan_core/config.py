@@ -109,6 +109,10 @@ class PerceptionConfig(StrictModel):
     queries: tuple[QuerySpec, ...] = Field((), description="[[perception.queries]] entries")
     min_area_px: StrictInt = Field(
         20, ge=1, le=1_000_000, description="smallest detection kept (pixels)")
+    click_snap: StrictFloat = Field(
+        0.06, ge=0.0, le=0.5, description="a target click that lands on the background "
+        "beside a small object moves onto it when the object is within this fraction of "
+        "the image's smaller side (query.snap_click; 0: the click as given)")
     stride: StrictInt = Field(
         4, ge=1, le=64, description="descriptor grid stride in pixels (color backend)")
     refine_masks: StrictBool = Field(

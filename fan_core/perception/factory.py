@@ -18,7 +18,7 @@ from fan_core.config import FollowerConfig, PerceptionConfig, QuerySpec, Trackin
 from fan_core.perception.descriptors.base import DescriptorBackend
 from fan_core.perception.detection.base import Detector
 from fan_core.perception.pipeline import TargetPipeline
-from fan_core.perception.query import QuerySet, encode_queries
+from fan_core.perception.query import QuerySet, encode_queries, snap_target_click
 from fan_core.perception.segmentation.base import Segmenter
 from fan_core.types import ImageU8
 
@@ -144,6 +144,9 @@ def build_pipeline(
     models = models or build_models(perception)
     segmenter, backend, detector = models.segmenter, models.backend, models.detector
     specs = perception.queries if queries is None else queries
+    if reference_image is not None and not isinstance(specs, QuerySet):
+        specs = snap_target_click(specs, perception.target_label, reference_image, backend,
+                                  perception.click_snap)
     if isinstance(specs, QuerySet):
         encoded: QuerySet | None = specs
     elif specs:

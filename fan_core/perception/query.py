@@ -200,6 +200,68 @@ def _encode_click(
     return click_descriptor(dmap, u, v)
 
 
+def snap_target_click(specs: Sequence[QuerySpec], target_label: str, image: ImageU8,
+                      backend: DescriptorBackend, fraction: float) -> tuple[QuerySpec, ...]:
+    """`specs` with the target's click query (if it has one) moved by `snap_click`, within
+    `fraction` of the image's smaller side; the other queries (background, look-alikes)
+    are examples of what they show and stay as given."""
+    out = tuple(specs)
+    hits = [i for i, q in enumerate(out) if q.label == target_label and q.kind == "click"
+            and q.pixel is not None]
+    if fraction <= 0 or len(hits) != 1:
+        return out
+    spec = out[hits[0]]
+    assert spec.pixel is not None
+    check_prompt(f"query {spec.label!r}", image.shape[:2], point=spec.pixel)
+    snapped = snap_click(backend.describe(image), *spec.pixel,
+                         radius_px=fraction * min(image.shape[:2]))
+    if snapped == tuple(spec.pixel):
+        return out
+    return (*out[:hits[0]], spec.model_copy(update={"pixel": snapped}), *out[hits[0] + 1:])
+
+
+def snap_click(dmap: DescriptorMap, u: float, v: float, radius_px: float,
+               same_cos: float = 0.9, distinct_cos: float = 0.8) -> tuple[float, float]:
+    """Where a click meant to land: a click on background next to a small object moves
+    onto the object; any other click stays where it is.
+
+    A click made on a live image, or given as a pixel before take-off (the target a few
+    pixels across at altitude, the vehicle a few tenths of a metre off where the pixel
+    expects it), can miss a small target by a few pixels; the query then describes the
+    ground, the whole ground matches it, and the follower tracks a mask whose centroid is
+    the image's centre (it moves with the camera). The local background is the mean
+    descriptor of the ring between `radius_px` and twice that around the click. A clicked
+    cell that resembles it (cos >= `same_cos`) is on background; if a cell within
+    `radius_px` differs from it (cos < `distinct_cos`), the click moves to the centre of
+    the cell that differs most.
+    """
+    h, w = dmap.grid_size
+    big_h, big_w = dmap.image_size
+    cell_v, cell_u = big_h / h, big_w / w
+    radius = radius_px / min(cell_u, cell_v)  # in cells
+    if radius <= 0:
+        return u, v
+    row, col = dmap.grid_index(u, v)
+    reach = int(np.ceil(2.0 * radius))
+    r0, c0 = max(row - reach, 0), max(col - reach, 0)
+    feats = dmap.features[r0:row + reach + 1, c0:col + reach + 1]
+    rr, cc = np.mgrid[0:feats.shape[0], 0:feats.shape[1]]
+    dist = np.hypot(rr + r0 - row, cc + c0 - col)
+    ring = (dist > radius) & (dist <= 2.0 * radius)
+    disc = dist <= radius
+    if not ring.any():
+        return u, v
+    background = normalize(feats[ring].mean(axis=0))
+    if float(dmap.features[row, col] @ background) < same_cos:
+        return u, v  # on something that is not the background
+    sims = feats[disc] @ background
+    k = int(np.argmin(sims))
+    if float(sims[k]) >= distinct_cos:
+        return u, v  # nothing near stands out
+    r, c = rr[disc][k] + r0, cc[disc][k] + c0
+    return (float(c) + 0.5) * cell_u, (float(r) + 0.5) * cell_v
+
+
 def click_descriptor(dmap: DescriptorMap, u: float, v: float, min_cos: float = 0.8) -> F32Array:
     """The paper's click query: the descriptor of the cell under (u, v), averaged with the
     3x3 neighbours that resemble it (cos >= min_cos), so one noisy cell does not decide the

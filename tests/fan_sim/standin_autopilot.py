@@ -193,15 +193,8 @@ class StandInAutopilot(FakePx4):
 
     def _status(self) -> None:
         """ESTIMATOR_STATUS at 2 Hz and HEARTBEAT at 1 Hz of PX4's 250 Hz sensor ticks."""
-        n, s = self._step_count, self.state
-        if n % 125 == 0:
-            self.mav.estimator_status_send(int(self.t * 1e6), self.estimator_flags,
-                                           0, 0, 0, 0, 0, 0, 0, 0)
-        if n % 250 == 0 and self.heartbeats:
-            base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0
-            self.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
-                                    base, s.custom_mode, mavlink2.MAV_STATE_ACTIVE)
+        n = self._step_count
+        self._send_status(estimator=n % 125 == 0, heartbeat=n % 250 == 0)
 
     def _state_enu(self, msg: mavlink2.MAVLink_message
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -235,22 +235,12 @@ def test_pacer_holds_simulated_time_to_the_wall_clock(monkeypatch: pytest.Monkey
     assert now[0] == 2.0 and pacer.late_frames == 1
 
 
-def _late_brick(tmp_path: Path) -> Path:
-    """live_click with the brick's first push at 12 s instead of 6 s after arming: on the
-    wall clock the live follower's take-off and query encoding take a machine-dependent
-    time, and a brick pushed before the reference frame is not where it was clicked."""
-    text = (REPO / "scenarios" / "live_click.toml").read_text()
-    assert "first_s = 6.0" in text
-    path = tmp_path / "live_click_late.toml"
-    path.write_text(text.replace("first_s = 6.0", "first_s = 12.0"))
-    return path
-
-
-def test_live_follower_flies_fan_sim_through_a_standin_autopilot(tmp_path: Path) -> None:
+def test_live_follower_flies_fan_sim_through_a_standin_autopilot(tmp_path: Path,
+                                                                 late_brick: Path) -> None:
     """Three parties on real sockets and the wall clock: fan sim (world, lockstep,
     H.264 stream), the stand-in autopilot (this process), the live follower (a process:
     decoded stream, MAVLink adapter). About 40 s."""
-    scenario = _late_brick(tmp_path)
+    scenario = late_brick
     sim_out, live_out = tmp_path / "sim", tmp_path / "live"
     stream_port, mavlink_port = _free_udp_port(), _free_udp_port()
     model, _ = build_model(load_scenario(scenario))

@@ -47,20 +47,9 @@ def _processes_using(path: Path) -> list[int]:
     return found
 
 
-def _scenario(tmp_path: Path) -> Path:
-    """live_click with the brick's first burst at 12 s instead of 6 s after arming: on the
-    wall clock the follower's take-off and query encoding take a machine-dependent time,
-    and a brick that moves before the reference frame is taken is not the clicked one."""
-    text = (REPO / "scenarios" / "live_click.toml").read_text()
-    assert "first_s = 6.0" in text
-    path = tmp_path / "live_click_late.toml"
-    path.write_text(text.replace("first_s = 6.0", "first_s = 12.0"))
-    return path
-
-
-def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path) -> None:
+def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path, late_brick: Path) -> None:
     sim_out, live_out = tmp_path / "sim", tmp_path / "live"
-    scenario = str(_scenario(tmp_path))
+    scenario = str(late_brick)
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     sim = subprocess.Popen(
         [sys.executable, "-m", "fan_sim.cli", "sim", scenario, "--out", str(sim_out),
@@ -104,10 +93,10 @@ def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path) -> None:
         summary["following_error_mean_m"], abs=0.005)
     assert again["tracking_error_mean_m"] == pytest.approx(
         summary["tracking_error_mean_m"], abs=0.001)
-    # How well it follows: an open problem (docs/px4.md, "Figures: the live follower
-    # against fan sim"). On a loaded 2-core machine 2 runs in 6 met this (1.05, 1.06 m); the
-    # others drifted off the brick (1.9-2.9 m) while the follower reported it tracked.
-    error, in_view = summary["following_error_mean_m"], summary["target_in_view_fraction"]
-    if error >= 1.5 or in_view <= 0.6:
-        pytest.xfail(f"the live follower lost the brick against fan sim: following error "
-                     f"{error:.2f} m (bound 1.5), target in view {in_view:.2f} (bound 0.6)")
+    # How well it follows, scored on ground truth. Measured (PX4 built from a 2026
+    # snapshot, this 2-core machine): following error 0.10 / 0.12 m, tracking error 0.23 m,
+    # target in view 0.98-0.99, 15.6 fps. Before the target's click snapped onto the brick
+    # (the take-off leaves the vehicle 0.2-0.5 m off, the pixel 13 px beside a 9x9-pixel
+    # brick, and the follower tracked the grass: a mask centred on the image) 0.5-1.1 m.
+    assert summary["following_error_mean_m"] < 0.4
+    assert summary["target_in_view_fraction"] > 0.9

@@ -8,6 +8,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import fan_core
@@ -22,6 +23,7 @@ from fan_core.perception.factory import (
 )
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
+from fan_core.types import mask_iou
 from fan_testing.synthetic import as_frame
 
 
@@ -92,3 +94,21 @@ def test_color_pipeline_imports_no_torch() -> None:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [root, *filter(None, [os.environ.get("PYTHONPATH")])])}
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120, env=env)
+
+
+@pytest.mark.parametrize("snap,on_brick", [(0.06, True), (0.0, False)])
+def test_a_near_miss_click_is_tracked_on_its_object(snap: float, on_brick: bool) -> None:
+    """The target's click 11 px below a 9x9 brick on grass (the vehicle a few tenths of a
+    metre off where the pixel expects it): snapped, the pipeline tracks the brick; as
+    given, it tracks the grass (a mask over most of the image)."""
+    rng = np.random.default_rng(0)
+    image = np.clip(rng.normal([90, 140, 70], 8, (240, 320, 3)), 0, 255).astype(np.uint8)
+    image[80:89, 156:165] = [200, 60, 40]
+    queries = (QuerySpec(label="brick", kind="click", pixel=(160.0, 95.0)),
+               QuerySpec(label="ground", kind="click", pixel=(20.0, 220.0)))
+    cfg = PerceptionConfig(queries=queries, target_label="brick", click_snap=snap)
+    out = build_pipeline(cfg, image).process(as_frame(image, 0))
+    brick = np.zeros((240, 320), dtype=bool)
+    brick[80:89, 156:165] = True
+    found = len(out.target) == 1 and mask_iou(out.target.masks[0], brick) > 0.5
+    assert found is on_brick

@@ -16,6 +16,8 @@ from fan_core.perception.query import (
     check_prompt,
     encode_queries,
     prompt_mask,
+    snap_click,
+    snap_target_click,
 )
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
 from fan_core.types import mask_iou
@@ -183,3 +185,49 @@ def test_check_prompt_refuses(point, box, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         check_prompt("provide_click", (240, 320), point=point, box=box)
     check_prompt("ok", (240, 320), point=(319.0, 239.0), box=(0.0, 0.0, 320.0, 240.0))
+
+
+def _grass_with_a_brick(rng_seed: int = 0) -> np.ndarray:
+    """320x240 noisy grass, a 9x9 red brick centred on (160, 84), a 60x60 blue mat."""
+    rng = np.random.default_rng(rng_seed)
+    image = np.clip(rng.normal([90, 140, 70], 8, (240, 320, 3)), 0, 255).astype(np.uint8)
+    image[80:89, 156:165] = [200, 60, 40]
+    image[150:210, 20:80] = [60, 60, 200]
+    return image
+
+
+@pytest.mark.parametrize("click,moved", [
+    ((160, 95), True),  # 11 px below the brick's centre, on grass: onto the brick
+    ((152, 90), True),  # below and left of it
+    ((160, 84), False),  # on the brick
+    ((50, 180), False),  # inside the mat, larger than the snapping radius
+    ((250, 200), False),  # grass, nothing near
+    ((160, 115), False),  # grass, the brick 31 px away: beyond the radius
+], ids=["below", "diagonal", "on-it", "large-object", "nothing-near", "too-far"])
+def test_snap_click_moves_a_near_miss_onto_the_small_object(click: tuple[int, int],
+                                                            moved: bool) -> None:
+    dmap = ColorDescriptor().describe(_grass_with_a_brick())
+    u, v = snap_click(dmap, *click, radius_px=14.4)  # 0.06 of 240 px
+    if moved:
+        assert abs(u - 160) <= 4.5 and abs(v - 84) <= 4.5  # inside the brick
+    else:
+        assert (u, v) == click
+
+
+def test_only_the_target_click_snaps_and_the_query_then_describes_it() -> None:
+    image = _grass_with_a_brick()
+    backend = ColorDescriptor()
+    specs = [QuerySpec(label="brick", kind="click", pixel=(160.0, 95.0)),
+             QuerySpec(label="ground", kind="click", pixel=(160.0, 96.0))]
+    snapped = snap_target_click(specs, "brick", image, backend, 0.06)
+    assert snapped[1] == specs[1]  # the background's example stays where it was given
+    u, v = snapped[0].pixel  # type: ignore[misc]
+    assert abs(u - 160) <= 4.5 and abs(v - 84) <= 4.5
+    assert snap_target_click(specs, "brick", image, backend, 0.0) == tuple(specs)
+    # Encoded, the snapped query is the brick's colour: it matches the brick's cells and
+    # not the grass (the unsnapped one is the grass).
+    dmap = backend.describe(image)
+    for spec, on_brick in ((snapped[0], True), (specs[0], False)):
+        q = encode_queries([spec], image, backend).vectors[0]
+        assert (float(dmap.at_pixel(160, 84) @ q) > 0.9) is on_brick
+        assert (float(dmap.at_pixel(250, 200) @ q) > 0.9) is not on_brick

@@ -174,10 +174,15 @@ class FakePx4:
         if n % 2 == 0:
             p, v = s.position_ned, s.velocity_ned
             self.mav.local_position_ned_send(ms, *map(float, p), *map(float, v))
-        if n % 50 == 0:
+        self._send_status(estimator=n % 50 == 0, heartbeat=n % 100 == 0)
+
+    def _send_status(self, estimator: bool, heartbeat: bool) -> None:
+        """ESTIMATOR_STATUS and / or HEARTBEAT (arming and mode) of the present state."""
+        s = self.state
+        if estimator:
             self.mav.estimator_status_send(int(self.t * 1e6), self.estimator_flags,
                                            0, 0, 0, 0, 0, 0, 0, 0)
-        if n % 100 == 0 and self.heartbeats:
+        if heartbeat and self.heartbeats:
             base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0
             self.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
