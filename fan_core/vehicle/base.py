@@ -27,6 +27,9 @@ The contract
   keeps flying its last valid setpoint (or holding).
 - Landing (LANDING): descends and disarms on touchdown (LANDED, or DISARMED where the
   autopilot does not say); velocity commands are ignored; `hold()` aborts the landing.
+- Telemetry samples: `states_since(t)` gives the states reported after `t`, oldest first
+  (the MAVLink adapter keeps every attitude and position message's; others the current
+  state), for the pose at a frame's capture time.
 - Link loss (adapters with a link): no HEARTBEAT for the adapter's timeout -> FAILSAFE;
   the adapter stops commanding and the autopilot's own failsafe acts. FAILSAFE is latched
   until an explicit `hold()`, `takeoff()` or `land()`; velocity commands are ignored.
@@ -82,7 +85,6 @@ class Vehicle(ABC):
         Never blocks for long; before any telemetry (a link not yet up) it is the
         adapter's initial state, mode DISARMED.
         """
-
 
     def states_since(self, t: float) -> list[VehicleState]:
         """The telemetry samples stamped after `t` (vehicle clock), oldest first: what the
