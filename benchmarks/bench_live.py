@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fan_testing.live import late_brick_scenario, run_live_follower
+
 REPO = Path(__file__).resolve().parents[1]
 ROWS = [("following error mean (m)", "following_error_mean_m", "{:.3f}"),
         ("tracking error mean (m)", "tracking_error_mean_m", "{:.3f}"),
@@ -34,16 +36,6 @@ ROWS = [("following error mean (m)", "following_error_mean_m", "{:.3f}"),
         ("target in view", "target_in_view_fraction", "{:.3f}"),
         ("follower: tracked_fraction", "tracked_fraction", "{:.2f}"),
         ("follower: frames / s (wall clock)", "fps", "{:.1f}")]
-
-
-def _scenario(folder: Path) -> Path:
-    text = (REPO / "scenarios" / "live_click.toml").read_text()
-    if "first_s = 6.0" not in text:
-        sys.exit("bench_live: scenarios/live_click.toml no longer has first_s = 6.0; "
-                 "update this benchmark's late-brick edit")
-    path = folder / "live_click_late.toml"
-    path.write_text(text.replace("first_s = 6.0", "first_s = 12.0"))
-    return path
 
 
 def _fan(*args: str, **kwargs: Any) -> subprocess.CompletedProcess[str]:
@@ -71,10 +63,8 @@ def live_run(scenario: Path, out: Path, duration: float) -> dict[str, Any]:
                 sys.exit(f"bench_live: fan sim did not start streaming:\n"
                          f"{sim.stderr.read() if sim.stderr else ''}")
             time.sleep(0.2)
-        live = _fan("run", str(scenario), "--vehicle", "mavlink", "--connect",
-                    "udpin:127.0.0.1:14540", "--camera", str(sim_out / "camera.sdp"),
-                    "--duration", str(duration), "--out", str(live_out), "--quiet",
-                    timeout=600)
+        live = run_live_follower(scenario, "udpin:127.0.0.1:14540", sim_out / "camera.sdp",
+                                 live_out, duration, timeout_s=600)
         sim.send_signal(signal.SIGINT)
         sim.communicate(timeout=60)
     finally:
@@ -98,7 +88,7 @@ def main() -> None:
         sys.exit("bench_live: set PX4_BUILD_DIR to a PX4 SITL build folder (docs/px4.md)")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        scenario = _scenario(folder)
+        scenario = late_brick_scenario(folder)
         columns = [("fan run --vehicle px4", lockstep_run(scenario, folder / "lockstep",
                                                           args.duration))]
         for k in range(args.runs):

@@ -53,6 +53,13 @@ class GeoReference:
             east / (EARTH_RADIUS_M * math.cos(math.radians(self.latitude_deg))))
         return lat, lon, self.altitude_m + up
 
+    def local(self, latitude_deg: float, longitude_deg: float, altitude_m: float) -> FloatArray:
+        """The world point (ENU, m) of a geodetic position: `geodetic`'s inverse."""
+        north = math.radians(latitude_deg - self.latitude_deg) * EARTH_RADIUS_M
+        east = math.radians(longitude_deg - self.longitude_deg) * EARTH_RADIUS_M * \
+            math.cos(math.radians(self.latitude_deg))
+        return np.array([east, north, altitude_m - self.altitude_m])
+
 
 @dataclass(frozen=True)
 class NoiseModel:

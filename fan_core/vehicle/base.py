@@ -28,8 +28,8 @@ The contract
 - Landing (LANDING): descends and disarms on touchdown (LANDED, or DISARMED where the
   autopilot does not say); velocity commands are ignored; `hold()` aborts the landing.
 - Telemetry samples: `states_since(t)` gives the states reported after `t`, oldest first
-  (the MAVLink adapter keeps every attitude and position message's; others the current
-  state), for the pose at a frame's capture time.
+  (the MAVLink adapter keeps every attitude and position message's; the others none), for
+  the pose at a frame's capture time.
 - Link loss (adapters with a link): no HEARTBEAT for the adapter's timeout -> FAILSAFE;
   the adapter stops commanding and the autopilot's own failsafe acts. FAILSAFE is latched
   until an explicit `hold()`, `takeoff()` or `land()`; velocity commands are ignored.
@@ -91,9 +91,8 @@ class Vehicle(ABC):
         vehicle reported between two reads, so that the pose at a frame's capture time is
         interpolated between samples a telemetry period apart, not between two reads a
         perception period apart. An adapter without a telemetry stream (its state is exact
-        whenever it is read) gives its current state."""
-        now = self.state()
-        return [now] if now.timestamp > t else []
+        whenever it is read) keeps none: the reads are all there is."""
+        return []
 
     @abstractmethod
     def takeoff(self, altitude_m: float) -> None:

@@ -8,6 +8,7 @@ import pytest
 
 from fan_sim.builders import scenario_from_targets, still_target
 from fan_sim.scenario import Scenario
+from fan_testing.live import late_brick_scenario
 
 
 @pytest.fixture
@@ -17,12 +18,5 @@ def brick_scenario() -> Scenario:
 
 @pytest.fixture
 def late_brick(tmp_path: Path) -> Path:
-    """live_click with the brick's first push at 12 s instead of 6 s after arming, for the
-    live follower against `fan sim`: on the wall clock its take-off and query encoding
-    take a machine-dependent time, and a brick pushed before the reference frame is not
-    where it was clicked."""
-    text = (Path(__file__).parents[2] / "scenarios" / "live_click.toml").read_text()
-    assert "first_s = 6.0" in text
-    path = tmp_path / "live_click_late.toml"
-    path.write_text(text.replace("first_s = 6.0", "first_s = 12.0"))
-    return path
+    """live_click with the brick's first push at 12 s (fan_testing.live)."""
+    return late_brick_scenario(tmp_path)

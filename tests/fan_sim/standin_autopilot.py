@@ -20,7 +20,6 @@ PX4's position controller (Hold and Land are a proportional position loop here).
 
 from __future__ import annotations
 
-import math
 import select
 import socket
 import time
@@ -28,10 +27,17 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fan_core.vehicle.frames import frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu, yaw_ned_to_enu
+from fan_core.geometry import quat_to_euler, quat_to_yaw
+from fan_core.vehicle.frames import (
+    enu_to_ned,
+    frd_to_flu,
+    ned_to_enu,
+    quat_ned_frd_to_enu_flu,
+    yaw_ned_to_enu,
+)
 from fan_sim.vehicle.controller import CascadedController, ControllerGains
 from fan_sim.vehicle.params import QuadParams
-from sitl.sensors import EARTH_RADIUS_M, GeoReference
+from sitl.sensors import GeoReference
 from tests.fan_core.vehicle.fake_px4 import AUTO_LAND, AUTO_LOITER, OFFBOARD, FakePx4
 
 _HOLD_GAIN = 1.0  # 1/s: Hold and Land fly back to their point with this gain
@@ -112,7 +118,7 @@ class StandInAutopilot(FakePx4):
         kind = msg.get_type()
         if kind == "HIL_STATE_QUATERNION":
             self._truth = self._state_enu(msg)
-            self._euler = _euler(np.asarray(msg.attitude_quaternion, dtype=float))
+            self._euler = quat_to_euler(msg.attitude_quaternion)
             if self._origin is None:
                 self._origin = self._truth[0].copy()
             if self._t0_usec is not None:
@@ -173,7 +179,7 @@ class StandInAutopilot(FakePx4):
             assert self._origin is not None
             if position[2] - self._origin[2] < _TOUCHDOWN_M and self.t > 0.5:
                 s.armed = False
-        return setpoint, _euler(quaternion)[2]
+        return setpoint, quat_to_yaw(quaternion)
 
     def _step(self) -> None:
         """Time is the simulator's here: FakePx4's own clock does not run."""
@@ -184,12 +190,10 @@ class StandInAutopilot(FakePx4):
         assert self._truth is not None and self._origin is not None
         assert self._t0_usec is not None
         position, velocity, _ = self._truth
-        local = position - self._origin
+        p, v = enu_to_ned(position - self._origin), enu_to_ned(velocity)
         ms = int(round((usec - self._t0_usec) * 1e-3))
         self.mav.attitude_send(ms, *self._euler, 0.0, 0.0, 0.0)
-        self.mav.local_position_ned_send(
-            ms, float(local[1]), float(local[0]), float(-local[2]),
-            float(velocity[1]), float(velocity[0]), float(-velocity[2]))
+        self.mav.local_position_ned_send(ms, *map(float, p), *map(float, v))
 
     def _status(self) -> None:
         """ESTIMATOR_STATUS at 2 Hz and HEARTBEAT at 1 Hz of PX4's 250 Hz sensor ticks."""
@@ -199,21 +203,8 @@ class StandInAutopilot(FakePx4):
     def _state_enu(self, msg: mavlink2.MAVLink_message
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (world ENU, m), velocity (ENU, m/s) and attitude (body FLU -> ENU,
-        w x y z) from HIL_STATE_QUATERNION, undoing the bridge's flat-Earth geodetics."""
-        g = self.geo
-        north = math.radians(msg.lat * 1e-7 - g.latitude_deg) * EARTH_RADIUS_M
-        east = math.radians(msg.lon * 1e-7 - g.longitude_deg) * EARTH_RADIUS_M * \
-            math.cos(math.radians(g.latitude_deg))
-        up = msg.alt * 1e-3 - g.altitude_m
+        w x y z) from HIL_STATE_QUATERNION, undoing the bridge's geodetics."""
+        position = self.geo.local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
         velocity = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01)
         quaternion = quat_ned_frd_to_enu_flu(np.asarray(msg.attitude_quaternion, dtype=float))
-        return np.array([east, north, up]), velocity, np.asarray(quaternion, dtype=float)
-
-
-def _euler(q: np.ndarray) -> tuple[float, float, float]:
-    """Roll, pitch, yaw (rad) of a quaternion (w, x, y, z), ZYX convention."""
-    w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+        return position, velocity, np.asarray(quaternion, dtype=float)

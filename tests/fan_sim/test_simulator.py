@@ -31,6 +31,7 @@ from fan_sim.physics import build_model
 from fan_sim.scenario import load_scenario
 from fan_sim.simulator import Pacer, read_truth, truth_metrics
 from fan_sim.vehicle.params import QuadParams
+from fan_testing.live import run_live_follower
 
 from .standin_autopilot import StandInAutopilot
 
@@ -251,12 +252,8 @@ def test_live_follower_flies_fan_sim_through_a_standin_autopilot(tmp_path: Path,
         while not (sim_out / "camera.sdp").exists():  # lockstep runs, the stream is up
             assert sim.poll() is None and time.monotonic() < deadline, sim.stderr
             time.sleep(0.1)
-        live = subprocess.run(
-            [sys.executable, "-m", "fan_sim.cli", "run", str(scenario), "--vehicle",
-             "mavlink", "--connect", f"udpin:127.0.0.1:{mavlink_port}", "--camera",
-             str(sim_out / "camera.sdp"), "--duration", "20", "--out", str(live_out),
-             "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=240,
-            env={**os.environ, "PYTHONWARNINGS": "ignore"})
+        live = run_live_follower(scenario, f"udpin:127.0.0.1:{mavlink_port}",
+                                 sim_out / "camera.sdp", live_out, timeout_s=240)
         sim.send_signal(signal.SIGINT)
         _, err = sim.communicate(timeout=30)
     finally:

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from fan_sim.simulator import read_truth, truth_metrics
+from fan_testing.live import run_live_follower
 
 pytest.importorskip("av")
 pytestmark = [
@@ -60,11 +61,8 @@ def test_live_follower_follows_the_brick_in_fan_sim(tmp_path: Path, late_brick: 
         while not (sim_out / "camera.sdp").exists():  # PX4 connected, the stream is up
             assert sim.poll() is None and time.monotonic() < deadline, sim.stderr
             time.sleep(0.2)
-        live = subprocess.run(
-            [sys.executable, "-m", "fan_sim.cli", "run", scenario, "--vehicle", "mavlink",
-             "--connect", "udpin:127.0.0.1:14540", "--camera", str(sim_out / "camera.sdp"),
-             "--duration", "20", "--out", str(live_out), "--quiet"],
-            cwd=REPO, capture_output=True, text=True, timeout=300, env=env)
+        live = run_live_follower(late_brick, "udpin:127.0.0.1:14540",
+                                 sim_out / "camera.sdp", live_out)
         assert live.returncode == 0, live.stderr
         assert _processes_using(sim_out / "px4"), "PX4 should still run until fan sim stops"
         sim.send_signal(signal.SIGINT)  # Ctrl-C
