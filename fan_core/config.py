@@ -308,6 +308,13 @@ class ServoConfig(StrictModel):
         "the servo acts on the target and the vehicle predicted that far ahead. auto: "
         "perception's period as the follower sees it, the mean interval between the frames "
         "it gets (behind a latest-frame reader, its processing time); 0: no prediction")
+    plan_min_period_s: StrictFloat = Field(
+        0.2, ge=0.0, le=1e6, description="when perception's period (the mean interval "
+        "between the frames the follower gets) is at least this (s), each command carries a "
+        "plan: the P / PID servo's velocities along the target's prediction until the next "
+        "result is due, as far as the prediction is better than [tracking] coast_std_m, "
+        "which the vehicle flies in the meantime instead of holding one velocity and then "
+        "hovering when it goes stale (a large value: never)")
 
 
 class FollowerConfig(StrictModel):

@@ -40,7 +40,7 @@ import numpy as np
 
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.mount import GimbalModel
-from fan_core.control.servo import CameraMount, Servo, turn_feedforward
+from fan_core.control.servo import CameraMount, PlanLimit, Servo, turn_feedforward
 from fan_core.control.view import ViewBudget
 from fan_core.estimation.measurement import (
     ground_measurement,
@@ -67,13 +67,15 @@ from fan_core.types import (
     VehicleState,
     VelocityCommand,
 )
-from fan_core.vehicle.base import Vehicle
+from fan_core.vehicle.base import MAX_PLAN_S, Vehicle
 
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
 _LEAD_WINDOW = 15  # frames over which perception's period is averaged
 _MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
+_PLAN_STEP_S = 0.1  # between a plan's commands
+_PLAN_SPAN = 1.25  # a plan covers this many perception periods (a late result included)
 
 
 class FollowerState(str, Enum):
@@ -203,6 +205,8 @@ class Follower:
         self._gimbal: GimbalModel | None = None
         self._last_frame_t: float | None = None
         self._frame_intervals: deque[float] = deque(maxlen=_LEAD_WINDOW)
+        # The last command sent with a plan, and when (vehicle clock) it takes effect.
+        self._planned: tuple[float, VelocityCommand] | None = None
 
     @property
     def tracking(self) -> TrackingConfig:
@@ -553,17 +557,20 @@ class Follower:
         elif self.state is FollowerState.FOLLOW:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
+        plan: FloatArray | None = None
         if est is not None and track is not None:
             # Where the target and the vehicle will be when the command takes effect.
             lead = self._lead_s()
             ahead = track.filter.peek(t + lead) if lead > 0 else est
             ahead_s = self._clock.to_vehicle(t) + lead - vs.timestamp
-            vehicle_xy = vs.position[:2] + vs.velocity[:2] * ahead_s
+            vehicle_xy, vehicle_v = self._vehicle_ahead(vs, ahead_s)
             error = ahead.position - vehicle_xy
             ff = self._feedforward(ahead)
             limit = self._view_limit(frame.intrinsics, vs, ahead)
             xy = self.servo.update(error, t, feedforward=ff, limit=limit)
             self._band(t, frame.intrinsics, prior, held=self.servo.limited)
+            plan = self._plan(track, t + lead, (vehicle_xy, vehicle_v), xy, predicted,
+                              frame.intrinsics, vs)
         elif track is not None and track.last_seen is not None and self._searching(t) and \
                 self._search_moves(track, t):
             # Lost in plain view or at the image's edge, the prediction spent, and a hover
@@ -574,8 +581,10 @@ class Follower:
         else:
             self.servo.pause(t)
             xy = np.zeros(2)
-        command = self._command(t, vs, xy)
+        command = self._command(t, vs, xy, plan)
         self.vehicle.send_velocity(command)
+        self._planned = None if plan is None else \
+            (self._clock.to_vehicle(t) + self._lead_s(), command)
         return FollowerStep(t, self.state, result, pixel, error, command, est, predicted,
                             rejected, prior)
 
@@ -623,15 +632,66 @@ class Follower:
         if last is not None and 0.0 < t - last <= _MAX_LEAD_S:
             self._frame_intervals.append(t - last)
 
+    def _period_s(self) -> float:
+        """Perception's period as measured (s; 0 before two frames)."""
+        if not self._frame_intervals:
+            return 0.0
+        return min(sum(self._frame_intervals) / len(self._frame_intervals), _MAX_LEAD_S)
+
     def _lead_s(self) -> float:
         """How far ahead of the frame's capture its command takes effect (s): the
         configured `[servo] latency_s`, or (auto) perception's period as measured."""
         cfg = self.servo_config.latency_s
-        if cfg != "auto":
-            return float(cfg)
-        if not self._frame_intervals:
-            return 0.0
-        return min(sum(self._frame_intervals) / len(self._frame_intervals), _MAX_LEAD_S)
+        return self._period_s() if cfg == "auto" else float(cfg)
+
+    def _vehicle_ahead(self, vs: VehicleState, ahead_s: float) -> tuple[FloatArray, FloatArray]:
+        """Where the vehicle will be `ahead_s` after its state `vs`, and its velocity then
+        (world xy): on at its velocity, or, while it flies a plan sent before, along that
+        plan (reached with the velocity loop's lag, `velocity_time_constant_s`)."""
+        if self._planned is None or ahead_s <= 0.0:
+            return vs.position[:2] + vs.velocity[:2] * ahead_s, vs.velocity[:2]
+        effect, command = self._planned
+        tau = self.servo_config.velocity_time_constant_s
+        n = max(1, math.ceil(ahead_s / _PLAN_STEP_S))
+        dt = ahead_s / n
+        here, v = vs.position[:2].copy(), vs.velocity[:2].copy()
+        for i in range(n):
+            elapsed = vs.timestamp + (i + 0.5) * dt - effect
+            wanted = command.velocity_at(elapsed)[:2] if elapsed >= 0.0 else v
+            v = v + (wanted - v) * min(dt / tau, 1.0)
+            here = here + v * dt
+        return here, v
+
+    def _plan(self, track: _Track, start: float, vehicle: tuple[FloatArray, FloatArray],
+              xy: FloatArray, coasting: bool, intrinsics: CameraIntrinsics,
+              vs: VehicleState) -> FloatArray | None:
+        """The commands until the next result is due, when results come
+        `plan_min_period_s` or more apart: the servo along the prediction from `start`
+        (when this command takes effect), one every _PLAN_STEP_S, as far as the
+        prediction is better than `[tracking] coast_std_m` (beyond, flying on a guess
+        loses more than hovering: measured at 1.7 s, docs/realism.md) and, while
+        coasting, the coast bound. `vehicle`: its xy and velocity at `start`. (n, 2)
+        world xy m/s, or None."""
+        period = self._period_s()
+        if period <= 0.0 or period < self.servo_config.plan_min_period_s:
+            return None
+        span = min(_PLAN_SPAN * period, MAX_PLAN_S)
+        if coasting and track.last_seen is not None:
+            span = min(span, track.last_seen.timestamp + self.tracking.coast_s - start)
+        n = int(span / _PLAN_STEP_S + 1e-9)
+        if n < 1:
+            return None
+        ahead = track.filter.copy()
+        targets = []
+        for i in range(1, n + 1):
+            est = ahead.predict(start + i * _PLAN_STEP_S)
+            if est.position_std_m > self.tracking.coast_std_m:
+                break  # the prediction says little from here: the vehicle stops instead
+            targets.append((est.position, self._feedforward(est)))
+        if not targets:
+            return None
+        return self.servo.plan(vehicle[0], vehicle[1], xy, targets, _PLAN_STEP_S,
+                               self._plan_limit(intrinsics, vs))
 
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
@@ -651,6 +711,22 @@ class Follower:
         target = np.array([est.position[0], est.position[1], cfg.target_height_m])
         velocity, position, yaw = vs.velocity[:2].copy(), vs.position.copy(), vs.yaw
         return lambda command: budget.limit(command, velocity, target, position, yaw)
+
+    def _plan_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState) -> PlanLimit | None:
+        """The tilt budget along a plan: the rolled-out vehicle at its present height and
+        heading."""
+        cfg = self.servo_config
+        if not cfg.keep_in_view:
+            return None
+        budget = ViewBudget(intrinsics, self.mount, cfg.view_margin,
+                            cfg.velocity_time_constant_s)
+        z, yaw, height = float(vs.position[2]), vs.yaw, cfg.target_height_m
+
+        def limit(command: FloatArray, here: FloatArray, velocity: FloatArray,
+                  target: FloatArray) -> FloatArray:
+            return budget.limit(command, velocity, np.array([target[0], target[1], height]),
+                                np.array([here[0], here[1], z]), yaw)
+        return limit
 
     # -- helpers -----------------------------------------------------------------------
     def _reached_altitude(self, vs: VehicleState) -> bool:
@@ -674,11 +750,17 @@ class Follower:
         step = cfg.climb_rate_mps * max(t - last, 0.0) * (1.0 if near else -1.0)
         self._climb = min(max(self._climb + step, 0.0), cfg.climb_m)
 
-    def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray) -> VelocityCommand:
+    def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray,
+                 plan: FloatArray | None = None) -> VelocityCommand:
         vz = self.altitude_gain * (self._hold_z + self._climb - float(vs.position[2]))
         vz = float(np.clip(vz, -1.0, 1.0))
+        knots = None
+        if plan is not None:
+            # The height error closes along the plan as the altitude hold's P would.
+            decay = np.exp(-self.altitude_gain * _PLAN_STEP_S * np.arange(1, len(plan) + 1))
+            knots = np.column_stack([plan, vz * decay])
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
-                               yaw=self._yaw)
+                               yaw=self._yaw, plan=knots, plan_step_s=_PLAN_STEP_S)
 
 
 def _centroid(result: PerceptionStep) -> tuple[float, float] | None:

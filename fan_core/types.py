@@ -117,12 +117,38 @@ class VelocityCommand:
 
     `yaw` (rad, ENU: 0 = east, counter-clockwise positive) holds a heading;
     `yaw_rate` (rad/s) is used instead when `yaw` is None.
+
+    `plan` (optional, (n, 3) m/s ENU): the velocities to fly after this one, one every
+    `plan_step_s` from when the command reaches the vehicle, linearly interpolated (a
+    follower whose perception results come seconds apart flies along its prediction
+    between them instead of hovering). The vehicle flies `velocity_at(elapsed)`; the
+    stale-command timeout counts from the plan's end (`plan_s`).
     """
 
     timestamp: float
     velocity: FloatArray  # (3,) m/s, ENU
     yaw: float | None = None
     yaw_rate: float = 0.0
+    plan: FloatArray | None = None  # (n, 3) m/s, ENU, at plan_step_s, 2 plan_step_s, ...
+    plan_step_s: float = 0.1
+
+    @property
+    def plan_s(self) -> float:
+        """How long the command flies by itself (s): the plan's length, 0 without."""
+        return 0.0 if self.plan is None else len(self.plan) * self.plan_step_s
+
+    def velocity_at(self, elapsed_s: float) -> FloatArray:
+        """The velocity to fly `elapsed_s` after the command reached the vehicle: along
+        the plan, its last velocity after its end."""
+        v0 = np.asarray(self.velocity, dtype=float)
+        if self.plan is None or not len(self.plan) or elapsed_s <= 0.0:
+            return v0
+        x = elapsed_s / self.plan_step_s
+        i = int(x)
+        if i >= len(self.plan):
+            return np.asarray(self.plan[-1], dtype=float)
+        before = v0 if i == 0 else np.asarray(self.plan[i - 1], dtype=float)
+        return before + (x - i) * (np.asarray(self.plan[i], dtype=float) - before)
 
 
 @dataclass

@@ -241,6 +241,24 @@ def test_a_stale_command_becomes_a_hover(rig: Rig) -> None:
     assert np.linalg.norm(rig.vehicle.state().position - here) < 0.2
 
 
+def test_a_planned_command_is_flown_along_its_plan(rig: Rig) -> None:
+    """One command, east at 1 m/s turning north over 2 s: flown for its plan's length
+    (four times the stale-command timeout), then stale like any other."""
+    airborne(rig)
+    start = rig.vehicle.state().position.copy()
+    turn = np.linspace(0.1, 1.0, 10)
+    plan = np.column_stack([1.0 - turn, turn, np.zeros(10)])  # 10 x 0.2 s
+    rig.vehicle.send_velocity(VelocityCommand(rig.now(), np.array([1.0, 0.0, 0.0]), yaw=None,
+                                              plan=plan, plan_step_s=0.2))
+    rig.advance(1.8)
+    state = rig.vehicle.state()
+    assert state.mode is FlightMode.VELOCITY
+    assert state.velocity[1] > 0.5 and state.velocity[1] > state.velocity[0], state.velocity
+    moved = state.position - start
+    assert moved[0] > 0.4 and moved[1] > 0.3, moved
+    assert rig.advance_until(lambda s: s.mode is FlightMode.HOLD, 2.0)
+
+
 def test_land_ends_landed_or_disarmed(rig: Rig) -> None:
     ground = airborne(rig)
     rig.vehicle.land()

@@ -17,7 +17,7 @@ vehicle's lag: along the target's acceleration, and, in a turn, around it.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,6 +164,10 @@ class LowPassFilter:
         return self._value.copy()
 
 
+# (command, vehicle_xy, vehicle_velocity, target_xy) -> command: a limit along a plan.
+PlanLimit = Callable[[FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
+
+
 class Servo:
     """P or PID on the metric ground offset (plus the target's velocity as feedforward),
     then low-pass, a speed clamp, a slew limit and an optional limit of the caller's
@@ -240,6 +244,39 @@ class Servo:
             self._integral = before
         self._output, self._output_time = command, timestamp
         return command
+
+    def plan(self, vehicle_xy: FloatArray, vehicle_velocity: FloatArray,
+             command: FloatArray, targets: Sequence[tuple[FloatArray, FloatArray | None]],
+             step_s: float, limit: PlanLimit | None = None) -> FloatArray:
+        """The commands to come, one every `step_s` after the one just given (`command`,
+        with the vehicle then at `vehicle_xy`, flying at `vehicle_velocity`): the servo
+        rolled out along the target's predicted positions and feedforwards (`targets`),
+        the vehicle reaching each command with its velocity loop's lag
+        (`velocity_time_constant_s`). (n, 2) world xy, m/s.
+
+        P (and the integral PID has learnt; the derivative of a prediction adds nothing),
+        with the speed clamp, the slew limit and `limit(command, vehicle_xy,
+        vehicle_velocity, target_xy)` (the tilt budget, on the rolled-out vehicle); not
+        the low-pass (a plan is smooth)."""
+        cfg = self.config
+        here = np.asarray(vehicle_xy, dtype=float).copy()
+        flying = np.asarray(vehicle_velocity, dtype=float)[:2].copy()
+        v = np.asarray(command, dtype=float)[:2].copy()
+        bias = cfg.ki * self._integral if cfg.kind == "pid" else np.zeros(2)
+        response = min(step_s / cfg.velocity_time_constant_s, 1.0)
+        knots = np.empty((len(targets), 2))
+        for i, (position, feedforward) in enumerate(targets):
+            flying = flying + (v - flying) * response
+            here = here + flying * step_s
+            wanted = cfg.kp * (np.asarray(position, dtype=float) - here) + bias
+            if cfg.feedforward and feedforward is not None:
+                wanted = wanted + np.asarray(feedforward, dtype=float)
+            wanted = _clamp_norm(wanted, cfg.max_speed_mps)
+            v = v + _clamp_norm(wanted - v, cfg.max_accel_mps2 * step_s)
+            if limit is not None:
+                v = limit(v, here, flying, np.asarray(position, dtype=float))
+            knots[i] = v
+        return knots
 
     def _slew(self, command: FloatArray, timestamp: float) -> FloatArray:
         """Limit the change of the output to max_accel_mps2 (from rest on the first call)."""

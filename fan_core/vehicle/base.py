@@ -22,9 +22,12 @@ The contract
 - Stale command: a velocity command older than the adapter's `command_timeout_s` (0.5 s
   by default) becomes a hover where the vehicle is then; the mode reads HOLD, and the
   next command resumes VELOCITY.
-- Non-finite command: a NaN or infinite velocity component, yaw or yaw rate is refused
-  with VehicleError naming the field (`check_command`); nothing changes, the vehicle
-  keeps flying its last valid setpoint (or holding).
+- Planned command: a command with a `plan` flies `command.velocity_at(elapsed)` (the
+  plan's velocities, interpolated, from when the command arrived); it becomes stale
+  `command_timeout_s` after the plan's end. A plan longer than MAX_PLAN_S is refused.
+- Non-finite command: a NaN or infinite velocity component, yaw, yaw rate or plan value
+  is refused with VehicleError naming the field (`check_command`); nothing changes, the
+  vehicle keeps flying its last valid setpoint (or holding).
 - Landing (LANDING): descends and disarms on touchdown (LANDED, or DISARMED where the
   autopilot does not say); velocity commands are ignored; `hold()` aborts the landing.
 - Telemetry samples: `states_since(t)` gives the states reported after `t`, oldest first
@@ -67,6 +70,7 @@ def check_command(command: VelocityCommand) -> None:
             raise VehicleError(f"velocity command refused: velocity[{i}] ({axis}, ENU m/s) is "
                                f"{velocity[i]}; it must be finite (the last valid setpoint "
                                f"stays)")
+    _check_plan(command)
     for name, value in (("yaw", command.yaw), ("yaw_rate", command.yaw_rate)):
         if value is None and name == "yaw":
             continue
@@ -75,6 +79,37 @@ def check_command(command: VelocityCommand) -> None:
             raise VehicleError(f"velocity command refused: {name} is {value!r}; it must be a "
                                f"finite number in rad{'/s' if name == 'yaw_rate' else ''} "
                                f"(the last valid setpoint stays)")
+
+
+MAX_PLAN_S = 5.0  # a command flies by itself for at most this long (s)
+
+
+def _check_plan(command: VelocityCommand) -> None:
+    if command.plan is None:
+        return
+    step = command.plan_step_s
+    if not isinstance(step, (int, float, np.floating, np.integer)) or \
+            not math.isfinite(float(step)) or step <= 0.0:
+        raise VehicleError(f"velocity command refused: plan_step_s is {step!r}; it must be a "
+                           f"finite number of seconds > 0 (the last valid setpoint stays)")
+    try:
+        plan = np.asarray(command.plan, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise VehicleError(f"velocity command refused: plan must be (n, 3) numbers (ENU "
+                           f"m/s), got {command.plan!r}") from exc
+    if plan.ndim != 2 or plan.shape[1] != 3:
+        raise VehicleError(f"velocity command refused: plan must be (n, 3) numbers (ENU "
+                           f"m/s), got shape {plan.shape}")
+    if len(plan) * step > MAX_PLAN_S + 1e-9:
+        raise VehicleError(f"velocity command refused: the plan is {len(plan) * step:.2f} s "
+                           f"long ({len(plan)} x {step} s); at most {MAX_PLAN_S:g} s (send "
+                           f"a new command before then)")
+    bad = np.argwhere(~np.isfinite(plan))
+    if len(bad):
+        i, j = (int(x) for x in bad[0])
+        raise VehicleError(f"velocity command refused: plan[{i}][{j}] ({'xyz'[j]}, ENU "
+                           f"m/s) is {plan[i, j]}; it must be finite (the last valid "
+                           f"setpoint stays)")
 
 
 class Vehicle(ABC):

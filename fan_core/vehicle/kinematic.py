@@ -35,6 +35,7 @@ class KinematicVehicle(Vehicle):
         self.commands: list[VelocityCommand] = []
         self._setpoint = np.zeros(3)
         self._command_time = 0.0
+        self._command: VelocityCommand | None = None
         self._altitude = 0.0
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -60,7 +61,7 @@ class KinematicVehicle(Vehicle):
             if self.mode not in COMMANDABLE:
                 return
             self.mode, self._setpoint = FlightMode.VELOCITY, np.array(command.velocity, float)
-            self._command_time = self.time
+            self._command, self._command_time = command, self.time
             self.commands.append(command)
 
     def hold(self) -> None:
@@ -94,10 +95,12 @@ class KinematicVehicle(Vehicle):
         if self.mode is FlightMode.LANDING:
             return np.array([0.0, 0.0, -self.land_speed_mps])
         if self.mode is FlightMode.VELOCITY:
-            if self.time - self._command_time > self.command_timeout_s:
+            elapsed = self.time - self._command_time
+            if self._command is None or elapsed > self.command_timeout_s + self._command.plan_s:
                 self.mode = FlightMode.HOLD  # a stale command becomes a hover
                 return np.zeros(3)
-            return self._setpoint
+            return self._setpoint if self._command.plan is None else \
+                self._command.velocity_at(elapsed)
         return np.zeros(3)
 
     def start_realtime(self, rate_hz: float = 200.0) -> KinematicVehicle:

@@ -296,7 +296,8 @@ class OffboardMachine:
             if np.linalg.norm(tel.velocity_ned) < STOPPED_MPS:
                 flight.hold_point = self.position_enu(tel)
                 flight.braking = False
-        elif phase is Phase.VELOCITY and t - flight.command_time > s.command_timeout_s:
+        elif phase is Phase.VELOCITY and t - flight.command_time > s.command_timeout_s + (
+                0.0 if flight.command is None else flight.command.plan_s):
             self._hold_here(tel)
             self._set_phase(Phase.HOLD, t)
         elif phase is Phase.LANDING:
@@ -399,16 +400,16 @@ class OffboardMachine:
         flight.next_setpoint = flight.next_setpoint + period
         if flight.next_setpoint <= t:
             flight.next_setpoint = t + period
-        velocity, yaw, yaw_rate = self._setpoint_enu(tel)
+        velocity, yaw, yaw_rate = self._setpoint_enu(t, tel)
         return [self._setpoint(t, velocity, yaw, yaw_rate)]
 
-    def _setpoint_enu(self, tel: Telemetry) -> tuple[FloatArray, float | None, float]:
+    def _setpoint_enu(self, t: float, tel: Telemetry) -> tuple[FloatArray, float | None, float]:
         flight, s = self.flight, self.settings
         here = self.position_enu(tel)
         yaw: float | None
         if flight.phase is Phase.VELOCITY and flight.command is not None:
             cmd = flight.command
-            velocity = np.asarray(cmd.velocity, dtype=float)
+            velocity = cmd.velocity_at(t - flight.command_time)  # along its plan, if any
             yaw = None if cmd.yaw is None else float(cmd.yaw)
             yaw_rate = clamp_yaw_rate(float(cmd.yaw_rate), s.speed_limits)
         elif flight.phase is Phase.HOLD and flight.braking:

@@ -7,9 +7,11 @@ controller. Like the PX4 adapter, the vehicle's clock is simulated time.
 
 Modes: DISARMED -> takeoff() -> TAKEOFF -> (altitude reached) HOLD -> send_velocity()
 -> VELOCITY; hold() -> HOLD; land() -> LANDING -> (touchdown) LANDED (disarmed).
-A VELOCITY command older than `command_timeout_s` is replaced by a hover at the spot
-where it expired (mode HOLD; the next command resumes VELOCITY). It keeps the `Vehicle`
-contract of fan_core/vehicle/base.py; it has no link, so it never goes FAILSAFE.
+A VELOCITY command flies its plan, if it has one (`VelocityCommand.velocity_at`), and
+`command_timeout_s` after its end (after its arrival without a plan) is replaced by a
+hover at the spot where it expired (mode HOLD; the next command resumes VELOCITY). It
+keeps the `Vehicle` contract of fan_core/vehicle/base.py; it has no link, so it never
+goes FAILSAFE.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import mujoco
 import numpy as np
 
 from fan_core.geometry import quat_to_yaw
-from fan_core.types import FlightMode, VehicleState, VelocityCommand
+from fan_core.types import FlightMode, FloatArray, VehicleState, VelocityCommand
 from fan_core.vehicle.base import Vehicle, VehicleError, check_command
 from fan_sim.vehicle.controller import CascadedController, ControllerGains
 from fan_sim.vehicle.params import VEHICLE_BODY, QuadParams
@@ -81,6 +83,7 @@ class SimVehicle(Vehicle):
         self._yaw_cmd: float | None = None
         self._yaw_rate_cmd = 0.0
         self._cmd_time = -math.inf
+        self._planned: VelocityCommand | None = None  # the last command, when it has a plan
         self._takeoff_z = pz
         self._landed_since: float | None = None
         self._data.ctrl[:] = 0.0
@@ -131,16 +134,19 @@ class SimVehicle(Vehicle):
                                f"and wait for HOLD")
         if self._mode not in COMMANDABLE:
             return  # taking off or landing: that ends first
-        v = np.asarray(command.velocity, dtype=float).reshape(3)
-        speed = float(np.linalg.norm(v))
-        vmax = self.limits.max_speed_mps
-        if speed > vmax:
-            v = v * (vmax / speed)
-        self._vel_sp = (float(v[0]), float(v[1]), float(v[2]))
+        self._vel_sp = self._clamped(np.asarray(command.velocity, dtype=float).reshape(3))
+        self._planned = command if command.plan is not None else None
         self._yaw_cmd = None if command.yaw is None else float(command.yaw)
         self._yaw_rate_cmd = float(command.yaw_rate)
         self._cmd_time = float(self._data.time)
         self._mode = FlightMode.VELOCITY
+
+    def _clamped(self, v: FloatArray) -> tuple[float, float, float]:
+        speed = float(np.linalg.norm(v))
+        vmax = self.limits.max_speed_mps
+        if speed > vmax:
+            v = v * (vmax / speed)
+        return (float(v[0]), float(v[1]), float(v[2]))
 
     def hold(self) -> None:
         if self._mode not in AIRBORNE:
@@ -170,13 +176,15 @@ class SimVehicle(Vehicle):
         t = d.time
         lim = self.limits
         yaw_ff = 0.0
-        if mode is FlightMode.VELOCITY and t - self._cmd_time > lim.command_timeout_s:
+        plan_s = 0.0 if self._planned is None else self._planned.plan_s
+        if mode is FlightMode.VELOCITY and t - self._cmd_time > lim.command_timeout_s + plan_s:
             # The stream stopped: hover where it did (HOLD, as every adapter reports it).
             self._hold = (px, py, pz)
             self._yaw_sp = quat_to_yaw((qw, qx, qy, qz))
             self._mode = mode = FlightMode.HOLD
         if mode is FlightMode.VELOCITY:
-            sp = self._vel_sp
+            sp = self._vel_sp if self._planned is None else \
+                self._clamped(self._planned.velocity_at(t - self._cmd_time))
             if self._yaw_cmd is not None:
                 self._yaw_sp = self._yaw_cmd
             else:

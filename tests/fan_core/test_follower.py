@@ -434,12 +434,59 @@ def test_the_servo_acts_where_target_and_vehicle_will_be_when_the_command_lands(
     for latency in ("auto", 0.0):
         vehicle = DelayedCommands(delay_s=period_s)
         # (the lead matched to the kinematic vehicle's 0.15 s response)
+        # (and no plan, which would lead it too: 0.187 against 0.190 m at 0.3 s)
         perception, follower = _make_on(vehicle, servo={
-            "latency_s": latency, "feedforward_lead_s": 0.15})
+            "latency_s": latency, "feedforward_lead_s": 0.15, "plan_min_period_s": 1e6})
         errors[latency] = _circle_error(vehicle, follower, perception,
                                         round(period_s / 0.01))
     # measured: 0.095 against 0.115 m at 0.1 s, 0.209 against 0.268 m at 0.3 s
     assert errors["auto"] < 0.9 * errors[0.0]
+
+
+def _slow_results(plan_min_period_s: float, period_s: float = 0.7) -> tuple[float, float, list]:
+    """A 1 m/s target, a result every `period_s`, each taking effect `period_s` after its
+    frame: (RMS distance over the last 10 s, fraction of that time the vehicle hovered,
+    the commands sent)."""
+    vehicle = DelayedCommands(delay_s=period_s)
+    perception, follower = _make_on(vehicle, servo={"plan_min_period_s": plan_min_period_s,
+                                                    "feedforward_lead_s": 0.15})
+    sent: list = []
+    send = vehicle.send_velocity
+    vehicle.send_velocity = lambda c: (sent.append(c), send(c))[1]  # type: ignore[method-assign]
+    dt, every = 0.01, round(period_s / 0.01)
+    follower.start()
+    _run(follower, vehicle, perception, 20.0, frame_every=every)
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    errors, hovering = [], 0
+    for i in range(2000):
+        vehicle.step(dt)
+        perception.target[0] += 1.0 * dt
+        if i % every == 0:
+            follower.on_frame(Frame(image, vehicle.time, K, None, i))
+        if i >= 1000:
+            errors.append(np.linalg.norm(perception.target[:2] - vehicle.position[:2]))
+            hovering += vehicle.mode is FlightMode.HOLD
+    return float(np.sqrt(np.mean(np.square(errors)))), hovering / 1000, sent
+
+
+def test_results_seconds_apart_are_flown_along_the_plan_not_hovered_between() -> None:
+    """A result every 0.7 s (a command goes stale after 0.5 s): without a plan the
+    vehicle hovers between results, falls behind and loses the target; with one it flies
+    on along the prediction (as far as it is better than coast_std_m, then holds the
+    plan's last velocity until the next result)."""
+    rms_off, hover_off, _ = _slow_results(plan_min_period_s=1e6)
+    rms_on, hover_on, sent = _slow_results(plan_min_period_s=0.2)
+    # measured: hovering 0.27 -> 0.00 of the time, RMS distance 5.8 -> 0.0001 m
+    assert hover_off > 0.2 and hover_on == 0.0
+    assert rms_on < 0.1 * rms_off
+    planned = [c for c in sent if c.plan is not None]
+    assert len(planned) > 0.9 * len(sent)
+    assert planned[-1].velocity_at(planned[-1].plan_s)[0] == pytest.approx(1.0, abs=0.1)
+
+
+def test_results_at_the_camera_rate_carry_no_plan() -> None:
+    _, _, sent = _slow_results(plan_min_period_s=0.2, period_s=0.03)
+    assert sent and all(c.plan is None for c in sent)
 
 
 @pytest.mark.parametrize("climb_m", [0.0, 1.0])

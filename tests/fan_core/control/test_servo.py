@@ -263,3 +263,37 @@ def test_the_feedforward_led_along_the_turn_keeps_a_circling_target(speed, radiu
     assert straight > bound_m  # the mechanism, not the set-up, meets the bound
     assert turned < bound_m
     assert turned < 0.87 * straight
+
+
+def _plan_targets(n: int, start: float = 0.0, speed: float = 1.0, step: float = 0.1):
+    return [(np.array([start + speed * step * (i + 1), 0.0]), np.array([speed, 0.0]))
+            for i in range(n)]
+
+
+def test_a_plan_along_a_target_at_constant_speed_is_that_speed() -> None:
+    servo = Servo(ServoConfig(kp=1.5, feedforward=True))
+    knots = servo.plan(np.zeros(2), np.array([1.0, 0.0]), np.array([1.0, 0.0]),
+                       _plan_targets(10), 0.1)
+    np.testing.assert_allclose(knots, np.tile([1.0, 0.0], (10, 1)), atol=1e-9)
+
+
+def test_a_plan_closes_an_offset_as_the_p_servo_would() -> None:
+    """A target at rest 2 m ahead, the vehicle at rest: the commands fall as the rolled-
+    out vehicle closes in, within the speed clamp and the slew limit."""
+    cfg = ServoConfig(kp=1.5, feedforward=False, max_speed_mps=2.0, max_accel_mps2=4.0,
+                      velocity_time_constant_s=0.3)
+    knots = Servo(cfg).plan(np.zeros(2), np.zeros(2), np.array([2.0, 0.0]),
+                            _plan_targets(30, start=2.0, speed=0.0), 0.1)
+    speeds = knots[:, 0]
+    assert np.all(speeds <= 2.0 + 1e-9) and np.all(np.abs(knots[:, 1]) < 1e-12)
+    assert np.all(np.abs(np.diff(speeds)) <= 4.0 * 0.1 + 1e-9)
+    assert speeds[-1] < 0.3 * speeds[0]  # closing in: 2.0 -> 0.24 m/s over 3 s
+    flown = 0.1 * np.cumsum(speeds)
+    assert flown[-1] < 2.3  # no large overshoot of the 2 m
+
+
+def test_a_plan_limit_applies_to_every_command() -> None:
+    servo = Servo(ServoConfig(kp=1.5, feedforward=True))
+    knots = servo.plan(np.zeros(2), np.zeros(2), np.zeros(2), _plan_targets(5, speed=2.0),
+                       0.1, limit=lambda c, here, v, target: np.minimum(c, 0.5))
+    assert np.all(knots <= 0.5)
