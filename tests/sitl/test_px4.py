@@ -104,3 +104,25 @@ def test_px4_follows_the_car_through_a_tunnel_pass(scenario, tmp_path: Path) -> 
     assert 24.0 < tunnel["start_s"] < 27.0
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] < 3.0
     assert (tmp_path / "summary.json").is_file() and (tmp_path / "px4" / "px4.log").is_file()
+
+
+def test_px4_follows_the_car_under_the_realistic_profile(scenario, tmp_path: Path) -> None:
+    """`paper_dino` under PX4: DINO-SOLO's 64 ms a frame (the frames meanwhile dropped),
+    a lossy camera, 3 m/s of wind with gusts on the airframe PX4 flies, and the camera
+    cast from PX4's EKF2 estimate instead of the simulator's truth."""
+    from fan_sim.runner import RunOptions, run_scenario
+
+    result = run_scenario(scenario, tmp_path, RunOptions(
+        vehicle="px4", realism="paper_dino", duration_s=30.0, record=False, progress=False))
+    summary = result.summary
+    realism = summary["realism"]
+    assert result.completed and summary["vehicle"] == "px4", summary
+    assert realism["pose"] == "estimated (EKF2)"
+    assert realism["latency_mean_s"] == pytest.approx(1 / 15.67, rel=0.05)
+    assert realism["frames_replaced"] > 0.5 * realism["frames_processed"]
+    assert realism["commands_delivered"] >= realism["frames_processed"] - 2
+    # measured (20 s): tracking error 0.41 m (0.27 m ideal under PX4), in view 1.000
+    assert summary["tracking_error_mean_m"] < 1.0, summary
+    assert summary["target_in_view_fraction"] > 0.9
+    tunnel = summary["occlusions"][0]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] < 3.0
