@@ -259,7 +259,7 @@ class _SimRun:
                 rig.vehicle, source, rig.clock, config, self._mission_options(world),
                 mount=world.mount,
                 observers=[SimObservers(world, source, sim_observers), self.operator,
-                           progress],
+                           progress, *([rig.observer] if rig.observer else [])],
                 resolve_queries=partial(resolve_object_queries, world), models=models,
                 stop=options.stop)
             try:

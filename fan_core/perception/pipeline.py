@@ -63,7 +63,10 @@ class PerceptionOutput:
     target's centre). size_px: the whole target's apparent size (sqrt of its area).
     rejected: candidates like the target that the motion gate or a known look-alike
     refused this frame (a jump not taken). lookalikes: objects like the target seen this
-    frame that are not it."""
+    frame that are not it. detector_ran: the detector ran on this frame (a detection, a
+    re-detection or a look-alike check), not the tracker alone: the slow stage of the
+    paper's pipelines (SAM with the mask detectors), which the simulator's staged latency
+    charges (fan_sim.realism.latency)."""
 
     timestamp: float
     frame_index: int
@@ -79,6 +82,7 @@ class PerceptionOutput:
     size_px: float = 0.0
     rejected: int = 0
     lookalikes: tuple[Lookalike, ...] = ()
+    detector_ran: bool = False
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,7 @@ class TargetPipeline:
         self.state = PerceptionState.DETECTING
         self._prompt: _Prompt | None = None
         self._previous: _Previous | None = None
+        self.last: PerceptionOutput | None = None  # the last frame's output
         self._last_lookalike_check: float | None = None
 
     # -- human in the loop ----------------------------------------------------------
@@ -203,6 +208,7 @@ class TargetPipeline:
             self._redetect(image, dmap, t, out, prior)
         self._previous = _Previous(image, dmap, t)
         out.state = self.state
+        self.last = out
         return out
 
     def drop(self) -> None:
@@ -219,6 +225,7 @@ class TargetPipeline:
         t0 = time.perf_counter()
         det = self.detector.detect(image, dmap, queries)
         out.timings_ms["detection"] = _ms(t0)
+        out.detector_ran = True
         out.candidates = det
         det = det[det.labels == queries.target_index] if len(det) else det
         det = det[det.areas >= self._min_area(redetecting, prior)] if len(det) else det
@@ -327,6 +334,7 @@ class TargetPipeline:
         t0 = time.perf_counter()
         det = self.detector.detect(image, dmap, self.queries)
         out.timings_ms["lookalikes"] = _ms(t0)
+        out.detector_ran = True
         det = det[det.labels == self.queries.target_index] if len(det) else det
         min_area = max(float(self.min_area_px),
                        self.tracking.redetect_min_area * self.tracker.full_area_px)

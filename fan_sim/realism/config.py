@@ -23,6 +23,7 @@ from pydantic import (
     StrictFloat,
     StrictInt,
     ValidationError,
+    ValidationInfo,
     ValidatorFunctionWrapHandler,
     field_validator,
     model_validator,
@@ -44,6 +45,8 @@ PoseSource = Literal["truth", "estimated"]
 # A latency by name: the paper's pipelines (profiles.BackendName), "auto" or "measured".
 LatencyName = Literal["auto", "measured", "dino_solo", "fastsam_dino", "sam_dino",
                       "majority_dino", "kmeans_dino"]
+# A tracking latency by name: the paper's trackers (profiles.TrackerName).
+TrackingName = Literal["deaot_dino", "siammask_dino"]
 
 
 LatencySeconds = Annotated[StrictFloat, Field(ge=0.0, le=10.0)]
@@ -68,16 +71,24 @@ class LatencySection(StrictModel):
         1.0, ge=0.01, le=1000.0,
         description="`measured`: the compute time is scaled by this (a slower "
         "target computer)")
+    tracking: LatencySeconds | TrackingName | None = Field(
+        None, description="staged: a frame that perception only tracks (the detector did "
+        "not run: no detection, re-detection or look-alike check) takes this instead of "
+        "`perception` (seconds, or the paper's tracker with the DINO features it keeps: "
+        "`deaot_dino` 92 ms, `siammask_dino` 77 ms at 320x240); unset: every frame takes "
+        "`perception`. Not with `measured`")
 
-    @field_validator("perception", mode="wrap")
+    @field_validator("perception", "tracking", mode="wrap")
     @classmethod
-    def _one_message(cls, value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+    def _one_message(cls, value: Any, handler: ValidatorFunctionWrapHandler,
+                     info: ValidationInfo) -> Any:
         try:
             return handler(value)
         except ValidationError:
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 raise ValueError("seconds must be a finite number within 0..10") from None
-            names = ", ".join(f"{n!r}" for n in get_args(LatencyName))
+            kinds = LatencyName if info.field_name == "perception" else TrackingName
+            names = ", ".join(f"{n!r}" for n in get_args(kinds))
             raise ValueError(f"give seconds (0..10) or one of {names}") from None
 
     @model_validator(mode="after")
@@ -85,6 +96,9 @@ class LatencySection(StrictModel):
         if self.perception == "measured" and self.jitter_s > 0.0:
             raise ValueError("jitter_s is for a given latency; `measured` latencies vary "
                              "by themselves: set jitter_s = 0")
+        if self.perception == "measured" and self.tracking is not None:
+            raise ValueError("tracking is a staged latency beside a given one; `measured` "
+                             "times every frame as it runs: unset tracking")
         return self
 
 

@@ -26,26 +26,25 @@ import numpy as np
 from fan_core.types import VehicleState, VelocityCommand
 from fan_core.vehicle.base import Vehicle
 from fan_sim.realism.config import LatencySection
-from fan_sim.realism.profiles import AUTO_BACKEND, BACKENDS
+from fan_sim.realism.profiles import AUTO_BACKEND, BACKENDS, TRACKERS
 from fan_sim.realism.timeline import TIME_EPS, Event, Timeline
 
 
 class PerceptionLatency:
-    """How long perception takes per frame. `mean_s` None: measured (wall time x factor)."""
+    """How long perception takes per frame. `mean_s` None: measured (wall time x factor).
+    `tracking_s`: staged, a frame the tracker alone handled takes this, one the detector
+    ran on `mean_s` (known once the frame is processed: `for_frame`)."""
 
     def __init__(self, mean_s: float | None, jitter_s: float = 0.0,
-                 rng: np.random.Generator | None = None, factor: float = 1.0) -> None:
+                 rng: np.random.Generator | None = None, factor: float = 1.0,
+                 tracking_s: float | None = None) -> None:
         self.mean_s = mean_s
         self.jitter_s = jitter_s
         self.factor = factor
+        self.tracking_s = tracking_s
         self._rng = rng or np.random.default_rng(0)
-        if mean_s is not None and mean_s > 0.0 and jitter_s > 0.0:
-            # Lognormal with this mean and standard deviation: always positive, skewed
-            # towards the slow frames as compute times are.
-            self._sigma = math.sqrt(math.log1p((jitter_s / mean_s) ** 2))
-            self._mu = math.log(mean_s) - 0.5 * self._sigma ** 2
-        else:
-            self._sigma = 0.0
+        self._mu, self._sigma = _lognormal(mean_s, jitter_s)
+        self._tracking_mu, self._tracking_sigma = _lognormal(tracking_s, jitter_s)
 
     @classmethod
     def from_config(cls, cfg: LatencySection, detector: str, width: int, height: int,
@@ -56,27 +55,63 @@ class PerceptionLatency:
         if isinstance(value, str):
             name = AUTO_BACKEND[detector] if value == "auto" else value
             value = BACKENDS[name].latency_s(width, height)
-        return cls(float(value), cfg.jitter_s, rng)
+        tracking = cfg.tracking
+        if isinstance(tracking, str):
+            tracking = TRACKERS[tracking].latency_s(width, height)
+        return cls(float(value), cfg.jitter_s, rng,
+                   tracking_s=None if tracking is None else float(tracking))
 
     @property
     def measured(self) -> bool:
         return self.mean_s is None
 
     @property
+    def staged(self) -> bool:
+        return self.tracking_s is not None and self.mean_s is not None
+
+    @property
+    def known_in_advance(self) -> bool:
+        """Each frame's latency can be drawn before it is processed (`draw`)."""
+        return not (self.measured or self.staged)
+
+    @property
     def zero(self) -> bool:
         return self.mean_s == 0.0
 
     def draw(self) -> float:
-        """The next frame's latency (not for `measured`)."""
-        if self.mean_s is None:
-            raise ValueError("PerceptionLatency.draw: a measured latency is known only "
-                             "after the frame was processed; use measure()")
-        if self._sigma == 0.0:
-            return self.mean_s
-        return float(self._rng.lognormal(self._mu, self._sigma))
+        """The next frame's latency (not for `measured` or staged)."""
+        if not self.known_in_advance or self.mean_s is None:
+            raise ValueError("PerceptionLatency.draw: a measured or staged latency is "
+                             "known only after the frame was processed; use measure() or "
+                             "for_frame()")
+        return self._draw(self.mean_s, self._mu, self._sigma)
+
+    def for_frame(self, detector_ran: bool) -> float:
+        """Staged: the latency of a frame the detector ran on, or that only the tracker
+        handled."""
+        if self.mean_s is None or self.tracking_s is None:
+            raise ValueError("PerceptionLatency.for_frame: only for a staged latency "
+                             "(latency.tracking set)")
+        if detector_ran:
+            return self._draw(self.mean_s, self._mu, self._sigma)
+        return self._draw(self.tracking_s, self._tracking_mu, self._tracking_sigma)
+
+    def _draw(self, mean: float, mu: float, sigma: float) -> float:
+        if sigma == 0.0:
+            return mean
+        return float(self._rng.lognormal(mu, sigma))
 
     def measure(self, wall_s: float) -> float:
         return self.factor * max(wall_s, 0.0)
+
+
+def _lognormal(mean: float | None, std: float) -> tuple[float, float]:
+    """(mu, sigma) of the lognormal with this mean and standard deviation: always
+    positive, skewed towards the slow frames as compute times are; sigma 0: no jitter."""
+    if mean is None or mean <= 0.0 or std <= 0.0:
+        return 0.0, 0.0
+    sigma = math.sqrt(math.log1p((std / mean) ** 2))
+    return math.log(mean) - 0.5 * sigma ** 2, sigma
 
 
 class PerceptionTimer:
@@ -87,12 +122,16 @@ class PerceptionTimer:
     def __init__(self, latency: PerceptionLatency,
                  wall: Callable[[], float] = time.perf_counter) -> None:
         self.latency = latency
+        # Staged: did the detector run on the frame perception last processed (set by
+        # whoever holds the pipeline: the rig's observer).
+        self.detector_ran: Callable[[], bool] = lambda: True
         self._wall = wall
         self.started: float | None = None
         self._wall_start = 0.0
         self._latency: float | None = None
         self.total_s = 0.0  # sum of the latencies of the frames so far
         self.frames = 0
+        self.detector_frames = 0  # staged: of those, the ones the detector ran on
 
     def start(self, t: float, latency_s: float | None) -> None:
         """Perception takes a frame at simulated time `t`; `latency_s` None: measure."""
@@ -103,7 +142,12 @@ class PerceptionTimer:
 
     def latency_s(self) -> float:
         if self._latency is None:
-            self._latency = self.latency.measure(self._wall() - self._wall_start)
+            if self.latency.staged:
+                ran = self.detector_ran()
+                self.detector_frames += ran
+                self._latency = self.latency.for_frame(ran)
+            else:
+                self._latency = self.latency.measure(self._wall() - self._wall_start)
         return self._latency
 
     def busy_until(self) -> float:

@@ -45,6 +45,26 @@ BACKENDS: dict[str, BackendRate] = {
     "kmeans_dino": BackendRate("K-means baseline (size not given)", 0.03, 0.03),
 }
 
+# `latency.tracking`: the paper's trackers between detections (table "Runtime in frames
+# per second (FPS) for all of the used models", table:FPS), each with the DINO features
+# it stores of the tracked object on every frame for re-detection ("At every frame, we
+# store the DINO features representing the tracked object"): DINO 16bit + traced at
+# 320x240 (17.46 FPS), DINO 16bit at 640x480 (11.55; traced is not given there).
+TrackerName = Literal["deaot_dino", "siammask_dino"]
+
+
+def _in_turn(*fps: float) -> float:
+    """Frames per second of stages that run one after the other."""
+    return 1.0 / sum(1.0 / f for f in fps)
+
+
+TRACKERS: dict[str, BackendRate] = {
+    "deaot_dino": BackendRate("DeAOT tracking + DINO features",
+                              _in_turn(28.74, 17.46), _in_turn(17.13, 11.55)),
+    "siammask_dino": BackendRate("SiamMask tracking + DINO features",
+                                 _in_turn(50.3, 17.46), _in_turn(49.2, 11.55)),
+}
+
 # `latency.perception = "auto"`: the paper's pipeline that the scenario's detector stands
 # for (the weights-free colour descriptor and classical segmenter stand for DINO and SAM).
 AUTO_BACKEND: dict[str, str] = {
@@ -94,15 +114,24 @@ PROFILES: dict[str, dict[str, Any]] = {
         "camera": dict(_CAMERA),
         "estimator": dict(_EKF_GPS),
     },
-    # The same with the paper's SAM + DINO pipeline (0.6 FPS: 1.7 s per frame).
+    # The same with the paper's SAM + DINO pipeline on every frame (0.6 FPS: 1.7 s).
     "paper_sam": {
         "pose": "estimated",
         "latency": {"perception": "sam_dino"},
         "camera": dict(_CAMERA),
         "estimator": dict(_EKF_GPS),
     },
+    # The paper's system around SAM + DINO: 1.7 s on the frames it detects on (the first
+    # detection, re-detections, look-alike checks), DeAOT with the DINO features it
+    # keeps (10.9 FPS, 92 ms) on the frames it only tracks.
+    "paper_sam_deaot": {
+        "pose": "estimated",
+        "latency": {"perception": "sam_dino", "tracking": "deaot_dino"},
+        "camera": dict(_CAMERA),
+        "estimator": dict(_EKF_GPS),
+    },
 }
-ProfileName = Literal["ideal", "paper_dino", "paper_sam"]
+ProfileName = Literal["ideal", "paper_dino", "paper_sam", "paper_sam_deaot"]
 
 # What a profile sets outside the [realism] section: models that live in other sections
 # (the wind is `[world.wind]`, fan_sim.realism.wind). Laid under the file's own settings,
@@ -112,6 +141,7 @@ OTHER_SECTIONS: dict[str, dict[str, Any]] = {
     "ideal": {},
     "paper_dino": _WIND_3,
     "paper_sam": _WIND_3,
+    "paper_sam_deaot": _WIND_3,
 }
 
 

@@ -25,6 +25,9 @@ from typing import Any
 import numpy as np
 
 from fan_core.clock import Clock
+from fan_core.mission import MissionObserver
+from fan_core.perception.pipeline import TargetPipeline
+from fan_core.types import Frame
 from fan_core.vehicle.base import Vehicle
 from fan_sim.frame_source import SimClock, SimFrameSource
 from fan_sim.realism.camera import CameraFaults
@@ -50,6 +53,19 @@ class Rig:
     source: SimFrameSource
     clock: Clock
     summary: Callable[[], dict[str, Any]] | None = None  # None: no realism on
+    observer: MissionObserver | None = None  # for the mission's observers, if any
+
+
+class StageProbe(MissionObserver):
+    """Tells a staged latency (`[realism.latency] tracking`) whether the detector ran on
+    the frame perception processed last: the pipeline is the mission's, known once the
+    queries are encoded."""
+
+    def __init__(self, timer: PerceptionTimer) -> None:
+        self.timer = timer
+
+    def on_reference(self, frame: Frame, perception: TargetPipeline) -> None:
+        self.timer.detector_ran = lambda: perception.last is None or perception.last.detector_ran
 
 
 def build_rig(scenario: Scenario, world: World, vehicle: Vehicle, *, px4: bool = False,
@@ -87,6 +103,7 @@ def build_rig(scenario: Scenario, world: World, vehicle: Vehicle, *, px4: bool =
             "pose": ("estimated (EKF2)" if px4 else "estimated") if cfg.pose == "estimated"
             else "truth",
             "latency_mean_s": round(mean, 6),
+            **({"frames_detector": timer.detector_frames} if latency.staged else {}),
             **source.counts(),
             "frames_blurred": faults.blurred if faults is not None else 0,
             **_codec_summary(faults, world.time),
@@ -95,7 +112,8 @@ def build_rig(scenario: Scenario, world: World, vehicle: Vehicle, *, px4: bool =
             "wall_time_s": round(meter.total_s, 4),
         }
 
-    return Rig(follower_vehicle, source, TimelineClock(timeline), summary)
+    return Rig(follower_vehicle, source, TimelineClock(timeline), summary,
+               StageProbe(timer) if latency.staged else None)
 
 
 def _codec_summary(faults: CameraFaults | None, t: float) -> dict[str, Any]:

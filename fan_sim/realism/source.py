@@ -10,7 +10,8 @@ and sends its command, which `DelayedCommands` holds for the frame's latency.
 
 Frames are rendered only when perception will take them. A frame still in transit while
 time passes its capture (a transport latency) is rendered then: with a latency known in
-advance the next frame is known, with `measured` every frame in transit is rendered and
+advance the next frame is known, with `measured` (or a staged latency, which depends on
+what perception does with the frame) every frame in transit is rendered and
 the unused ones are thrown away.
 
 With no latency, no transport, no losses and no faults, this gives exactly the frames and
@@ -35,7 +36,8 @@ from fan_sim.world import SimFrame, World
 @dataclass(frozen=True)
 class Take:
     """One frame perception takes: camera frame `k`, started on at `start`, taking
-    `latency` (None: measured), and what the link and the buffer did before it."""
+    `latency` (None: known once the frame is processed, measured or staged), and what
+    the link and the buffer did before it."""
 
     k: int
     start: float
@@ -113,7 +115,7 @@ class RealismFrameSource(SimFrameSource):
     def _take_after(self, after: int, free_at: float) -> Take:
         k, start, replaced = self.arrivals.choose(after, free_at)
         lost = self.arrivals.lost_between(after, k)
-        latency = None if self.timer.latency.measured else self.timer.latency.draw()
+        latency = self.timer.latency.draw() if self.timer.latency.known_in_advance else None
         return Take(k, start, latency, lost, len(replaced))
 
     def _render_ahead(self, take: Take) -> None:

@@ -79,8 +79,9 @@ def test_slower_pipelines_keep_the_car(tmp_path: Path, latency_s: float,
     """Perception latency alone (every other model off), 150 ms and 500 ms, the
     scenario's P servo with the feedforward, to the end of the first tunnel pass: the
     car stays in view and is found again at the tunnel's exit (docs/realism.md, the
-    latency table: 0.192 and 0.643 m over the full 72 s; over this run 0.32 and 0.62 m,
-    in view 1.000 and 0.978)."""
+    latency table: 0.166 and 0.304 m over the full 72 s; over this run 0.23 and 0.39 m,
+    in view 1.000 and 0.978; 0.48 m, in view 1.000, at 500 ms without the plans between
+    results)."""
     sc = load_scenario("rc_car")
     sc = sc.model_copy(update={"realism": RealismSection(latency={"perception": latency_s})})
     s = run_scenario(sc, tmp_path, RunOptions(duration_s=TUNNEL_PASS_S, progress=False,
@@ -135,3 +136,30 @@ def test_a_low_bitrate_h264_link_keeps_the_car(tmp_path: Path) -> None:
     assert s["detection_fp"] <= 0.005 * (s["detection_tp"] + s["detection_fp"])
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+
+
+def _staged(out: Path, lookalike_check_s: float) -> dict:
+    sc = apply_options(load_scenario("rc_car"), RunOptions(realism="paper_sam_deaot"))
+    sc = sc.model_copy(update={"tracking": sc.tracking.model_copy(
+        update={"lookalike_check_s": lookalike_check_s})})
+    return run_scenario(sc, out, RunOptions(duration_s=TUNNEL_PASS_S, progress=False,
+                                            record=False)).summary
+
+
+def test_the_papers_sam_system_tracks_between_its_slow_detections(tmp_path: Path) -> None:
+    """`paper_sam_deaot`: SAM + DINO's 1.66 s on the frames the detector runs on, DeAOT's
+    92 ms on those the tracker alone handles. With look-alike checks off (each is a
+    detection) the car is kept and found again at the tunnel's exit, the detector running
+    on a few frames; every 0.5 s, the checks make most frames detections and the car is
+    lost (measured: tracking error 0.43 m, in view 0.986, 3 of 223 frames detected;
+    with the checks 4.4 m, 0.235, 15 of 18; SAM on every frame, `paper_sam`: 4.2 m, 0.29)."""
+    s = _staged(tmp_path / "off", 0.0)
+    realism = s["realism"]
+    assert s["completed"] and realism["profile"] == "paper_sam_deaot"
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["tracking_error_mean_m"] <= 0.8
+    assert realism["frames_detector"] <= 0.05 * realism["frames_processed"]
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+    checked = _staged(tmp_path / "checks", 0.5)["realism"]
+    assert checked["frames_detector"] > 0.5 * checked["frames_processed"]

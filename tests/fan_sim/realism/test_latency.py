@@ -10,7 +10,7 @@ from fan_core.types import FlightMode, VehicleState, VelocityCommand
 from fan_sim.realism.config import LatencySection
 from fan_sim.realism.latency import DelayedCommands, PerceptionLatency, PerceptionTimer
 from fan_sim.realism.link import FrameArrivals, GilbertElliott
-from fan_sim.realism.profiles import BACKENDS
+from fan_sim.realism.profiles import BACKENDS, TRACKERS
 from fan_sim.realism.timeline import Timeline
 
 from .conftest import FakeWorld, RecordingVehicle
@@ -125,6 +125,44 @@ def test_measured_latency_scales_the_wall_time() -> None:
     timer.start(2.0, None)
     assert timer.busy_until() == pytest.approx(2.0 + 4.0 * 0.25)
     assert timer.busy_until() == pytest.approx(3.0)  # measured once
+
+
+def test_tracker_latencies_are_the_papers_stages_in_turn() -> None:
+    """DeAOT (28.74 / 17.13 FPS) or SiamMask (50.3 / 49.2) after the DINO features (17.46
+    traced at 320x240, 11.55 at 640x480): the paper's 6-20 FPS of tracking."""
+    deaot, siam = TRACKERS["deaot_dino"], TRACKERS["siammask_dino"]
+    assert deaot.latency_s(320, 240) == pytest.approx(1 / 28.74 + 1 / 17.46)  # 92 ms
+    assert deaot.latency_s(640, 480) == pytest.approx(1 / 17.13 + 1 / 11.55)
+    assert siam.latency_s(320, 240) == pytest.approx(1 / 50.3 + 1 / 17.46)  # 77 ms
+
+
+@pytest.mark.parametrize("detector_ran,expected", [(True, 1 / 0.601),
+                                                   (False, 1 / 28.74 + 1 / 17.46)])
+def test_a_staged_latency_charges_what_ran(detector_ran: bool, expected: float) -> None:
+    """Staged: a frame the detector ran on takes the detection pipeline's latency, one the
+    tracker alone handled the tracker's; known only once the frame is processed."""
+    cfg = LatencySection(perception="sam_dino", tracking="deaot_dino")
+    latency = PerceptionLatency.from_config(cfg, "pixel", 320, 240, np.random.default_rng(0))
+    assert latency.staged and not latency.known_in_advance
+    with pytest.raises(ValueError, match="staged"):
+        latency.draw()
+    timer = PerceptionTimer(latency)
+    timer.detector_ran = lambda: detector_ran
+    timer.start(5.0, None)
+    assert timer.busy_until() == pytest.approx(5.0 + expected)
+    assert timer.detector_frames == int(detector_ran)
+    timer.detector_ran = lambda: not detector_ran
+    assert timer.busy_until() == pytest.approx(5.0 + expected)  # decided once a frame
+
+
+@pytest.mark.parametrize("fields,message", [
+    ({"perception": "measured", "tracking": 0.05}, "unset tracking"),
+    ({"perception": 1.0, "tracking": "deaot"}, "'deaot_dino', 'siammask_dino'"),
+    ({"perception": 1.0, "tracking": -0.1}, "within 0..10"),
+])
+def test_bad_staged_latencies_are_refused(fields: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        LatencySection(**fields)
 
 
 def _hovering(world: FakeWorld) -> RecordingVehicle:
