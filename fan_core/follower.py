@@ -648,7 +648,7 @@ class Follower:
         """Where the vehicle will be `ahead_s` after its state `vs`, and its velocity then
         (world xy): on at its velocity, or, while it flies a plan sent before, along that
         plan (reached with the velocity loop's lag, `velocity_time_constant_s`)."""
-        if self._planned is None or ahead_s <= 0.0:
+        if self._planned is None or ahead_s <= 0.0 or vs.mode is not FlightMode.VELOCITY:
             return vs.position[:2] + vs.velocity[:2] * ahead_s, vs.velocity[:2]
         effect, command = self._planned
         tau = self.servo_config.velocity_time_constant_s
