@@ -102,7 +102,15 @@ EVENT_LEVELS = {"lost": rr.TextLogLevel.WARN, "false_lock": rr.TextLogLevel.WARN
 # run's length (issue #9) while rerun still gets one call per series per chunk.
 FLUSH_EVERY_S = 10.0
 FLUSH_EVERY_FRAMES = 1024
-IMAGE_BATCH_FRAMES = 30  # logged camera frames per column chunk (~0.3 MB of JPEGs)
+# Logged camera frames per column chunk: at most this many, and at most this many bytes
+# of JPEGs and masks (a 320x240 camera reaches the frames first, larger ones the bytes).
+# Fewer, larger chunks: rerun's memory grows with the chunks written (docs/recording.md,
+# *Memory over long runs*).
+IMAGE_BATCH_FRAMES = 90
+IMAGE_BATCH_BYTES = 16_000_000
+# The trajectories' points kept for the whole paths at the end: beyond this many, every
+# other one goes and from then on every other frame's (memory bounded on any run length).
+PATH_MAX_POINTS = 20_000
 
 
 # ---------------------------------------------------------------------------- the scene
@@ -347,7 +355,7 @@ class Recorder:
         self._lanes: dict[str, tuple[list[float], list[str]]] = {}
         # ... and what the end needs of the whole run: the paths (flat x, y, z), each
         # lane's last value, the series seen, and the extent of everything for the eye.
-        self._paths: dict[str, array[float]] = {}
+        self._paths: dict[str, _Path] = {}
         self._lane_last: dict[str, str] = {}
         self._series_seen: set[str] = set()
         self._lo = np.full(3, np.inf)
@@ -512,7 +520,7 @@ class Recorder:
         else:
             item = (t, np.array(value, float), None)
         self._poses.setdefault(name, []).append(item)
-        self._paths.setdefault(name, array("d")).extend(item[1][:3].tolist())
+        self._paths.setdefault(name, _Path()).add(item[1][:3])
         self._extend(item[1])
 
     def _extend(self, point: FloatArray) -> None:
@@ -536,7 +544,7 @@ class Recorder:
             t, image, predicted, truth = item
             ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params)
             batch.add(t, jpeg.tobytes() if ok else None, predicted, truth)
-            if len(batch) >= IMAGE_BATCH_FRAMES:
+            if len(batch) >= IMAGE_BATCH_FRAMES or batch.nbytes >= IMAGE_BATCH_BYTES:
                 batch.send(self._rec)
                 batch = _ImageBatch()
         batch.send(self._rec)
@@ -573,9 +581,9 @@ class Recorder:
 
     def _trajectories(self) -> None:
         colors = {"follower": FOLLOWER_COLOR}
-        for name, flat in self._paths.items():
-            if len(flat) > 3:
-                pos = np.frombuffer(flat, dtype=float).reshape(-1, 3)
+        for name, path in self._paths.items():
+            pos = path.points()
+            if len(pos) > 1:
                 self._rec.log(f"world/trajectories/{name}",
                               rr.LineStrips3D([pos], colors=[colors.get(name, TARGET_COLOR)]),
                               static=True)
@@ -608,16 +616,48 @@ class Recorder:
             self._rec.disconnect()
 
 
+class _Path:
+    """A trajectory's points for the whole path drawn at the end, in bounded memory: every
+    `stride`-th point offered (and always the last), the stride doubling (and every other
+    point kept dropped) whenever PATH_MAX_POINTS are kept."""
+
+    def __init__(self, max_points: int = PATH_MAX_POINTS) -> None:
+        self.max_points = max(2, max_points)
+        self.stride = 1
+        self._flat: array[float] = array("d")
+        self._offered = 0
+        self._last: FloatArray | None = None
+
+    def add(self, point: FloatArray) -> None:
+        self._last = np.asarray(point, dtype=float)[:3]
+        if self._offered % self.stride == 0:
+            if len(self._flat) >= 3 * self.max_points:
+                kept = np.frombuffer(self._flat, dtype=float).reshape(-1, 3)[::2]
+                self._flat = array("d", kept.ravel().tolist())
+                self.stride *= 2
+            if self._offered % self.stride == 0:
+                self._flat.extend(self._last.tolist())
+        self._offered += 1
+
+    def points(self) -> FloatArray:
+        """(n, 3): the kept points and the last one offered."""
+        pos = np.frombuffer(self._flat, dtype=float).reshape(-1, 3)
+        if self._last is not None and (not len(pos) or not np.array_equal(pos[-1], self._last)):
+            pos = np.vstack([pos, self._last])
+        return pos
+
+
 class _ImageBatch:
-    """Camera frames, masks, boxes and outlines of up to IMAGE_BATCH_FRAMES frames, sent as
-    one column chunk per entity (and one of clears where a frame has none): one rerun
-    call per entity and batch instead of five log calls a frame, and ~30x fewer chunks in
-    the file (the batcher's wall-clock ticks made a chunk of nearly every logged frame).
-    Measured on a 300 s soak, it does not change the process's memory growth
-    (docs/recording.md, *Memory on long runs*)."""
+    """Camera frames, masks, boxes and outlines of up to IMAGE_BATCH_FRAMES frames (and
+    IMAGE_BATCH_BYTES), sent as one column chunk per entity (and one of clears where a
+    frame has none): one rerun call per entity and batch instead of five log calls a
+    frame, far fewer chunks in the file (the batcher's wall-clock ticks made a chunk of
+    nearly every logged frame), and memory flat over a long run (docs/recording.md,
+    *Memory over long runs*)."""
 
     def __init__(self) -> None:
         self.frames = 0
+        self.nbytes = 0  # of the JPEGs and masks held
         self.jpegs: list[tuple[float, bytes]] = []
         self.predicted: list[tuple[float, BoolArray, FloatArray, str]] = []
         self.truth: list[tuple[float, BoolArray, list[FloatArray]]] = []
@@ -632,12 +672,15 @@ class _ImageBatch:
         self.frames += 1
         if jpeg is not None:
             self.jpegs.append((t, jpeg))
+            self.nbytes += len(jpeg)
         if predicted is not None:
             mask, box, label = predicted
+            self.nbytes += mask.nbytes
             self.predicted.append((t, mask, np.asarray(box, float)[0], label))
         else:
             self.no_target.append(t)
         if truth is not None:
+            self.nbytes += truth.nbytes
             strips = _outline(truth)
             self.truth.append((t, truth, strips))
             if not strips:

@@ -109,9 +109,9 @@ def test_recording_has_trajectories_frames_masks_and_series(tmp_path: Path) -> N
 
 def test_frames_go_in_column_chunks_and_a_lost_target_is_cleared(tmp_path: Path) -> None:
     """100 frames, the target lost in frames 40-59: every image entity gets one chunk per
-    30 frames (plus one of clears), not one per frame (rerun keeps memory for every
-    chunk: a long run grew ~100 KB a simulated second); the predicted mask and box are
-    cleared exactly at the lost frames, and the masks read back pixel for pixel."""
+    IMAGE_BATCH_FRAMES frames (plus one of clears), not one per frame (rerun keeps memory
+    for every chunk: a long run grew ~100 KB a simulated second); the predicted mask and
+    box are cleared exactly at the lost frames, and the masks read back pixel for pixel."""
     from fan_sim.recording import IMAGE_BATCH_FRAMES
 
     path = tmp_path / "run.rrd"
@@ -132,7 +132,7 @@ def test_frames_go_in_column_chunks_and_a_lost_target_is_cleared(tmp_path: Path)
     for chunk in reader.stream(store=reader.recordings()[0]).to_chunks():
         if "sim_time" in chunk.to_record_batch().schema.names:
             chunks[chunk.entity_path] += 1
-    batches = -(-100 // IMAGE_BATCH_FRAMES)  # 4
+    batches = -(-100 // IMAGE_BATCH_FRAMES)
     assert chunks["/world/camera/image"] == batches
     assert chunks["/world/camera/image/ground_truth"] == batches
     assert chunks["/world/camera/image/predicted"] <= 2 * batches
@@ -151,6 +151,52 @@ def test_frames_go_in_column_chunks_and_a_lost_target_is_cleared(tmp_path: Path)
     assert len(buffers) == 100
     np.testing.assert_array_equal(np.array(buffers[0][0], np.uint8).reshape(48, 64),
                                   mask[0] * GROUND_TRUTH_CLASS)
+
+
+def _image_chunks(path: Path, entity: str) -> int:
+    reader = rrc.RrdReader(str(path))
+    return sum(1 for chunk in reader.stream(store=reader.recordings()[0]).to_chunks()
+               if chunk.entity_path == entity
+               and "sim_time" in chunk.to_record_batch().schema.names)
+
+
+def test_an_image_batch_is_bounded_in_bytes_too(tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """A large camera fills a batch's bytes before its frames: 20 frames of two 48x64
+    masks (6.1 KB, and the JPEG) under a 20 KB budget go in chunks of 3 frames."""
+    import fan_sim.recording as recording
+
+    monkeypatch.setattr(recording, "IMAGE_BATCH_BYTES", 20_000)
+    path = tmp_path / "run.rrd"
+    rec = Recorder(path, "test")
+    mask = np.zeros((1, 48, 64), bool)
+    mask[0, 10:20, 10:30] = True
+    target = Detections.from_masks(mask, np.array([0.9]), np.array([0]), ("car",))
+    for k in range(20):
+        frame = Frame(np.zeros((48, 64, 3), np.uint8), k / 30, K,
+                      Pose(np.array([0.0, 0.0, 4.0]), DOWN), k)
+        rec.log_step(frame, np.zeros(3), {}, "follow", {}, target, mask[0])
+    rec.close()
+    assert _image_chunks(path, "/world/camera/image/ground_truth") == 7  # 6 x 3 + 2
+    assert len(_columns(path)["/world/camera/image/ground_truth"]
+               ["SegmentationImage:buffer"]) == 20
+
+
+@pytest.mark.parametrize(("offered", "limit"), [(5, 100), (100, 100), (101, 100),
+                                                (10_000, 100), (12_345, 64)])
+def test_a_path_keeps_bounded_evenly_spaced_points_and_its_ends(offered: int,
+                                                                limit: int) -> None:
+    from fan_sim.recording import _Path
+
+    path = _Path(max_points=limit)
+    for i in range(offered):
+        path.add(np.array([float(i), 0.0, 0.0]))
+    xs = path.points()[:, 0]
+    assert len(xs) <= limit + 1  # the kept ones and the last
+    assert xs[0] == 0.0 and xs[-1] == offered - 1
+    steps = np.diff(xs[:-1]) if len(xs) > 2 else np.array([1.0])
+    assert np.all(steps == path.stride)  # evenly spaced before the last
+    assert len(xs) >= min(offered, limit // 2)
 
 
 @pytest.mark.parametrize("argument,expected_z", [(True, 7.0), (False, 4.0)])
