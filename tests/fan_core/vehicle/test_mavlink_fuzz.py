@@ -100,7 +100,10 @@ def test_random_input_never_stops_the_stream_or_changes_the_state(fly, examples:
         assert wait_for(lambda: vehicle.stats.from_others >= sent["other"], 2.0)
     finally:
         other.close()
-    assert sent["peer"] > examples and sent["other"] > examples
+    # Both senders had their share (what Hypothesis draws varies with what else ran in
+    # the process: 40 datagrams from others in 40 examples one time, 130 another).
+    assert sent["peer"] + sent["other"] >= 2 * examples
+    assert min(sent.values()) >= examples // 2
     stats = vehicle.stats
     assert stats.handler_errors == 0 and vehicle.io_alive
     assert stats.bad > 0  # the junk reached the parser and was refused there
