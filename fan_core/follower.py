@@ -16,7 +16,9 @@ which candidates can be the target (its motion gate) and which are known look-al
 the measurement (the tilt-corrected ray through the mask centroid, met with the target's
 plane) gated by the same estimate and fused; then the servo on the estimated offset,
 with the estimated velocity as feedforward and the tilt budget that keeps the target in
-view (fan_core.control.view).
+view (fan_core.control.view). When perception's results come `[servo] plan_min_period_s`
+or more apart, each command carries a plan: the servo's velocities along the prediction
+until the next result is due, which the vehicle flies in the meantime.
 
 While the target is lost (and on a frame where the tracker misses it), the follower flies
 along the predicted track for at most `[tracking] coast_s` and `coast_m` since the last
@@ -558,6 +560,7 @@ class Follower:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
         plan: FloatArray | None = None
+        effect = 0.0  # (vehicle clock) when the command takes effect, where it has a plan
         if est is not None and track is not None:
             # Where the target and the vehicle will be when the command takes effect.
             lead = self._lead_s()
@@ -571,6 +574,7 @@ class Follower:
             self._band(t, frame.intrinsics, prior, held=self.servo.limited)
             plan = self._plan(track, t + lead, (vehicle_xy, vehicle_v), xy, predicted,
                               frame.intrinsics, vs)
+            effect = self._clock.to_vehicle(t) + lead
         elif track is not None and track.last_seen is not None and self._searching(t) and \
                 self._search_moves(track, t):
             # Lost in plain view or at the image's edge, the prediction spent, and a hover
@@ -583,8 +587,7 @@ class Follower:
             xy = np.zeros(2)
         command = self._command(t, vs, xy, plan)
         self.vehicle.send_velocity(command)
-        self._planned = None if plan is None else \
-            (self._clock.to_vehicle(t) + self._lead_s(), command)
+        self._planned = None if plan is None else (effect, command)
         return FollowerStep(t, self.state, result, pixel, error, command, est, predicted,
                             rejected, prior)
 
@@ -701,13 +704,18 @@ class Follower:
         return turn_feedforward(est.velocity, est.acceleration, cfg.feedforward_lead_s,
                                 cfg.feedforward_turn_s)
 
-    def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
-                    est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:
+    def _view_budget(self, intrinsics: CameraIntrinsics) -> ViewBudget | None:
         cfg = self.servo_config
         if not cfg.keep_in_view:
             return None
-        budget = ViewBudget(intrinsics, self.mount, cfg.view_margin,
-                            cfg.velocity_time_constant_s)
+        return ViewBudget(intrinsics, self.mount, cfg.view_margin, cfg.velocity_time_constant_s)
+
+    def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
+                    est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:
+        cfg = self.servo_config
+        budget = self._view_budget(intrinsics)
+        if budget is None:
+            return None
         target = np.array([est.position[0], est.position[1], cfg.target_height_m])
         velocity, position, yaw = vs.velocity[:2].copy(), vs.position.copy(), vs.yaw
         return lambda command: budget.limit(command, velocity, target, position, yaw)
@@ -715,12 +723,10 @@ class Follower:
     def _plan_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState) -> PlanLimit | None:
         """The tilt budget along a plan: the rolled-out vehicle at its present height and
         heading."""
-        cfg = self.servo_config
-        if not cfg.keep_in_view:
+        budget = self._view_budget(intrinsics)
+        if budget is None:
             return None
-        budget = ViewBudget(intrinsics, self.mount, cfg.view_margin,
-                            cfg.velocity_time_constant_s)
-        z, yaw, height = float(vs.position[2]), vs.yaw, cfg.target_height_m
+        z, yaw, height = float(vs.position[2]), vs.yaw, self.servo_config.target_height_m
 
         def limit(command: FloatArray, here: FloatArray, velocity: FloatArray,
                   target: FloatArray) -> FloatArray:
