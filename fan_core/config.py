@@ -289,8 +289,7 @@ class ServoConfig(StrictModel):
         "tilt budget holds the command back, to widen the view; back down when it is safe "
         "(0: off)")
     climb_rate_mps: StrictFloat = Field(
-        1.5, gt=0.0, le=10.0, description="altitude band: how fast its altitude setpoint "
-        "climbs and descends (m/s; the altitude hold's own climb is at most 1 m/s)")
+        0.5, gt=0.0, le=10.0, description="altitude band: how fast it climbs and descends (m/s)")
     climb_edge: StrictFloat = Field(
         0.6, gt=0.0, lt=1.0, description="altitude band: the target counts as near the edge "
         "beyond this fraction of the image's half width / height from its centre")

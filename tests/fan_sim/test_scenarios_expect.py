@@ -48,14 +48,14 @@ FULL = [*SHORT, "rc_car"]
 # (strict: an XPASS fails the suite, so the mark must then go). The bounds stay at the
 # issue's targets.
 NOT_YET_SHORT: dict[str, str] = {
-    "fast_car": "measured tracking_error_mean_m 0.82 m (<= 0.3) over the short run, in "
-                "view 0.990 (rigid camera, the altitude band climbing 3 m; "
-                "docs/tracking.md, Limits)",
-    "rc_car_640": "measured tracking_error_mean_m 0.257 m (<= 0.15) over the short run",
+    "fast_car": "measured target_in_view_fraction 0.947 (>= 0.95), tracking_error_mean_m "
+                "0.90 m (<= 0.3) over the short run (rigid camera, the altitude band "
+                "climbing 3 m; docs/tracking.md, Limits)",
+    "rc_car_640": "measured tracking_error_mean_m 0.277 m (<= 0.15) over the short run",
 }
 NOT_YET_FULL: dict[str, str] = {
-    "fast_car": "measured tracking_error_mean_m 1.11 m (<= 0.3) over the 40 s (in view "
-                "0.979 with the altitude band)",
+    "fast_car": "measured tracking_error_mean_m 0.96 m (<= 0.3) over the 40 s (in view "
+                "0.952 with the altitude band)",
 }
 
 

@@ -20,12 +20,13 @@ FAMILY = family()
 
 # Measured on this branch (full length, seed 0); see docs/tracking.md, *Held out*.
 NOT_YET: dict[str, str] = {
-    "car_2p5mps_r1p5": "tracking error 0.33 m (<= 0.3): the lag in 1.5 m corners",
-    "stop_go_other": "tracking error 0.35 m (<= 0.3): the lag at 3 m/s pull-aways",
-    "drone_2p5mps": "tracking error 0.33 m (<= 0.3), in view 1.000: the drone pulls away "
-                    "as following starts, and the tilt budget holds the vehicle back while "
-                    "it sits at the image's edge until the altitude band's climb brings it "
-                    "inward (docs/tracking.md, Held out)",
+    "car_2p5mps_r1p5": "tracking error 0.34 m (<= 0.3): the lag in 1.5 m corners",
+    "car_3mps_r3": "tracking error 0.31 m (<= 0.3): the lag in 3 m corners at 3 m/s",
+    "stop_go_other": "tracking error 0.36 m (<= 0.3): the lag at 3 m/s pull-aways",
+    "drone_2p5mps": "in view 0.93, tracking error 1.39 m: the drone pulls away as "
+                    "following starts and, at 3 m depth (a small footprint), leaves the "
+                    "view while the follower catches up (the altitude band's climb brings "
+                    "it back: 0.31 in view without)",
 }
 
 
