@@ -42,7 +42,13 @@ import numpy as np
 
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.mount import GimbalModel
-from fan_core.control.servo import CameraMount, PlanLimit, Servo, turn_feedforward
+from fan_core.control.servo import (
+    CameraMount,
+    PlanLimit,
+    Servo,
+    lagged_step,
+    turn_feedforward,
+)
 from fan_core.control.view import ViewBudget
 from fan_core.estimation.measurement import (
     ground_measurement,
@@ -661,8 +667,7 @@ class Follower:
         for i in range(n):
             elapsed = vs.timestamp + (i + 0.5) * dt - effect
             wanted = command.velocity_at(elapsed)[:2] if elapsed >= 0.0 else v
-            v = v + (wanted - v) * min(dt / tau, 1.0)
-            here = here + v * dt
+            here, v = lagged_step(here, v, wanted, dt, tau)
         return here, v
 
     def _plan(self, track: _Track, start: float, vehicle: tuple[FloatArray, FloatArray],

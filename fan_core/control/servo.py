@@ -164,6 +164,14 @@ class LowPassFilter:
         return self._value.copy()
 
 
+def lagged_step(position: FloatArray, velocity: FloatArray, command: FloatArray,
+                dt: float, time_constant_s: float) -> tuple[FloatArray, FloatArray]:
+    """The vehicle `dt` later, its velocity loop a first-order lag of `time_constant_s`
+    towards `command`: (position, velocity), world xy."""
+    velocity = velocity + (command - velocity) * min(dt / time_constant_s, 1.0)
+    return position + velocity * dt, velocity
+
+
 # (command, vehicle_xy, vehicle_velocity, target_xy) -> command: a limit along a plan.
 PlanLimit = Callable[[FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
 
@@ -263,11 +271,9 @@ class Servo:
         flying = np.asarray(vehicle_velocity, dtype=float)[:2].copy()
         v = np.asarray(command, dtype=float)[:2].copy()
         bias = cfg.ki * self._integral if cfg.kind == "pid" else np.zeros(2)
-        response = min(step_s / cfg.velocity_time_constant_s, 1.0)
         knots = np.empty((len(targets), 2))
         for i, (position, feedforward) in enumerate(targets):
-            flying = flying + (v - flying) * response
-            here = here + flying * step_s
+            here, flying = lagged_step(here, flying, v, step_s, cfg.velocity_time_constant_s)
             wanted = cfg.kp * (np.asarray(position, dtype=float) - here) + bias
             if cfg.feedforward and feedforward is not None:
                 wanted = wanted + np.asarray(feedforward, dtype=float)

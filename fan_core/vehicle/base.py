@@ -74,8 +74,7 @@ def check_command(command: VelocityCommand) -> None:
     for name, value in (("yaw", command.yaw), ("yaw_rate", command.yaw_rate)):
         if value is None and name == "yaw":
             continue
-        if not isinstance(value, (int, float, np.floating, np.integer)) \
-                or not math.isfinite(float(value)):
+        if not _finite_number(value):
             raise VehicleError(f"velocity command refused: {name} is {value!r}; it must be a "
                                f"finite number in rad{'/s' if name == 'yaw_rate' else ''} "
                                f"(the last valid setpoint stays)")
@@ -84,12 +83,16 @@ def check_command(command: VelocityCommand) -> None:
 MAX_PLAN_S = 5.0  # a command flies by itself for at most this long (s)
 
 
+def _finite_number(value: object) -> bool:
+    return isinstance(value, (int, float, np.floating, np.integer)) \
+        and math.isfinite(float(value))
+
+
 def _check_plan(command: VelocityCommand) -> None:
     if command.plan is None:
         return
     step = command.plan_step_s
-    if not isinstance(step, (int, float, np.floating, np.integer)) or \
-            not math.isfinite(float(step)) or step <= 0.0:
+    if not _finite_number(step) or step <= 0.0:
         raise VehicleError(f"velocity command refused: plan_step_s is {step!r}; it must be a "
                            f"finite number of seconds > 0 (the last valid setpoint stays)")
     try:

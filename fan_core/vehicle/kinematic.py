@@ -33,7 +33,6 @@ class KinematicVehicle(Vehicle):
         self.velocity = np.zeros(3)
         self.mode = FlightMode.DISARMED
         self.commands: list[VelocityCommand] = []
-        self._setpoint = np.zeros(3)
         self._command_time = 0.0
         self._command: VelocityCommand | None = None
         self._altitude = 0.0
@@ -60,7 +59,7 @@ class KinematicVehicle(Vehicle):
                                    "call takeoff(altitude_m) first")
             if self.mode not in COMMANDABLE:
                 return
-            self.mode, self._setpoint = FlightMode.VELOCITY, np.array(command.velocity, float)
+            self.mode = FlightMode.VELOCITY
             self._command, self._command_time = command, self.time
             self.commands.append(command)
 
@@ -69,7 +68,7 @@ class KinematicVehicle(Vehicle):
             if self.mode in ON_GROUND:
                 raise VehicleError("hold refused: the vehicle is on the ground; call "
                                    "takeoff(altitude_m) first")
-            self.mode, self._setpoint = FlightMode.HOLD, np.zeros(3)
+            self.mode = FlightMode.HOLD
 
     def land(self) -> None:
         with self._lock:
@@ -99,8 +98,7 @@ class KinematicVehicle(Vehicle):
             if self._command is None or elapsed > self.command_timeout_s + self._command.plan_s:
                 self.mode = FlightMode.HOLD  # a stale command becomes a hover
                 return np.zeros(3)
-            return self._setpoint if self._command.plan is None else \
-                self._command.velocity_at(elapsed)
+            return self._command.velocity_at(elapsed)
         return np.zeros(3)
 
     def start_realtime(self, rate_hz: float = 200.0) -> KinematicVehicle:

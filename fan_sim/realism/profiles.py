@@ -14,6 +14,7 @@ ablation (majority voting 0.32 FPS, K-means 0.03 FPS, frame size not given).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -103,6 +104,17 @@ _CAMERA: dict[str, Any] = {
     "white_balance_tau_s": 10.0,
 }
 
+def merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`base` with `over` on top, table by table (over's values win)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merged(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 PROFILES: dict[str, dict[str, Any]] = {
     # Today's behaviour: every model off (the section's defaults).
     "ideal": {},
@@ -121,16 +133,12 @@ PROFILES: dict[str, dict[str, Any]] = {
         "camera": dict(_CAMERA),
         "estimator": dict(_EKF_GPS),
     },
-    # The paper's system around SAM + DINO: 1.7 s on the frames it detects on (the first
-    # detection, re-detections, look-alike checks), DeAOT with the DINO features it
-    # keeps (10.9 FPS, 92 ms) on the frames it only tracks.
-    "paper_sam_deaot": {
-        "pose": "estimated",
-        "latency": {"perception": "sam_dino", "tracking": "deaot_dino"},
-        "camera": dict(_CAMERA),
-        "estimator": dict(_EKF_GPS),
-    },
 }
+# The paper's system around SAM + DINO: 1.7 s on the frames it detects on (the first
+# detection, re-detections, look-alike checks), DeAOT with the DINO features it keeps
+# (10.9 FPS, 92 ms) on the frames it only tracks.
+PROFILES["paper_sam_deaot"] = merged(copy.deepcopy(PROFILES["paper_sam"]),
+                                     {"latency": {"tracking": "deaot_dino"}})
 ProfileName = Literal["ideal", "paper_dino", "paper_sam", "paper_sam_deaot"]
 
 # What a profile sets outside the [realism] section: models that live in other sections
@@ -143,17 +151,6 @@ OTHER_SECTIONS: dict[str, dict[str, Any]] = {
     "paper_sam": _WIND_3,
     "paper_sam_deaot": _WIND_3,
 }
-
-
-def merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """`base` with `over` on top, table by table (over's values win)."""
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merged(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def lookup(data: dict[str, Any], dotted: str) -> Any:
