@@ -303,6 +303,15 @@ class ServoConfig(StrictModel):
         "target's turn rate (normal acceleration / speed) times this (s): the command's delay "
         "and the estimate's lag behind the turn, led along the curved path, not the chord "
         "(0: the straight lead only)")
+    catch_up_out_s: StrictFloat = Field(
+        0.9, ge=0.0, le=5.0, description="catch-up: the tilt budget is released when holding "
+        "the target in view would keep the follower behind and a roll-out without it closes "
+        "the gap with the target without a fix for at most this (s): out of the image, then "
+        "a re-detection (its cost as measured), back in view by catch_up_horizon_s (0: never "
+        "released)")
+    catch_up_horizon_s: StrictFloat = Field(
+        2.0, gt=0.0, le=5.0, description="catch-up: how far ahead (s) the two roll-outs, with "
+        "and without the tilt budget, are compared")
     latency_s: Literal["auto"] | Annotated[StrictFloat, Field(ge=0.0, le=2.0)] = Field(
         "auto", description="how long after a frame's capture its command takes effect (s): "
         "the servo acts on the target and the vehicle predicted that far ahead. auto: "

@@ -16,9 +16,11 @@ which candidates can be the target (its motion gate) and which are known look-al
 the measurement (the tilt-corrected ray through the mask centroid, met with the target's
 plane) gated by the same estimate and fused; then the servo on the estimated offset,
 with the estimated velocity as feedforward and the tilt budget that keeps the target in
-view (fan_core.control.view). When perception's results come `[servo] plan_min_period_s`
-or more apart, each command carries a plan: the servo's velocities along the prediction
-until the next result is due, which the vehicle flies in the meantime.
+view (fan_core.control.view), released for a catch-up where holding the target in view
+would keep the follower behind it (fan_core.control.catch_up). When perception's results
+come `[servo] plan_min_period_s` or more apart, each command carries a plan: the servo's
+velocities along the prediction until the next result is due, which the vehicle flies in
+the meantime.
 
 While the target is lost (and on a frame where the tracker misses it), the follower flies
 along the predicted track for at most `[tracking] coast_s` and `coast_m` since the last
@@ -41,6 +43,7 @@ from typing import Protocol
 import numpy as np
 
 from fan_core.config import ServoConfig, TrackingConfig
+from fan_core.control.catch_up import outlook, worth_release
 from fan_core.control.mount import GimbalModel
 from fan_core.control.servo import (
     CameraMount,
@@ -84,6 +87,12 @@ _LEAD_WINDOW = 15  # frames over which perception's period is averaged
 _MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
 _PLAN_STEP_S = 0.1  # between a plan's commands
 _PLAN_SPAN = 1.25  # a plan covers this many perception periods (a late result included)
+_DETECT_WINDOW = 5  # detector frames over which a re-detection's cost is averaged
+_HELD_MPS = 0.05  # the budget changed the command by more than this: it holds it back
+_CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the held one's
+# A target accelerating more than this (m/s^2) is turning or braking: its prediction is not
+# what it will do (the straight-on roll-out of a car entering a 1 m corner flew past it).
+_MANOEUVRE_MPS2 = 1.0
 
 
 class FollowerState(str, Enum):
@@ -108,6 +117,7 @@ class PerceptionStep(Protocol):
     size_px: float
     rejected: int
     lookalikes: tuple[Lookalike, ...]
+    detector_ran: bool
 
 
 class Perception(Protocol):
@@ -213,8 +223,12 @@ class Follower:
         self._gimbal: GimbalModel | None = None
         self._last_frame_t: float | None = None
         self._frame_intervals: deque[float] = deque(maxlen=_LEAD_WINDOW)
+        # Intervals after the frames the detector ran on: what a re-detection costs.
+        self._detect_intervals: deque[float] = deque(maxlen=_DETECT_WINDOW)
+        self._detected_last = False  # the detector ran on the last frame
         # The last command sent with a plan, and when (vehicle clock) it takes effect.
         self._planned: tuple[float, VelocityCommand] | None = None
+        self._release_until = -math.inf  # the tilt budget is released for a catch-up
 
     @property
     def tracking(self) -> TrackingConfig:
@@ -284,6 +298,7 @@ class Follower:
         pose = self._camera_pose(self._state_at(tv) or vs, tv)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
+        self._detected_last = bool(result.detector_ran)
         pixel = _centroid(result)
         rejected = result.rejected
         accepted = False
@@ -575,7 +590,8 @@ class Follower:
             vehicle_xy, vehicle_v = self._vehicle_ahead(vs, ahead_s)
             error = ahead.position - vehicle_xy
             ff = self._feedforward(ahead)
-            limit = self._view_limit(frame.intrinsics, vs, ahead)
+            limit = self._view_limit(frame.intrinsics, vs, ahead, track if not predicted
+                                     else None, t, t + lead, (vehicle_xy, vehicle_v))
             xy = self.servo.update(error, t, feedforward=ff, limit=limit)
             self._band(t, frame.intrinsics, prior, held=self.servo.limited)
             plan = self._plan(track, t + lead, (vehicle_xy, vehicle_v), xy, predicted,
@@ -640,6 +656,15 @@ class Follower:
         self._last_frame_t = t
         if last is not None and 0.0 < t - last <= _MAX_LEAD_S:
             self._frame_intervals.append(t - last)
+            if self._detected_last:
+                self._detect_intervals.append(t - last)
+
+    def _redetect_s(self) -> float:
+        """What a re-detection costs as measured (s): the mean interval after the last
+        frames the detector ran on (behind a latest-frame reader, its processing time);
+        unknown (inf) before the first."""
+        d = self._detect_intervals
+        return sum(d) / len(d) if d else math.inf
 
     def _period_s(self) -> float:
         """Perception's period as measured (s; 0 before two frames)."""
@@ -689,17 +714,25 @@ class Follower:
         n = int(span / _PLAN_STEP_S + 1e-9)
         if n < 1:
             return None
-        ahead = track.filter.copy()
-        targets = []
-        for i in range(1, n + 1):
-            est = ahead.predict(start + i * _PLAN_STEP_S)
-            if est.position_std_m > self.tracking.coast_std_m:
-                break  # the prediction says little from here: the vehicle stops instead
-            targets.append((est.position, self._feedforward(est)))
+        targets = self._predicted(track, start, n)
         if not targets:
             return None
         return self.servo.plan(vehicle[0], vehicle[1], xy, targets, _PLAN_STEP_S,
                                self._plan_limit(intrinsics, vs))
+
+    def _predicted(self, track: _Track, start: float, n: int
+                   ) -> list[tuple[FloatArray, FloatArray | None]]:
+        """The target's predicted position and feedforward every _PLAN_STEP_S after
+        `start`, at most `n`, as far as the prediction is better than `[tracking]
+        coast_std_m` (beyond, it says little: the vehicle stops instead)."""
+        ahead = track.filter.copy()
+        targets: list[tuple[FloatArray, FloatArray | None]] = []
+        for i in range(1, n + 1):
+            est = ahead.predict(start + i * _PLAN_STEP_S)
+            if est.position_std_m > self.tracking.coast_std_m:
+                break
+            targets.append((est.position, self._feedforward(est)))
+        return targets
 
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
@@ -716,21 +749,63 @@ class Follower:
         return ViewBudget(intrinsics, self.mount, cfg.view_margin, cfg.velocity_time_constant_s)
 
     def _view_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState,
-                    est: TargetEstimate) -> Callable[[FloatArray], FloatArray] | None:
+                    est: TargetEstimate, track: _Track | None, t: float, start: float,
+                    vehicle: tuple[FloatArray, FloatArray]
+                    ) -> Callable[[FloatArray], FloatArray] | None:
+        """The tilt budget on this frame's command; released for a catch-up
+        (fan_core.control.catch_up) while the target is in sight (`track`, None while
+        coasting) and holding it in view would keep the follower behind."""
         cfg = self.servo_config
         budget = self._view_budget(intrinsics)
         if budget is None:
             return None
         target = np.array([est.position[0], est.position[1], cfg.target_height_m])
         velocity, position, yaw = vs.velocity[:2].copy(), vs.position.copy(), vs.yaw
-        return lambda command: budget.limit(command, velocity, target, position, yaw)
+
+        def limit(command: FloatArray) -> FloatArray:
+            held = budget.limit(command, velocity, target, position, yaw)
+            if track is None or cfg.catch_up_out_s <= 0.0 or \
+                    float(np.linalg.norm(held - command)) <= _HELD_MPS:
+                return held
+            if t < self._release_until or \
+                    self._release(track, start, vehicle, command, held, budget, vs):
+                return command
+            return held
+        return limit
+
+    def _release(self, track: _Track, start: float, vehicle: tuple[FloatArray, FloatArray],
+                 command: FloatArray, held: FloatArray, budget: ViewBudget,
+                 vs: VehicleState) -> bool:
+        """Whether to release the budget for a catch-up (and until when: the free
+        roll-out's excursion out of view and back)."""
+        cfg = self.servo_config
+        if float(np.linalg.norm(track.filter.estimate().acceleration)) > _MANOEUVRE_MPS2:
+            return False
+        steps = int(cfg.catch_up_horizon_s / _PLAN_STEP_S + 1e-9)
+        targets = self._predicted(track, start, steps)
+        if len(targets) < 2:
+            return False
+        z, yaw, height = float(vs.position[2]), vs.yaw, cfg.target_height_m
+        plan_limit = self._plan_limit_for(budget, vs)
+        kept = outlook(self.servo, budget, vehicle[0], vehicle[1], z, yaw, held, targets,
+                       _PLAN_STEP_S, height, plan_limit)
+        free = outlook(self.servo, budget, vehicle[0], vehicle[1], z, yaw, command, targets,
+                       _PLAN_STEP_S, height, None)
+        # Without a fix: out of the image, then a re-detection (1.7 s with SAM: never).
+        if not worth_release(kept, free, _CATCH_UP_GAIN,
+                             cfg.catch_up_out_s - self._redetect_s()):
+            return False
+        assert free.back_in_s is not None
+        self._release_until = start + free.back_in_s
+        return True
 
     def _plan_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState) -> PlanLimit | None:
+        budget = self._view_budget(intrinsics)
+        return None if budget is None else self._plan_limit_for(budget, vs)
+
+    def _plan_limit_for(self, budget: ViewBudget, vs: VehicleState) -> PlanLimit:
         """The tilt budget along a plan: the rolled-out vehicle at its present height and
         heading."""
-        budget = self._view_budget(intrinsics)
-        if budget is None:
-            return None
         z, yaw, height = float(vs.position[2]), vs.yaw, self.servo_config.target_height_m
 
         def limit(command: FloatArray, here: FloatArray, velocity: FloatArray,

@@ -28,6 +28,7 @@ class FakeResult:
     size_px: float = 0.0
     rejected: int = 0
     lookalikes: tuple = ()
+    detector_ran: bool = False
 
 
 class ProjectingPerception:

@@ -54,8 +54,8 @@ NOT_YET_SHORT: dict[str, str] = {
     "rc_car_640": "measured tracking_error_mean_m 0.277 m (<= 0.15) over the short run",
 }
 NOT_YET_FULL: dict[str, str] = {
-    "fast_car": "measured tracking_error_mean_m 0.96 m (<= 0.3) over the 40 s (in view "
-                "0.952 with the altitude band)",
+    "fast_car": "measured tracking_error_mean_m 0.92 m (<= 0.3) over the 40 s (in view "
+                "0.955 with the altitude band and the catch-up)",
 }
 
 

@@ -23,10 +23,6 @@ NOT_YET: dict[str, str] = {
     "car_2p5mps_r1p5": "tracking error 0.34 m (<= 0.3): the lag in 1.5 m corners",
     "car_3mps_r3": "tracking error 0.31 m (<= 0.3): the lag in 3 m corners at 3 m/s",
     "stop_go_other": "tracking error 0.36 m (<= 0.3): the lag at 3 m/s pull-aways",
-    "drone_2p5mps": "in view 0.93, tracking error 1.39 m: the drone pulls away as "
-                    "following starts and, at 3 m depth (a small footprint), leaves the "
-                    "view while the follower catches up (the altitude band's climb brings "
-                    "it back: 0.31 in view without)",
 }
 
 
@@ -42,6 +38,27 @@ def _failed(name: str, duration: float | None, tmp: Path) -> list[str]:
 def test_a_short_held_out_run_meets_the_targets(tmp_path: Path) -> None:
     """15 s of following: a 2 m/s car's first corners (1.2 m radius)."""
     assert _failed("car_2mps_r1p2", 15.0, tmp_path) == []
+
+
+@pytest.mark.parametrize("catch_up_out_s", [0.8, 0.0])
+def test_a_drone_pulling_away_is_caught_up(tmp_path: Path, catch_up_out_s: float) -> None:
+    """A 2.5 m/s drone already under way when following starts, 3 m below the camera
+    (a small footprint), at the image's edge: the tilt budget alone holds the vehicle
+    behind it (9 s: tracking error 3.3 m, in view 0.87); released for a catch-up
+    (fan_core.control.catch_up) the gap closes within a second, the drone out of the
+    image for 0.3 s (0.44 m, in view 0.97)."""
+    sc, _ = FAMILY["drone_2p5mps"]
+    sc = sc.model_copy(update={"servo": sc.servo.model_copy(
+        update={"catch_up_out_s": catch_up_out_s})})
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=9.0, progress=False,
+                                              record=False)).summary
+    if catch_up_out_s > 0:
+        assert s["tracking_error_mean_m"] <= 0.6
+        assert s["target_in_view_fraction"] >= 0.95
+    else:
+        assert s["tracking_error_mean_m"] >= 2.0
+        assert s["target_in_view_fraction"] <= 0.9
+    assert s["false_lock_frames"] == 0
 
 
 @pytest.mark.slow

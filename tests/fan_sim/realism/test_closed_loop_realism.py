@@ -9,12 +9,14 @@ tunnel at 25.4-26.9 s).
 The follower as the scenario configures it (P with the target-velocity feedforward)
 casts each frame with the vehicle's state at the frame's capture time, predicts the
 target and itself to when the command takes effect, and matches the measurement noise
-to its innovations (docs/tracking.md, *Latency and telemetry*). Measured over seeds 0-3
-(2026-12-22): following error 0.253 / 0.429 / 0.251 / 0.219 m, tracking error 0.347 /
-0.499 / 0.347 / 0.369 m, in view 1.0 (seed 1 is a strict xfail, below);
-without those (the follower before) it lost the car: in view 0.18-0.48, tracking error
-4.7-10 m. Without the feedforward the P servo follows too (following error 0.12-0.14 m,
-tracking error 0.61-0.73 m: it trails a 1 m/s car by v / kp = 0.67 m). Bounds:
+to its innovations (docs/tracking.md, *Latency and telemetry*), and releases the tilt
+budget for a catch-up (*Catch-up*). Measured over seeds 0-3 (2026-12-23): following
+error 0.178 / 0.263 / 0.260 / 0.219 m, tracking error 0.246 / 0.342 / 0.372 / 0.369 m, in
+view 0.994 / 0.989 / 0.977 / 1.000 (without the catch-up seed 1 ended 2 m behind the car
+after the tunnel's exit, 0.429 m of following error); without those (the follower
+before) it lost the car: in view 0.18-0.48, tracking error 4.7-10 m. Without the
+feedforward the P servo follows too (following error 0.12-0.14 m, tracking error
+0.61-0.73 m: it trails a 1 m/s car by v / kp = 0.67 m). Bounds:
 - following error <= 0.30 m, the ideal runs' own bound (test_closed_loop.py);
 - tracking error <= 0.5 m with the feedforward, <= 0.9 m without (the P lag, plus
   v x 64 ms of latency);
@@ -68,19 +70,8 @@ def test_the_scenarios_own_follower_still_follows(tmp_path: Path) -> None:
     _follows(_fly(tmp_path, feedforward=True), tracking_bound_m=0.5)
 
 
-# Seed 1 (measured, both at this stop's base and after it): following error 0.43 m,
-# tracking error 0.50 m, in view 1.000, reacquired at 0.00 s: the car leaves the tunnel at
-# the image's edge ahead of the vehicle, where the tilt budget holds the catch-up back
-# while the altitude band climbs (docs/tracking.md, Held out), and the run ends 3 s later
-# with the vehicle 2 m behind. The bound stays; the strict mark goes when it is met.
-_SEED_NOT_YET = {1: "following error 0.43 m (<= 0.30): 2 m behind the car after the "
-                    "tunnel's exit, the tilt budget holding the catch-up back"}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [
-    pytest.param(s, marks=[pytest.mark.xfail(strict=True, reason=_SEED_NOT_YET[s])]
-                 if s in _SEED_NOT_YET else []) for s in (1, 2, 3)])
+@pytest.mark.parametrize("seed", [1, 2, 3])
 def test_the_scenarios_own_follower_follows_over_seeds(tmp_path: Path, seed: int) -> None:
     _follows(_fly(tmp_path, feedforward=True, seed=seed), tracking_bound_m=0.5)
 
