@@ -779,7 +779,10 @@ class Follower:
         """Whether to release the budget for a catch-up (and until when: the free
         roll-out's excursion out of view and back)."""
         cfg = self.servo_config
-        if float(np.linalg.norm(track.filter.estimate().acceleration)) > _MANOEUVRE_MPS2:
+        # Without a fix: out of the image, then a re-detection (1.7 s with SAM: never).
+        max_out_s = cfg.catch_up_out_s - self._redetect_s()
+        if max_out_s <= 0.0 or \
+                float(np.linalg.norm(track.filter.estimate().acceleration)) > _MANOEUVRE_MPS2:
             return False
         steps = int(cfg.catch_up_horizon_s / _PLAN_STEP_S + 1e-9)
         targets = self._predicted(track, start, steps)
@@ -791,9 +794,7 @@ class Follower:
                        _PLAN_STEP_S, height, plan_limit)
         free = outlook(self.servo, budget, vehicle[0], vehicle[1], z, yaw, command, targets,
                        _PLAN_STEP_S, height, None)
-        # Without a fix: out of the image, then a re-detection (1.7 s with SAM: never).
-        if not worth_release(kept, free, _CATCH_UP_GAIN,
-                             cfg.catch_up_out_s - self._redetect_s()):
+        if not worth_release(kept, free, _CATCH_UP_GAIN, max_out_s):
             return False
         assert free.back_in_s is not None
         self._release_until = start + free.back_in_s

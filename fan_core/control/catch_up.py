@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fan_core.control.servo import PlanLimit, Servo, lagged_step
+from fan_core.control.servo import PlanLimit, Servo
 from fan_core.control.view import ViewBudget
 from fan_core.types import FloatArray
 
@@ -58,28 +58,27 @@ def outlook(servo: Servo, budget: ViewBudget, vehicle_xy: FloatArray, vehicle_ve
     """Roll the servo out from `command` (given now, the vehicle at `vehicle_xy` flying at
     `vehicle_velocity`, height `z`, heading `yaw`) along `targets` (the prediction every
     `step_s`: position, feedforward), with the plan's `limit` (the budget) or none."""
-    knots = servo.plan(vehicle_xy, vehicle_velocity, command, targets, step_s, limit)
-    tau = servo.config.velocity_time_constant_s
-    here = np.asarray(vehicle_xy, dtype=float)[:2].copy()
-    flying = np.asarray(vehicle_velocity, dtype=float)[:2].copy()
-    wanted = np.asarray(command, dtype=float)[:2].copy()
+    run = servo.rollout(vehicle_xy, vehicle_velocity, command, targets, step_s, limit)
+    n = len(targets)
+    if n == 0:
+        return Outlook(0.0, 0.0, 0.0, 0.0, 0.0)
+    # Each step starts where the last ended; its acceleration is its change of velocity.
+    starts = np.vstack([np.asarray(vehicle_xy, dtype=float)[:2], run.positions[:-1]])
+    before = np.vstack([np.asarray(vehicle_velocity, dtype=float)[:2], run.velocities[:-1]])
     out, inside_since = 0.0, 0.0
-    distances = []
     for i, (position, _) in enumerate(targets):
-        accel = (wanted - flying) * min(1.0 / tau, 1.0 / step_s)
         target = np.array([position[0], position[1], height_m])
-        violation = budget.violation(target, np.array([here[0], here[1], z]), yaw, accel)
+        violation = budget.violation(target, np.array([starts[i, 0], starts[i, 1], z]), yaw,
+                                     (run.velocities[i] - before[i]) / step_s)
         if violation > budget.margin or not math.isfinite(violation):
             out += step_s
         if violation > 0.0 or not math.isfinite(violation):
             inside_since = (i + 1) * step_s
-        here, flying = lagged_step(here, flying, wanted, step_s, tau)
-        distances.append(float(np.linalg.norm(np.asarray(position, dtype=float)[:2] - here)))
-        wanted = knots[i]
-    n = len(targets)
+    aims = np.array([np.asarray(p, dtype=float)[:2] for p, _ in targets])
+    distances = np.linalg.norm(aims - run.positions, axis=1)
     back_in = inside_since if inside_since < n * step_s else None
-    return Outlook(sum(distances) / max(n, 1), distances[0] if n else 0.0,
-                   distances[-1] if n else 0.0, out, back_in)
+    return Outlook(float(distances.mean()), float(distances[0]), float(distances[-1]), out,
+                   back_in)
 
 
 def worth_release(held: Outlook, free: Outlook, gain: float, max_out_s: float) -> bool:

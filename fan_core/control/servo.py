@@ -172,6 +172,16 @@ def lagged_step(position: FloatArray, velocity: FloatArray, command: FloatArray,
     return position + velocity * dt, velocity
 
 
+@dataclass(frozen=True)
+class Rollout:
+    """The servo rolled out (`Servo.rollout`), one row a step: `commands` given at its
+    end (world xy m/s: a plan's knots), the vehicle's `positions` and `velocities` then."""
+
+    commands: FloatArray
+    positions: FloatArray
+    velocities: FloatArray
+
+
 # (command, vehicle_xy, vehicle_velocity, target_xy) -> command: a limit along a plan.
 PlanLimit = Callable[[FloatArray, FloatArray, FloatArray, FloatArray], FloatArray]
 
@@ -256,24 +266,33 @@ class Servo:
     def plan(self, vehicle_xy: FloatArray, vehicle_velocity: FloatArray,
              command: FloatArray, targets: Sequence[tuple[FloatArray, FloatArray | None]],
              step_s: float, limit: PlanLimit | None = None) -> FloatArray:
-        """The commands to come, one every `step_s` after the one just given (`command`,
-        with the vehicle then at `vehicle_xy`, flying at `vehicle_velocity`): the servo
-        rolled out along the target's predicted positions and feedforwards (`targets`),
-        the vehicle reaching each command with its velocity loop's lag
-        (`velocity_time_constant_s`). (n, 2) world xy, m/s.
+        """The commands to come, one every `step_s` after the one just given: the
+        commands of `rollout`. (n, 2) world xy, m/s."""
+        return self.rollout(vehicle_xy, vehicle_velocity, command, targets, step_s,
+                            limit).commands
+
+    def rollout(self, vehicle_xy: FloatArray, vehicle_velocity: FloatArray,
+                command: FloatArray, targets: Sequence[tuple[FloatArray, FloatArray | None]],
+                step_s: float, limit: PlanLimit | None = None) -> Rollout:
+        """The servo rolled out along the target's predicted positions and feedforwards
+        (`targets`, one every `step_s`) after the command just given (`command`, with the
+        vehicle then at `vehicle_xy`, flying at `vehicle_velocity`), the vehicle reaching
+        each command with its velocity loop's lag (`velocity_time_constant_s`).
 
         P (and the integral PID has learnt; the derivative of a prediction adds nothing),
         with the speed clamp, the slew limit and `limit(command, vehicle_xy,
         vehicle_velocity, target_xy)` (the tilt budget, on the rolled-out vehicle); not
         the low-pass (a plan is smooth)."""
         cfg = self.config
-        here = np.asarray(vehicle_xy, dtype=float).copy()
+        here = np.asarray(vehicle_xy, dtype=float)[:2].copy()
         flying = np.asarray(vehicle_velocity, dtype=float)[:2].copy()
         v = np.asarray(command, dtype=float)[:2].copy()
         bias = cfg.ki * self._integral if cfg.kind == "pid" else np.zeros(2)
-        knots = np.empty((len(targets), 2))
+        n = len(targets)
+        knots, positions, velocities = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
         for i, (position, feedforward) in enumerate(targets):
             here, flying = lagged_step(here, flying, v, step_s, cfg.velocity_time_constant_s)
+            positions[i], velocities[i] = here, flying
             wanted = cfg.kp * (np.asarray(position, dtype=float) - here) + bias
             if cfg.feedforward and feedforward is not None:
                 wanted = wanted + np.asarray(feedforward, dtype=float)
@@ -282,7 +301,7 @@ class Servo:
             if limit is not None:
                 v = limit(v, here, flying, np.asarray(position, dtype=float))
             knots[i] = v
-        return knots
+        return Rollout(knots, positions, velocities)
 
     def _slew(self, command: FloatArray, timestamp: float) -> FloatArray:
         """Limit the change of the output to max_accel_mps2 (from rest on the first call)."""
