@@ -222,6 +222,19 @@ class TrackingConfig(StrictModel):
         description="... and, for a target that left the image (rather than one "
         "hidden, predicted straight on), while its predicted position is better than this (m, "
         "standard deviation): a target that turned out of view is soon anywhere")
+    coast_cover_s: StrictFloat = Field(
+        20.0, ge=0.0, le=600.0,
+        description="... but while a hidden target's prediction still lies on what hid it "
+        "(the same colour as where it went under: a long tunnel), coast_s and coast_m "
+        "count from there, for at most this long (s) after the last sighting (0: never)")
+    cover_tolerance: StrictFloat = Field(
+        0.06, gt=0.0, le=1.0,
+        description="... the prediction lies on the cover while the mean colour about it "
+        "differs from the cover's by at most this (RMS over R, G, B in 0-1)")
+    search_hover_s: StrictFloat = Field(
+        3.0, ge=0.0, le=600.0,
+        description="a target lost in plain view (not hidden), beyond the coast bounds: "
+        "hover where the coast ended this long (s), then fly over its last sighting")
     # -- identity of appearance (look-alikes) ----------------------------------------
     lookalike_check_s: StrictFloat = Field(
         0.5, ge=0.0, le=600.0,

@@ -24,7 +24,9 @@ the meantime.
 
 While the target is lost (and on a frame where the tracker misses it), the follower flies
 along the predicted track for at most `[tracking] coast_s` and `coast_m` since the last
-sighting (`FollowerStep.predicted`); beyond that it hovers at the follow altitude - a
+sighting, or, for a hidden target, since its prediction last lay on what hid it (the
+cover's colour, fan_core.estimation.cover: a long tunnel) (`FollowerStep.predicted`);
+beyond that it hovers at the follow altitude - a
 zero-velocity setpoint, not a mode change, so PX4 stays in OFFBOARD - and re-detection
 searches the whole frame, still refusing the look-alikes it knows. A measurement that the
 motion gate refuses is counted (`FollowerStep.rejected`, `Follower.rejected_jumps`) and
@@ -53,10 +55,12 @@ from fan_core.control.servo import (
     turn_feedforward,
 )
 from fan_core.control.view import ViewBudget
+from fan_core.estimation.cover import patch_colour, same_cover
 from fan_core.estimation.measurement import (
     ground_measurement,
     pixels_per_metre,
     project_covariance,
+    project_ground,
 )
 from fan_core.estimation.target_filter import (
     FilterParams,
@@ -74,6 +78,7 @@ from fan_core.types import (
     FlightMode,
     FloatArray,
     Frame,
+    ImageU8,
     Pose,
     VehicleState,
     VelocityCommand,
@@ -93,6 +98,9 @@ _CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the hel
 # A target accelerating more than this (m/s^2) is turning or braking: its prediction is not
 # what it will do (the straight-on roll-out of a car entering a 1 m corner flew past it).
 _MANOEUVRE_MPS2 = 1.0
+_COVER_AFTER_S = 0.2  # the cover's colour is taken this long after the target went under
+_COVER_PATCH = 0.35  # the cover's patch: this many target sizes in half-width
+_COVER_MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
 
 
 class FollowerState(str, Enum):
@@ -182,6 +190,13 @@ class _Track:
     expected: float = 0.0
     extra_noise: float = 0.0
     search_since: float | None = None  # when the search beyond the coast bounds began
+    # Hidden (fan_core.estimation.cover): the ground's colour behind it in its last
+    # complete view, when it went under, the cover's colour there, and the last frame its
+    # prediction still lay on that cover.
+    ground: FloatArray | None = None
+    hid_at: float | None = None
+    cover: FloatArray | None = None
+    covered: _Sighting | None = None
 
 
 class Follower:
@@ -310,6 +325,10 @@ class Follower:
                 accepted = self._fuse(m, result, ppm)
                 rejected += int(not accepted)
         self._observe_lookalikes(result, frame.intrinsics, pose, t)
+        if accepted:
+            self._watch_ground(frame.image, frame.intrinsics, pose, result)
+        else:
+            self._watch_cover(frame.image, prior, t)
         self.rejected_jumps += rejected
         return self._act(frame, vs, result, prior, pixel if accepted else None, accepted,
                          rejected)
@@ -412,11 +431,11 @@ class Follower:
             not self._may_coast(t)
 
     def _search_moves(self, track: _Track, t: float) -> bool:
-        """The search first hovers where the coast ended for `coast_s` (a target that
-        moves on is usually seen again there), then moves over the last sighting."""
+        """The search first hovers where the coast ended for `search_hover_s` (a target
+        that moves on is usually seen again there), then moves over the last sighting."""
         if track.search_since is None:
             track.search_since = t
-        return t - track.search_since >= self.tracking.coast_s
+        return t - track.search_since >= self.tracking.search_hover_s
 
     def _reach_m(self, track: _Track, t: float) -> float:
         """How far the target can be from its last sighting: the gate's floor plus its
@@ -600,7 +619,7 @@ class Follower:
         elif track is not None and track.last_seen is not None and self._searching(t) and \
                 self._search_moves(track, t):
             # Lost in plain view or at the image's edge, the prediction spent, and a hover
-            # of coast_s found nothing: fly over the last sighting, the centre of the
+            # of search_hover_s found nothing: fly over the last sighting, the centre of the
             # search disc (a target that stopped just out of the image is then in it).
             error = track.last_seen.position - vs.position[:2]
             xy = self.servo.update(error, t)
@@ -623,6 +642,49 @@ class Follower:
                 track.last_seen.timestamp - clean.timestamp <= _CLEAN_WITHIN_S:
             track.filter = clean.copy()
         track.filter.hide()
+        track.hid_at, track.cover, track.covered = track.filter.timestamp, None, None
+
+    def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                      result: PerceptionStep) -> None:
+        """In a complete view: the ground's colour a target size behind the moving target
+        (what a cover must differ from to be told apart)."""
+        track = self._track
+        if track is None or self.tracking.coast_cover_s <= 0.0 or \
+                result.visible_fraction < self.tracking.min_visible_fraction:
+            return
+        est = track.filter.estimate()
+        speed = float(np.linalg.norm(est.velocity))
+        if speed < _COVER_MIN_SPEED_MPS:
+            return
+        behind = est.position - est.velocity / speed * track.size_m
+        h = self.servo_config.target_height_m
+        pixel = project_ground(behind, intrinsics, pose, h)
+        ppm = pixels_per_metre(behind, intrinsics, pose, h)
+        if pixel is not None and ppm:
+            colour = patch_colour(image, pixel, max(_COVER_PATCH * track.size_m * ppm, 1.0))
+            if colour is not None:
+                track.ground = colour
+
+    def _watch_cover(self, image: ImageU8, prior: TargetPrior, t: float) -> None:
+        """While the target is hidden: the cover's colour at the prediction once it is
+        well under (_COVER_AFTER_S), then whether the prediction still lies on it."""
+        track = self._track
+        cfg = self.tracking
+        if track is None or not track.filter.hidden or track.hid_at is None or \
+                cfg.coast_cover_s <= 0.0 or prior.center_px is None or not prior.px_per_m:
+            return
+        radius = max(_COVER_PATCH * track.size_m * prior.px_per_m, 1.0)
+        colour = patch_colour(image, prior.center_px, radius)
+        if colour is None:
+            return
+        if track.cover is None:
+            # A cover that looks like the ground it hides cannot be told from it.
+            if t - track.hid_at >= _COVER_AFTER_S and track.ground is not None and \
+                    not same_cover(track.ground, colour, cfg.cover_tolerance):
+                track.cover = colour
+            return
+        if same_cover(track.cover, colour, cfg.cover_tolerance):
+            track.covered = _Sighting(t, track.filter.peek(t).position)
 
     def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
         """Was the target lost at (or beyond) the image's border rather than hidden? Then
@@ -641,12 +703,18 @@ class Follower:
         if track is None or track.last_seen is None:
             return False
         cfg = self.tracking
-        if t - track.last_seen.timestamp > cfg.coast_s:
+        since = track.last_seen
+        covered = track.covered
+        if track.filter.hidden and covered is not None and \
+                covered.timestamp > since.timestamp and \
+                t - since.timestamp <= cfg.coast_cover_s:
+            since = covered  # still under what hid it: the bounds count from there
+        if t - since.timestamp > cfg.coast_s:
             return False
         est = track.filter.peek(t)
         if not track.filter.hidden and est.position_std_m > cfg.coast_std_m:
             return False  # it left the image manoeuvring: its prediction soon says little
-        ahead = est.position - track.last_seen.position
+        ahead = est.position - since.position
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
 
     def _note_frame_time(self, t: float) -> None:

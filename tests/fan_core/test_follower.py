@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pytest
 
@@ -342,7 +343,7 @@ def test_a_shoved_target_is_found_again_where_it_stopped(distance, duration):
     stopped = t0 + duration
     lost = [t for t, s in states if s is FollowerState.LOST]
     back = [t for t, s in states if s is FollowerState.FOLLOW and lost and t > lost[-1]]
-    # Beyond the coast bounds (<= 1 s here), a hover of coast_s (3 s), then a flight back
+    # Beyond the coast bounds (<= 1 s here), a hover of search_hover_s (3 s), then a flight back
     # at 0.5 m/s: within 6 s.
     assert back and back[0] - stopped < 6.0, (lost[:1], lost[-1:], back[:1])
     assert states[-1][1] is FollowerState.FOLLOW
@@ -540,3 +541,51 @@ def test_a_vehicle_on_its_own_clock_is_followed_alike(offset):
     _run(follower, vehicle, perception, 10.0, target_velocity=(1.0, 0.0))
     assert abs(perception.target[0] - vehicle.position[0]) < 0.05
     np.testing.assert_allclose(follower.estimate.velocity, [1.0, 0.0], atol=0.02)
+
+
+GROUND_RGB, ROOF_RGB = (90, 110, 70), (180, 180, 195)
+
+
+def _tunnel_image(vehicle: KinematicVehicle, x0: float, x1: float, roof=ROOF_RGB):
+    """The fake camera's view of a ground of GROUND_RGB with a tunnel's roof over
+    x0..x1, |y| <= 0.4 (world, m)."""
+    pose = CameraMount.downward().camera_pose(vehicle.position, np.array([1.0, 0, 0, 0]))
+    corners = np.array([[x0, -0.4, 0.0], [x1, -0.4, 0.0], [x1, 0.4, 0.0], [x0, 0.4, 0.0]])
+    px = K.project((pose.rotation().T @ (corners - pose.position).T).T)
+    image = np.empty((K.height, K.width, 3), np.uint8)
+    image[:] = GROUND_RGB
+    cv2.fillPoly(image, [np.round(px).astype(np.int32)], roof)
+    return image
+
+
+def _through_tunnel(follower, vehicle, perception, length, roof=ROOF_RGB):
+    """The target drives at 0.8 m/s through a tunnel of `length` (m) that starts 1 m ahead
+    of it; returns the follower's distance behind it as it comes out, and the commands
+    given while it was hidden."""
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    x0, x1, speed, dt = 1.0, 1.0 + length, 0.8, 0.01
+    for i in range(int((length + 1.5) / speed / dt)):
+        vehicle.step(dt)
+        perception.target[0] += speed * dt
+        if i % 3 == 0:
+            perception.hidden = x0 <= perception.target[0] <= x1
+            follower.on_frame(Frame(_tunnel_image(vehicle, x0, x1, roof), vehicle.time, K))
+            if perception.target[0] >= x1:
+                return perception.target[0] - vehicle.position[0]
+    raise AssertionError("the target never came out")
+
+
+@pytest.mark.parametrize("cover_s,roof,behind_m", [
+    (20.0, ROOF_RGB, (-0.3, 0.3)),    # the roof is not the ground: coasts to the exit
+    (0.0, ROOF_RGB, (2.0, 3.5)),      # no cover: hovers 1.5 s after it went under
+    (20.0, GROUND_RGB, (2.0, 3.5)),   # a roof the ground's colour cannot be told from it
+])
+def test_a_long_tunnel_is_coasted_through_while_the_prediction_is_under_its_roof(
+        cover_s, roof, behind_m):
+    """A 4 m tunnel at 0.8 m/s hides the target for 5 s, coast_s is 1.5 s: the coast goes
+    on while the prediction still lies on what hid the target (the roof's colour), so the
+    follower is over the target as it comes out, not 2-3 m behind."""
+    vehicle, perception, follower = _make(coast_s=1.5, coast_cover_s=cover_s)
+    behind = _through_tunnel(follower, vehicle, perception, 4.0, roof)
+    assert behind_m[0] <= behind <= behind_m[1]

@@ -1,6 +1,6 @@
 """A held-out family of scenarios: the classes of issue #10, at settings the shipped
 scenarios do not have (other speeds and corner radii, other stop timings, tunnels of
-3-6 m with a turn after the exit, twins crossing or parked elsewhere, a 1280x720 camera,
+3-8 m with a turn after the exit, twins crossing or parked elsewhere, a 1280x720 camera,
 altitudes 3-7 m, a flying target). They are not shipped and not tuned on: they measure
 how the follower generalises.
 
@@ -157,6 +157,7 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("stop_go_other", "stop_go", _stop_go, 30.0)
     add("tunnel_3m_turn", "long_tunnel", _tunnel_then_turn(3.0), 30.0, TUNNEL_BOUNDS)
     add("tunnel_6m_turn", "long_tunnel", _tunnel_then_turn(6.0), 30.0, TUNNEL_BOUNDS)
+    add("tunnel_8m_turn", "long_tunnel", _tunnel_then_turn(8.0), 30.0, TUNNEL_BOUNDS)
     add("twin_crossing_straight", "twin_crossing", _twin("crossing_straight"), 20.0,
         {**BOUNDS, "tracking_error_mean_m": "<= 0.3"})
     add("twin_crossing_corner", "twin_crossing", _twin("crossing_corner"), 20.0,

@@ -61,6 +61,30 @@ def test_a_drone_pulling_away_is_caught_up(tmp_path: Path, catch_up_out_s: float
     assert s["false_lock_frames"] == 0
 
 
+@pytest.mark.parametrize("coast_cover_s", [20.0, 0.0])
+def test_a_slow_car_is_coasted_through_a_long_tunnel(tmp_path: Path,
+                                                     coast_cover_s: float) -> None:
+    """An 8 m tunnel hides a 1.2 m/s car for 6.7 s, more than coast_s (3 s): coasting on
+    while the prediction lies on the tunnel's roof (fan_core.estimation.cover), the
+    follower is over the car as it comes out (the turn after the exit in view); with the
+    3 s bound alone it hovers 3.7 m behind the car as it comes out, and the car turns
+    away unseen."""
+    sc, _ = FAMILY["tunnel_8m_turn"]
+    sc = sc.model_copy(update={"tracking": sc.tracking.model_copy(
+        update={"coast_cover_s": coast_cover_s})})
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=21.0, progress=False,
+                                              record=False)).summary
+    (occlusion,) = [o for o in s["occlusions"] if o["end_s"]]
+    if coast_cover_s > 0:
+        assert occlusion["reacquired_after_s"] is not None
+        assert occlusion["reacquired_after_s"] <= 0.5
+        assert s["target_in_view_fraction"] >= 0.95
+    else:
+        assert occlusion["reacquired_after_s"] is None
+        assert s["target_in_view_fraction"] <= 0.9
+    assert s["false_lock_frames"] == 0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
     pytest.param(n, marks=[pytest.mark.xfail(strict=True, reason=NOT_YET[n])]

@@ -1,0 +1,42 @@
+"""The cover's colour test: patch means, the image's border, the tolerance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fan_core.estimation.cover import patch_colour, same_cover
+
+
+def _image() -> np.ndarray:
+    image = np.zeros((40, 60, 3), np.uint8)
+    image[:, :30] = (255, 0, 0)
+    image[:, 30:] = (0, 0, 255)
+    return image
+
+
+@pytest.mark.parametrize("pixel,radius,expected", [
+    ((10.0, 20.0), 3.0, (1.0, 0.0, 0.0)),         # inside the red half
+    ((45.0, 20.0), 3.0, (0.0, 0.0, 1.0)),         # inside the blue half
+    ((29.0, 20.0), 2.0, (0.6, 0.0, 0.4)),         # astride: 3 of 5 columns red
+    ((10.0, 20.0), 0.2, (1.0, 0.0, 0.0)),         # a radius under a pixel is one pixel's
+])
+def test_patch_colour_is_the_mean_rgb_of_the_square(pixel, radius, expected):
+    np.testing.assert_allclose(patch_colour(_image(), pixel, radius), expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("pixel", [(1.0, 20.0), (58.5, 20.0), (10.0, 0.5), (10.0, 39.0),
+                                   (-5.0, 20.0), (math.nan, 20.0), (10.0, math.inf)])
+def test_a_patch_not_wholly_in_the_image_has_no_colour(pixel):
+    assert patch_colour(_image(), pixel, 3.0) is None
+
+
+@pytest.mark.parametrize("delta,tolerance,same", [
+    (0.0, 0.06, True), (0.05, 0.06, True), (0.07, 0.06, False), (0.3, 0.06, False),
+    (0.3, 0.5, True),
+])
+def test_same_cover_is_an_rms_difference_within_the_tolerance(delta, tolerance, same):
+    cover = np.array([0.7, 0.7, 0.76])
+    assert same_cover(cover, cover + delta, tolerance) is same
