@@ -212,8 +212,9 @@ class SimVehicle(Vehicle):
             down = lim.land_speed_mps if height > 0.5 else max(0.3, lim.land_speed_mps * height * 2)
             sp = (_clamp(kp * (hx - px), 1.0), _clamp(kp * (hy - py), 1.0), -down)
             # Touchdown: on the ground, or stopped while still commanding >= 0.3 m/s
-            # down (landed on something: the tunnel's roof, a target).
-            if (height < 0.03 and abs(vz) < 0.1) or (height < 0.6 and abs(vz) < 0.05):
+            # down, at any height (landed on something: a tunnel's roof, a bridge's deck,
+            # a target); the descent is under way within the 0.5 s this must last.
+            if (height < 0.03 and abs(vz) < 0.1) or abs(vz) < 0.05:
                 if self._landed_since is None:
                     self._landed_since = t
                 elif t - self._landed_since > 0.5:

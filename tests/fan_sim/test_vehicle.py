@@ -140,6 +140,27 @@ def test_hold_and_land(brick_scenario: Scenario) -> None:
     assert np.all(world.motor_commands() == 0.0)
 
 
+@pytest.mark.parametrize("height", [0.4, 1.0, 2.0])
+def test_lands_on_what_is_below(brick_scenario: Scenario, height: float) -> None:
+    """Landing over a box (a bridge's deck, a tunnel's roof): touchdown on its top, at
+    any height, not a descent that never ends."""
+    data = brick_scenario.model_dump(mode="json")
+    data.pop("source", None)
+    x, y = data["vehicle"]["start"]
+    data["occluders"] = [{"type": "box", "name": "box", "position": [x + 1.0, y],
+                          "size": [1.5, 1.5, height]}]
+    world = hovering_world(Scenario.model_validate(data))
+    fly(world, [1.0, 0.0, 0.0], 1.0)
+    world.vehicle.hold()
+    world.step_until(world.time + 3.0)
+    world.vehicle.land()
+    while world.vehicle.mode is FlightMode.LANDING:
+        world.step_until(world.time + 0.1)
+        assert world.time < 40.0, "no touchdown"
+    assert world.vehicle.mode is FlightMode.LANDED
+    assert world.vehicle.state().position[2] == pytest.approx(height, abs=0.2)
+
+
 def test_requests_refused_on_the_ground(brick_scenario: Scenario) -> None:
     world = World(brick_scenario, segmentation=False)
     with pytest.raises(VehicleError, match="take off first"):

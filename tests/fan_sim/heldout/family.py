@@ -1,8 +1,8 @@
 """A held-out family of scenarios: the classes of issue #10, at settings the shipped
 scenarios do not have (other speeds and corner radii, other stop timings, tunnels of
-3-8 m with a turn after the exit, twins crossing or parked elsewhere, a 1280x720 camera,
-altitudes 3-7 m, a flying target). They are not shipped and not tuned on: they measure
-how the follower generalises.
+3-8 m and a 7 m wide bridge with a turn after the exit, twins crossing or parked
+elsewhere, a 1280x720 camera, altitudes 3-7 m, a flying target). They are not shipped
+and not tuned on: they measure how the follower generalises.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -98,6 +98,18 @@ def _tunnel_then_turn(length: float) -> Callable[[dict[str, Any]], None]:
     return change
 
 
+def _bridge_then_turn(width: float) -> Callable[[dict[str, Any]], None]:
+    """A bridge whose deck is `width` wide along the car's path, where the tunnel of
+    `_tunnel_then_turn` would be: another occluder, raised 0.8 m, that hides it as long."""
+    def change(d: dict[str, Any]) -> None:
+        _tunnel_then_turn(width)(d)
+        tunnel = d.pop("tunnels")[0]
+        d["occluders"] = [{"type": "bridge", "name": "bridge", "position": tunnel["position"],
+                           "yaw_deg": 90.0, "length_m": 3.0, "width_m": width,
+                           "clearance_m": 0.8}]
+    return change
+
+
 def _twin(where: str) -> Callable[[dict[str, Any]], None]:
     def change(d: dict[str, Any]) -> None:
         if where == "crossing_straight":  # crosses the north straight, no tunnel there
@@ -158,6 +170,7 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("tunnel_3m_turn", "long_tunnel", _tunnel_then_turn(3.0), 30.0, TUNNEL_BOUNDS)
     add("tunnel_6m_turn", "long_tunnel", _tunnel_then_turn(6.0), 30.0, TUNNEL_BOUNDS)
     add("tunnel_8m_turn", "long_tunnel", _tunnel_then_turn(8.0), 30.0, TUNNEL_BOUNDS)
+    add("bridge_7m_turn", "long_tunnel", _bridge_then_turn(7.0), 30.0, TUNNEL_BOUNDS)
     add("twin_crossing_straight", "twin_crossing", _twin("crossing_straight"), 20.0,
         {**BOUNDS, "tracking_error_mean_m": "<= 0.3"})
     add("twin_crossing_corner", "twin_crossing", _twin("crossing_corner"), 20.0,
