@@ -101,6 +101,7 @@ _MANOEUVRE_MPS2 = 1.0
 _COVER_AFTER_S = 0.2  # the cover's colour is taken this long after the target went under
 _COVER_PATCH = 0.35  # the cover's patch: this many target sizes in half-width
 _COVER_MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
+_COVER_RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
 
 
 class FollowerState(str, Enum):
@@ -322,13 +323,16 @@ class Follower:
             if m is not None:
                 ppm = pixels_per_metre(m.position, frame.intrinsics, pose,
                                        self.servo_config.target_height_m)
-                accepted = self._fuse(m, result, ppm)
+                if self._emerges(frame.image, frame.intrinsics, pose, m, t):
+                    accepted = self._fuse(m, result, ppm)
+                else:
+                    self._refuse_off_cover(m, result, ppm, t)
                 rejected += int(not accepted)
         self._observe_lookalikes(result, frame.intrinsics, pose, t)
         if accepted:
             self._watch_ground(frame.image, frame.intrinsics, pose, result)
         else:
-            self._watch_cover(frame.image, prior, t)
+            self._watch_cover(frame.image, frame.intrinsics, pose, prior, t)
         self.rejected_jumps += rejected
         return self._act(frame, vs, result, prior, pixel if accepted else None, accepted,
                          rejected)
@@ -665,26 +669,76 @@ class Follower:
             if colour is not None:
                 track.ground = colour
 
-    def _watch_cover(self, image: ImageU8, prior: TargetPrior, t: float) -> None:
+    def _watch_cover(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                     prior: TargetPrior, t: float) -> None:
         """While the target is hidden: the cover's colour at the prediction once it is
-        well under (_COVER_AFTER_S), then whether the prediction still lies on it."""
+        well under (_COVER_AFTER_S), then whether the prediction still lies on it - or
+        beside it, up to a target size across its motion: a prediction straight on drifts
+        across a tunnel's roof by the heading's error, the car inside does not."""
         track = self._track
         cfg = self.tracking
         if track is None or not track.filter.hidden or track.hid_at is None or \
                 cfg.coast_cover_s <= 0.0 or prior.center_px is None or not prior.px_per_m:
             return
         radius = max(_COVER_PATCH * track.size_m * prior.px_per_m, 1.0)
-        colour = patch_colour(image, prior.center_px, radius)
-        if colour is None:
-            return
         if track.cover is None:
+            colour = patch_colour(image, prior.center_px, radius)
             # A cover that looks like the ground it hides cannot be told from it.
-            if t - track.hid_at >= _COVER_AFTER_S and track.ground is not None and \
+            if colour is not None and t - track.hid_at >= _COVER_AFTER_S and \
+                    track.ground is not None and \
                     not same_cover(track.ground, colour, cfg.cover_tolerance):
                 track.cover = colour
             return
-        if same_cover(track.cover, colour, cfg.cover_tolerance):
-            track.covered = _Sighting(t, track.filter.peek(t).position)
+        est = track.filter.peek(t)
+        if any(self._on_cover(image, intrinsics, pose, point, radius)
+               for point in _across(est.position, est.velocity, track.size_m)):
+            track.covered = _Sighting(t, est.position)
+
+    def _on_cover(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                  point: FloatArray, radius_px: float) -> bool:
+        track = self._track
+        assert track is not None and track.cover is not None
+        pixel = project_ground(point, intrinsics, pose, self.servo_config.target_height_m)
+        colour = None if pixel is None else patch_colour(image, pixel, radius_px)
+        return colour is not None and \
+            same_cover(track.cover, colour, self.tracking.cover_tolerance)
+
+    def _emerges(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                 m: GroundMeasurement, t: float) -> bool:
+        """While the prediction lies on what hid the target, the target can only be seen
+        coming out from under it: the cover lies a target size behind what is seen
+        (against the predicted motion). A look-alike waiting in the open beyond a long
+        tunnel's exit is not taken for it, however wide the gate has grown meanwhile.
+        True where it cannot be told (no cover, the prediction off it, too slow, the
+        patch out of the image)."""
+        track = self._track
+        if track is None or not track.filter.hidden or track.cover is None or \
+                track.covered is None or t - track.covered.timestamp > _COVER_RECENT_S:
+            return True
+        velocity = track.filter.peek(t).velocity
+        speed = float(np.linalg.norm(velocity))
+        if speed < _COVER_MIN_SPEED_MPS:
+            return True
+        behind = m.position - velocity / speed * track.size_m
+        h = self.servo_config.target_height_m
+        pixel = project_ground(behind, intrinsics, pose, h)
+        ppm = pixels_per_metre(behind, intrinsics, pose, h)
+        if pixel is None or not ppm:
+            return True
+        colour = patch_colour(image, pixel, max(_COVER_PATCH * track.size_m * ppm, 1.0))
+        return colour is None or same_cover(track.cover, colour, self.tracking.cover_tolerance)
+
+    def _refuse_off_cover(self, m: GroundMeasurement, result: PerceptionStep,
+                          ppm: float | None, t: float) -> None:
+        """Not the target (`_emerges`): search on, and keep it as a look-alike, so it is
+        avoided when the target does come out beside it."""
+        if result.state is PerceptionState.TRACKING and self.perception is not None:
+            self.perception.drop()
+        if self._nearest_lookalike(m) is None and len(self._lookalikes) < _MAX_LOOKALIKES:
+            size_px = result.size_px or _mask_size_px(result.target)
+            f = self._new_filter()
+            f.initialize(m, velocity_std_mps=0.5 * self.tracking.max_speed_mps)
+            self._lookalikes.append(_Lookalike(f, size_px / ppm if ppm else 0.0, t, False))
 
     def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
         """Was the target lost at (or beyond) the image's border rather than hidden? Then
@@ -916,6 +970,16 @@ class Follower:
             knots = np.column_stack([plan, vz * decay])
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw, plan=knots, plan_step_s=_PLAN_STEP_S)
+
+
+def _across(position: FloatArray, velocity: FloatArray, size_m: float) -> list[FloatArray]:
+    """`position`, then points half and one `size_m` to either side of the motion
+    (`position` alone when it is too slow to have a direction)."""
+    speed = float(np.linalg.norm(velocity))
+    if speed < _COVER_MIN_SPEED_MPS:
+        return [position]
+    side = np.array([-velocity[1], velocity[0]]) / speed * size_m
+    return [position + k * side for k in (0.0, 0.5, -0.5, 1.0, -1.0)]
 
 
 def _centroid(result: PerceptionStep) -> tuple[float, float] | None:

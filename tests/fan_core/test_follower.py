@@ -589,3 +589,53 @@ def test_a_long_tunnel_is_coasted_through_while_the_prediction_is_under_its_roof
     vehicle, perception, follower = _make(coast_s=1.5, coast_cover_s=cover_s)
     behind = _through_tunnel(follower, vehicle, perception, 4.0, roof)
     assert behind_m[0] <= behind <= behind_m[1]
+
+
+class TwinAtTheExit(ProjectingPerception):
+    """A twin parked in the open: while the target is hidden, it is what a re-detection
+    finds (reported as the target); beside the visible target it is a look-alike."""
+
+    def __init__(self, vehicle: KinematicVehicle, twin: np.ndarray) -> None:
+        super().__init__(vehicle)
+        self.twin = twin
+
+    def process(self, frame: Frame, prior=None) -> FakeResult:
+        if not self.hidden:
+            self.lookalikes = [self.twin]
+            return super().process(frame, prior)
+        self.lookalikes, self.report_at, self.hidden = [], self.twin, False
+        try:
+            return super().process(frame, prior)
+        finally:
+            self.report_at, self.hidden = None, True
+
+
+@pytest.mark.parametrize("cover_s", [20.0, 0.0])
+def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
+    """A twin parked beside a 4 m tunnel, 0.5 m before its exit and 0.5 m to the side,
+    is in view while the target is still inside (5 s hidden, coast_s 1.5 s) and within
+    the gate that the hiding has widened: nothing of the roof lies behind it, so it does
+    not come out from under the cover and is kept as a look-alike; the target is followed
+    out. Without the cover the follower hovers short of the exit and takes the twin."""
+    vehicle = KinematicVehicle()
+    perception = TwinAtTheExit(vehicle, np.array([4.5, 0.5, 0.0]))
+    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0,
+                        tracking=TrackingConfig(coast_s=1.5, coast_cover_s=cover_s))
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    on_twin = 0
+    for i in range(int(7.0 / 0.8 / 0.01)):  # 1 m to the tunnel, 4 m in it, 2 m on
+        vehicle.step(0.01)
+        perception.target[0] += 0.8 * 0.01
+        if i % 3 == 0:
+            perception.hidden = 1.0 <= perception.target[0] <= 5.0
+            follower.on_frame(Frame(_tunnel_image(vehicle, 1.0, 5.0), vehicle.time, K))
+            est = follower.estimate
+            on_twin += est is not None and \
+                float(np.linalg.norm(est.position - perception.twin[:2])) < 0.2
+    if cover_s > 0:
+        assert on_twin == 0
+        assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
+    else:
+        assert on_twin > 50  # frames (10 a second)
