@@ -332,7 +332,7 @@ class Follower:
         if accepted:
             self._watch_ground(frame.image, frame.intrinsics, pose, result)
         else:
-            self._watch_cover(frame.image, frame.intrinsics, pose, prior, t)
+            self._watch_cover(frame.image, frame.intrinsics, pose, t)
         self.rejected_jumps += rejected
         return self._act(frame, vs, result, prior, pixel if accepted else None, accepted,
                          rejected)
@@ -657,20 +657,13 @@ class Follower:
                 result.visible_fraction < self.tracking.min_visible_fraction:
             return
         est = track.filter.estimate()
-        speed = float(np.linalg.norm(est.velocity))
-        if speed < _COVER_MIN_SPEED_MPS:
-            return
-        behind = est.position - est.velocity / speed * track.size_m
-        h = self.servo_config.target_height_m
-        pixel = project_ground(behind, intrinsics, pose, h)
-        ppm = pixels_per_metre(behind, intrinsics, pose, h)
-        if pixel is not None and ppm:
-            colour = patch_colour(image, pixel, max(_COVER_PATCH * track.size_m * ppm, 1.0))
-            if colour is not None:
-                track.ground = colour
+        behind = _behind(est.position, est.velocity, track.size_m)
+        colour = None if behind is None else self._colour_at(image, intrinsics, pose, behind)
+        if colour is not None:
+            track.ground = colour
 
     def _watch_cover(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
-                     prior: TargetPrior, t: float) -> None:
+                     t: float) -> None:
         """While the target is hidden: the cover's colour at the prediction once it is
         well under (_COVER_AFTER_S), then whether the prediction still lies on it - or
         beside it, up to a target size across its motion: a prediction straight on drifts
@@ -678,30 +671,20 @@ class Follower:
         track = self._track
         cfg = self.tracking
         if track is None or not track.filter.hidden or track.hid_at is None or \
-                cfg.coast_cover_s <= 0.0 or prior.center_px is None or not prior.px_per_m:
+                cfg.coast_cover_s <= 0.0:
             return
-        radius = max(_COVER_PATCH * track.size_m * prior.px_per_m, 1.0)
+        est = track.filter.peek(t)
         if track.cover is None:
-            colour = patch_colour(image, prior.center_px, radius)
+            colour = self._colour_at(image, intrinsics, pose, est.position)
             # A cover that looks like the ground it hides cannot be told from it.
             if colour is not None and t - track.hid_at >= _COVER_AFTER_S and \
                     track.ground is not None and \
                     not same_cover(track.ground, colour, cfg.cover_tolerance):
                 track.cover = colour
             return
-        est = track.filter.peek(t)
-        if any(self._on_cover(image, intrinsics, pose, point, radius)
+        if any(self._on_cover(self._colour_at(image, intrinsics, pose, point))
                for point in _across(est.position, est.velocity, track.size_m)):
             track.covered = _Sighting(t, est.position)
-
-    def _on_cover(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
-                  point: FloatArray, radius_px: float) -> bool:
-        track = self._track
-        assert track is not None and track.cover is not None
-        pixel = project_ground(point, intrinsics, pose, self.servo_config.target_height_m)
-        colour = None if pixel is None else patch_colour(image, pixel, radius_px)
-        return colour is not None and \
-            same_cover(track.cover, colour, self.tracking.cover_tolerance)
 
     def _emerges(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                  m: GroundMeasurement, t: float) -> bool:
@@ -715,18 +698,27 @@ class Follower:
         if track is None or not track.filter.hidden or track.cover is None or \
                 track.covered is None or t - track.covered.timestamp > _COVER_RECENT_S:
             return True
-        velocity = track.filter.peek(t).velocity
-        speed = float(np.linalg.norm(velocity))
-        if speed < _COVER_MIN_SPEED_MPS:
-            return True
-        behind = m.position - velocity / speed * track.size_m
+        behind = _behind(m.position, track.filter.peek(t).velocity, track.size_m)
+        colour = None if behind is None else self._colour_at(image, intrinsics, pose, behind)
+        return colour is None or self._on_cover(colour)
+
+    def _colour_at(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                   point: FloatArray) -> FloatArray | None:
+        """The mean colour about a ground point's pixel, over _COVER_PATCH target sizes
+        in half-width (None: behind the camera or not wholly in the image)."""
+        track = self._track
+        assert track is not None
         h = self.servo_config.target_height_m
-        pixel = project_ground(behind, intrinsics, pose, h)
-        ppm = pixels_per_metre(behind, intrinsics, pose, h)
+        pixel = project_ground(point, intrinsics, pose, h)
+        ppm = pixels_per_metre(point, intrinsics, pose, h)
         if pixel is None or not ppm:
-            return True
-        colour = patch_colour(image, pixel, max(_COVER_PATCH * track.size_m * ppm, 1.0))
-        return colour is None or same_cover(track.cover, colour, self.tracking.cover_tolerance)
+            return None
+        return patch_colour(image, pixel, max(_COVER_PATCH * track.size_m * ppm, 1.0))
+
+    def _on_cover(self, colour: FloatArray | None) -> bool:
+        track = self._track
+        return colour is not None and track is not None and track.cover is not None and \
+            same_cover(track.cover, colour, self.tracking.cover_tolerance)
 
     def _refuse_off_cover(self, m: GroundMeasurement, result: PerceptionStep,
                           ppm: float | None, t: float) -> None:
@@ -970,6 +962,15 @@ class Follower:
             knots = np.column_stack([plan, vz * decay])
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw, plan=knots, plan_step_s=_PLAN_STEP_S)
+
+
+def _behind(position: FloatArray, velocity: FloatArray, size_m: float) -> FloatArray | None:
+    """The ground point `size_m` behind `position`, against `velocity` (None when that is
+    too slow to have a direction)."""
+    speed = float(np.linalg.norm(velocity))
+    if speed < _COVER_MIN_SPEED_MPS:
+        return None
+    return position - velocity / speed * size_m
 
 
 def _across(position: FloatArray, velocity: FloatArray, size_m: float) -> list[FloatArray]:
