@@ -102,6 +102,8 @@ _COVER_AFTER_S = 0.2  # the cover's colour is taken this long after the target w
 _COVER_PATCH = 0.35  # the cover's patch: this many target sizes in half-width
 _COVER_MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
 _COVER_RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
+_MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
+_REFUSED_REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
 
 
 class FollowerState(str, Enum):
@@ -157,6 +159,12 @@ class FollowerStep:
 
 
 @dataclass
+class _Sighting:
+    timestamp: float
+    position: FloatArray
+
+
+@dataclass
 class _Lookalike:
     """A tracked object like the target that is not it. sure: seen while the target was
     tracked elsewhere in the same frame. Otherwise it was seen outside the target's motion
@@ -169,11 +177,6 @@ class _Lookalike:
     last_seen: float
     sure: bool
 
-
-@dataclass
-class _Sighting:
-    timestamp: float
-    position: FloatArray
 
 
 @dataclass
@@ -198,6 +201,7 @@ class _Track:
     hid_at: float | None = None
     cover: FloatArray | None = None
     covered: _Sighting | None = None
+    refused: _Sighting | None = None  # the first refusal of a report off the cover
 
 
 class Follower:
@@ -647,6 +651,7 @@ class Follower:
             track.filter = clean.copy()
         track.filter.hide()
         track.hid_at, track.cover, track.covered = track.filter.timestamp, None, None
+        track.refused = None
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                       result: PerceptionStep) -> None:
@@ -698,9 +703,31 @@ class Follower:
         if track is None or not track.filter.hidden or track.cover is None or \
                 track.covered is None or t - track.covered.timestamp > _COVER_RECENT_S:
             return True
-        behind = _behind(m.position, track.filter.peek(t).velocity, track.size_m)
+        velocity = track.filter.peek(t).velocity
+        behind = _behind(m.position, velocity, track.size_m)
         colour = None if behind is None else self._colour_at(image, intrinsics, pose, behind)
-        return colour is None or self._on_cover(colour)
+        return colour is None or self._on_cover(colour) or \
+            self._moves_as_predicted(track, m, velocity) is True
+
+    @staticmethod
+    def _moves_as_predicted(track: _Track, m: GroundMeasurement,
+                            velocity: FloatArray) -> bool | None:
+        """Has the report refused off the cover (`track.refused`, the same object: within
+        reach of its first refusal) moved along the target's predicted motion at half its
+        speed or more, over at least _MOVING_AFTER_S? True: it is the target, come out
+        unseen while its prediction lagged; False: it stays put or goes elsewhere (a
+        parked twin); None: not the same object, or too soon to tell."""
+        first = track.refused
+        speed = float(np.linalg.norm(velocity))
+        if first is None or speed < _COVER_MIN_SPEED_MPS:
+            return None
+        dt = m.timestamp - first.timestamp
+        moved = m.position - first.position
+        if float(np.linalg.norm(moved)) > track.size_m + 2.0 * speed * dt + _REFUSED_REACH_M:
+            return None
+        if dt < _MOVING_AFTER_S:
+            return None
+        return float(moved @ velocity) / (speed * dt) >= 0.5 * speed
 
     def _colour_at(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                    point: FloatArray) -> FloatArray | None:
@@ -722,10 +749,20 @@ class Follower:
 
     def _refuse_off_cover(self, m: GroundMeasurement, result: PerceptionStep,
                           ppm: float | None, t: float) -> None:
-        """Not the target (`_emerges`): search on, and keep it as a look-alike, so it is
-        avoided when the target does come out beside it."""
+        """Not the target (`_emerges`): search on. Remembered, it is watched: one that
+        stays put (`_moves_as_predicted` False) is kept as a look-alike, so it is avoided
+        when the target does come out beside it; one that moves on as the target would is
+        taken for it then."""
         if result.state is PerceptionState.TRACKING and self.perception is not None:
             self.perception.drop()
+        track = self._track
+        assert track is not None
+        verdict = self._moves_as_predicted(track, m, track.filter.peek(t).velocity)
+        if verdict is None:
+            if track.refused is None or t - track.refused.timestamp >= _MOVING_AFTER_S:
+                track.refused = _Sighting(t, m.position.copy())  # another one, or a first
+            return
+        track.refused = None
         if self._nearest_lookalike(m) is None and len(self._lookalikes) < _MAX_LOOKALIKES:
             size_px = result.size_px or _mask_size_px(result.target)
             f = self._new_filter()
