@@ -23,14 +23,13 @@ velocities along the prediction until the next result is due, which the vehicle 
 the meantime.
 
 While the target is lost (and on a frame where the tracker misses it), the follower flies
-along the predicted track for at most `[tracking] coast_s` and `coast_m` since the last
-sighting, or, for a hidden target, since its prediction last lay on what hid it (the
-cover's colour, fan_core.estimation.cover: a long tunnel) (`FollowerStep.predicted`);
-beyond that it hovers at the follow altitude - a
-zero-velocity setpoint, not a mode change, so PX4 stays in OFFBOARD - and re-detection
-searches the whole frame, still refusing the look-alikes it knows. A measurement that the
-motion gate refuses is counted (`FollowerStep.rejected`, `Follower.rejected_jumps`) and
-not followed. docs/tracking.md describes all of it.
+along the predicted track (`FollowerStep.predicted`) for at most `[tracking] coast_s` and
+`coast_m` since the last sighting - for a hidden target, since its prediction last lay on
+what hid it (a long tunnel's roof: fan_core.estimation.cover); beyond that it hovers at
+the follow altitude - a zero-velocity setpoint, not a mode change, so PX4 stays in
+OFFBOARD - and re-detection searches the whole frame, still refusing the look-alikes it
+knows. A measurement that the motion gate refuses is counted (`FollowerStep.rejected`,
+`Follower.rejected_jumps`) and not followed. docs/tracking.md describes all of it.
 """
 
 from __future__ import annotations
@@ -55,7 +54,7 @@ from fan_core.control.servo import (
     turn_feedforward,
 )
 from fan_core.control.view import ViewBudget
-from fan_core.estimation.cover import patch_colour, same_cover
+from fan_core.estimation.cover import CoverWatch, patch_colour
 from fan_core.estimation.measurement import (
     ground_measurement,
     pixels_per_metre,
@@ -98,12 +97,7 @@ _CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the hel
 # A target accelerating more than this (m/s^2) is turning or braking: its prediction is not
 # what it will do (the straight-on roll-out of a car entering a 1 m corner flew past it).
 _MANOEUVRE_MPS2 = 1.0
-_COVER_AFTER_S = 0.2  # the cover's colour is taken this long after the target went under
-_COVER_PATCH = 0.35  # the cover's patch: this many target sizes in half-width
-_COVER_MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
-_COVER_RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
-_MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
-_REFUSED_REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
+_COVER_PATCH = 0.35  # the cover's patch (fan_core.estimation.cover): target sizes, half-width
 
 
 class FollowerState(str, Enum):
@@ -178,7 +172,6 @@ class _Lookalike:
     sure: bool
 
 
-
 @dataclass
 class _Track:
     """The followed target: its estimator, the last sighting, its size on the ground."""
@@ -194,14 +187,7 @@ class _Track:
     expected: float = 0.0
     extra_noise: float = 0.0
     search_since: float | None = None  # when the search beyond the coast bounds began
-    # Hidden (fan_core.estimation.cover): the ground's colour behind it in its last
-    # complete view, when it went under, the cover's colour there, and the last frame its
-    # prediction still lay on that cover.
-    ground: FloatArray | None = None
-    hid_at: float | None = None
-    cover: FloatArray | None = None
-    covered: _Sighting | None = None
-    refused: _Sighting | None = None  # the first refusal of a report off the cover
+    cover: CoverWatch = field(default_factory=CoverWatch)  # what hid it, if anything
 
 
 class Follower:
@@ -650,119 +636,72 @@ class Follower:
                 track.last_seen.timestamp - clean.timestamp <= _CLEAN_WITHIN_S:
             track.filter = clean.copy()
         track.filter.hide()
-        track.hid_at, track.cover, track.covered = track.filter.timestamp, None, None
-        track.refused = None
+        track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                       result: PerceptionStep) -> None:
-        """In a complete view: the ground's colour a target size behind the moving target
-        (what a cover must differ from to be told apart)."""
+        """In a complete view: the ground behind the target, what a cover must differ
+        from (fan_core.estimation.cover)."""
         track = self._track
         if track is None or self.tracking.coast_cover_s <= 0.0 or \
                 result.visible_fraction < self.tracking.min_visible_fraction:
             return
         est = track.filter.estimate()
-        behind = _behind(est.position, est.velocity, track.size_m)
-        colour = None if behind is None else self._colour_at(image, intrinsics, pose, behind)
-        if colour is not None:
-            track.ground = colour
+        track.cover.see_ground(est.position, est.velocity, track.size_m,
+                               self._colour_at(image, intrinsics, pose))
 
     def _watch_cover(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                      t: float) -> None:
-        """While the target is hidden: the cover's colour at the prediction once it is
-        well under (_COVER_AFTER_S), then whether the prediction still lies on it - or
-        beside it, up to a target size across its motion: a prediction straight on drifts
-        across a tunnel's roof by the heading's error, the car inside does not."""
+        """While the target is hidden: does its prediction still lie on what hid it?"""
         track = self._track
-        cfg = self.tracking
-        if track is None or not track.filter.hidden or track.hid_at is None or \
-                cfg.coast_cover_s <= 0.0:
+        if track is None or not track.filter.hidden or self.tracking.coast_cover_s <= 0.0:
             return
         est = track.filter.peek(t)
-        if track.cover is None:
-            colour = self._colour_at(image, intrinsics, pose, est.position)
-            # A cover that looks like the ground it hides cannot be told from it.
-            if colour is not None and t - track.hid_at >= _COVER_AFTER_S and \
-                    track.ground is not None and \
-                    not same_cover(track.ground, colour, cfg.cover_tolerance):
-                track.cover = colour
-            return
-        if any(self._on_cover(self._colour_at(image, intrinsics, pose, point))
-               for point in _across(est.position, est.velocity, track.size_m)):
-            track.covered = _Sighting(t, est.position)
+        track.cover.watch(t, est.position, est.velocity, track.size_m,
+                          self._colour_at(image, intrinsics, pose),
+                          self.tracking.cover_tolerance)
 
     def _emerges(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                  m: GroundMeasurement, t: float) -> bool:
         """While the prediction lies on what hid the target, the target can only be seen
-        coming out from under it: the cover lies a target size behind what is seen
-        (against the predicted motion). A look-alike waiting in the open beyond a long
-        tunnel's exit is not taken for it, however wide the gate has grown meanwhile.
-        True where it cannot be told (no cover, the prediction off it, too slow, the
-        patch out of the image)."""
+        coming out from under it (`CoverWatch.emerges`): a look-alike waiting in the open
+        beyond a long tunnel's exit is not taken for it, however wide the gate has grown."""
         track = self._track
-        if track is None or not track.filter.hidden or track.cover is None or \
-                track.covered is None or t - track.covered.timestamp > _COVER_RECENT_S:
+        if track is None or not track.filter.hidden:
             return True
-        velocity = track.filter.peek(t).velocity
-        behind = _behind(m.position, velocity, track.size_m)
-        colour = None if behind is None else self._colour_at(image, intrinsics, pose, behind)
-        return colour is None or self._on_cover(colour) or \
-            self._moves_as_predicted(track, m, velocity) is True
+        return track.cover.emerges(t, m.position, track.filter.peek(t).velocity,
+                                   track.size_m, self._colour_at(image, intrinsics, pose),
+                                   self.tracking.cover_tolerance)
 
-    @staticmethod
-    def _moves_as_predicted(track: _Track, m: GroundMeasurement,
-                            velocity: FloatArray) -> bool | None:
-        """Has the report refused off the cover (`track.refused`, the same object: within
-        reach of its first refusal) moved along the target's predicted motion at half its
-        speed or more, over at least _MOVING_AFTER_S? True: it is the target, come out
-        unseen while its prediction lagged; False: it stays put or goes elsewhere (a
-        parked twin); None: not the same object, or too soon to tell."""
-        first = track.refused
-        speed = float(np.linalg.norm(velocity))
-        if first is None or speed < _COVER_MIN_SPEED_MPS:
-            return None
-        dt = m.timestamp - first.timestamp
-        moved = m.position - first.position
-        if float(np.linalg.norm(moved)) > track.size_m + 2.0 * speed * dt + _REFUSED_REACH_M:
-            return None
-        if dt < _MOVING_AFTER_S:
-            return None
-        return float(moved @ velocity) / (speed * dt) >= 0.5 * speed
-
-    def _colour_at(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
-                   point: FloatArray) -> FloatArray | None:
-        """The mean colour about a ground point's pixel, over _COVER_PATCH target sizes
+    def _colour_at(self, image: ImageU8, intrinsics: CameraIntrinsics,
+                   pose: Pose) -> Callable[[FloatArray], FloatArray | None]:
+        """Ground point -> the mean colour about its pixel, over _COVER_PATCH target sizes
         in half-width (None: behind the camera or not wholly in the image)."""
         track = self._track
         assert track is not None
+        size_m = track.size_m
         h = self.servo_config.target_height_m
-        pixel = project_ground(point, intrinsics, pose, h)
-        ppm = pixels_per_metre(point, intrinsics, pose, h)
-        if pixel is None or not ppm:
-            return None
-        return patch_colour(image, pixel, max(_COVER_PATCH * track.size_m * ppm, 1.0))
 
-    def _on_cover(self, colour: FloatArray | None) -> bool:
-        track = self._track
-        return colour is not None and track is not None and track.cover is not None and \
-            same_cover(track.cover, colour, self.tracking.cover_tolerance)
+        def colour(point: FloatArray) -> FloatArray | None:
+            pixel = project_ground(point, intrinsics, pose, h)
+            ppm = pixels_per_metre(point, intrinsics, pose, h)
+            if pixel is None or not ppm:
+                return None
+            return patch_colour(image, pixel, max(_COVER_PATCH * size_m * ppm, 1.0))
+        return colour
 
     def _refuse_off_cover(self, m: GroundMeasurement, result: PerceptionStep,
                           ppm: float | None, t: float) -> None:
-        """Not the target (`_emerges`): search on. Remembered, it is watched: one that
-        stays put (`_moves_as_predicted` False) is kept as a look-alike, so it is avoided
-        when the target does come out beside it; one that moves on as the target would is
-        taken for it then."""
+        """Not the target (`_emerges`): search on. Watched, one that stays put is kept as
+        a look-alike, so it is avoided when the target does come out beside it; one that
+        moves on as the target would is taken for it then (`CoverWatch.refuse`)."""
         if result.state is PerceptionState.TRACKING and self.perception is not None:
             self.perception.drop()
         track = self._track
         assert track is not None
-        verdict = self._moves_as_predicted(track, m, track.filter.peek(t).velocity)
-        if verdict is None:
-            if track.refused is None or t - track.refused.timestamp >= _MOVING_AFTER_S:
-                track.refused = _Sighting(t, m.position.copy())  # another one, or a first
+        if not track.cover.refuse(t, m.position, track.filter.peek(t).velocity,
+                                  track.size_m):
             return
-        track.refused = None
         if self._nearest_lookalike(m) is None and len(self._lookalikes) < _MAX_LOOKALIKES:
             size_px = result.size_px or _mask_size_px(result.target)
             f = self._new_filter()
@@ -786,18 +725,18 @@ class Follower:
         if track is None or track.last_seen is None:
             return False
         cfg = self.tracking
-        since = track.last_seen
-        covered = track.covered
-        if track.filter.hidden and covered is not None and \
-                covered.timestamp > since.timestamp and \
-                t - since.timestamp <= cfg.coast_cover_s:
-            since = covered  # still under what hid it: the bounds count from there
-        if t - since.timestamp > cfg.coast_s:
+        since_t, since_xy = track.last_seen.timestamp, track.last_seen.position
+        covered = track.cover.covered
+        if track.filter.hidden and covered is not None and covered.timestamp > since_t and \
+                t - since_t <= cfg.coast_cover_s:
+            # Still under what hid it: the bounds count from there.
+            since_t, since_xy = covered.timestamp, covered.position
+        if t - since_t > cfg.coast_s:
             return False
         est = track.filter.peek(t)
         if not track.filter.hidden and est.position_std_m > cfg.coast_std_m:
             return False  # it left the image manoeuvring: its prediction soon says little
-        ahead = est.position - since.position
+        ahead = est.position - since_xy
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
 
     def _note_frame_time(self, t: float) -> None:
@@ -999,25 +938,6 @@ class Follower:
             knots = np.column_stack([plan, vz * decay])
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw, plan=knots, plan_step_s=_PLAN_STEP_S)
-
-
-def _behind(position: FloatArray, velocity: FloatArray, size_m: float) -> FloatArray | None:
-    """The ground point `size_m` behind `position`, against `velocity` (None when that is
-    too slow to have a direction)."""
-    speed = float(np.linalg.norm(velocity))
-    if speed < _COVER_MIN_SPEED_MPS:
-        return None
-    return position - velocity / speed * size_m
-
-
-def _across(position: FloatArray, velocity: FloatArray, size_m: float) -> list[FloatArray]:
-    """`position`, then points half and one `size_m` to either side of the motion
-    (`position` alone when it is too slow to have a direction)."""
-    speed = float(np.linalg.norm(velocity))
-    if speed < _COVER_MIN_SPEED_MPS:
-        return [position]
-    side = np.array([-velocity[1], velocity[0]]) / speed * size_m
-    return [position + k * side for k in (0.0, 0.5, -0.5, 1.0, -1.0)]
 
 
 def _centroid(result: PerceptionStep) -> tuple[float, float] | None:

@@ -9,11 +9,19 @@ then count from there. "On what hid it" is judged by colour: the mean colour of 
 about the prediction's pixel, against the same patch just after the target went under.
 A prediction that leaves the cover (the tunnel's exit, the canopy's edge) looks like the
 ground again, and from there the usual bounds apply.
+
+The cover is an identity cue too: while the prediction lies on it, the target can only
+come out from under it (`CoverWatch.emerges`); a report in the open is refused and
+watched, taken when it moves on as the target would, kept as a look-alike when it stays
+put (`CoverWatch.refuse`). `CoverWatch` holds one track's state; the follower gives it
+the colours (`ColourAt`) and the prediction.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,3 +50,135 @@ def same_cover(cover: FloatArray, colour: FloatArray, tolerance: float) -> bool:
     """Is `colour` the cover's (RMS difference over the channels, 0-1, within
     `tolerance`)?"""
     return float(np.sqrt(np.mean((np.asarray(colour) - np.asarray(cover)) ** 2))) <= tolerance
+
+
+ColourAt = Callable[[FloatArray], FloatArray | None]
+"""A ground point (world xy) -> the mean colour of the patch about its pixel (`patch_colour`
+over the cover's patch), None where it cannot be taken."""
+
+_AFTER_S = 0.2  # the cover's colour is taken this long after the target went under
+_MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
+_RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
+_MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
+_REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
+
+
+@dataclass
+class Seen:
+    timestamp: float
+    position: FloatArray
+
+
+@dataclass
+class CoverWatch:
+    """One track's cover: the ground's colour behind the target in its complete views,
+    the cover's colour once it went under, the last time its prediction lay on the cover
+    (`covered`), and the first refusal of a report off the cover (`refused`)."""
+
+    ground: FloatArray | None = None
+    hid_at: float | None = None
+    cover: FloatArray | None = None
+    covered: Seen | None = None
+    refused: Seen | None = None
+
+    def hide(self, t: float) -> None:
+        """The target went under something at `t`."""
+        self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
+
+    def see_ground(self, position: FloatArray, velocity: FloatArray, size_m: float,
+                   colour_at: ColourAt) -> None:
+        """A complete view: the ground a target size behind the moving target."""
+        point = behind(position, velocity, size_m)
+        colour = None if point is None else colour_at(point)
+        if colour is not None:
+            self.ground = colour
+
+    def watch(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
+              colour_at: ColourAt, tolerance: float) -> None:
+        """A frame while hidden, the prediction at `position`: the cover's colour once it is
+        well under, then whether the prediction still lies on it - or beside it, up to a
+        target size across its motion (a prediction straight on drifts across a tunnel's
+        roof by the heading's error, the car inside does not)."""
+        if self.hid_at is None:
+            return
+        if self.cover is None:
+            colour = colour_at(position)
+            # A cover that looks like the ground it hides cannot be told from it.
+            if colour is not None and t - self.hid_at >= _AFTER_S and \
+                    self.ground is not None and \
+                    not same_cover(self.ground, colour, tolerance):
+                self.cover = colour
+            return
+        if any(self._on_cover(colour_at(p), tolerance)
+               for p in across(position, velocity, size_m)):
+            self.covered = Seen(t, np.asarray(position, dtype=float).copy())
+
+    def emerges(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
+                colour_at: ColourAt, tolerance: float) -> bool:
+        """May a report at `position` be the target? While the prediction lies on the
+        cover the target can only be seen coming out from under it: the cover lies a
+        target size behind it (against the predicted `velocity`), or, refused before, it
+        has since moved on as the target would (`moves_as_predicted`). True where it
+        cannot be told (no cover, the prediction off it, too slow, out of the image)."""
+        if self.cover is None or self.covered is None or \
+                t - self.covered.timestamp > _RECENT_S:
+            return True
+        point = behind(position, velocity, size_m)
+        colour = None if point is None else colour_at(point)
+        return colour is None or self._on_cover(colour, tolerance) or \
+            self.moves_as_predicted(t, position, velocity, size_m) is True
+
+    def refuse(self, t: float, position: FloatArray, velocity: FloatArray,
+               size_m: float) -> bool:
+        """A report `emerges` refused: remembered and watched. True when it has stayed put
+        or gone elsewhere (`moves_as_predicted` False): a look-alike to avoid."""
+        verdict = self.moves_as_predicted(t, position, velocity, size_m)
+        if verdict is None:
+            if self.refused is None or t - self.refused.timestamp >= _MOVING_AFTER_S:
+                self.refused = Seen(t, np.asarray(position, dtype=float).copy())
+            return False
+        self.refused = None
+        return not verdict
+
+    def moves_as_predicted(self, t: float, position: FloatArray, velocity: FloatArray,
+                           size_m: float) -> bool | None:
+        """Has the refused report (the same object: within reach of its first refusal)
+        moved along the predicted `velocity` at half its speed or more, over at least
+        _MOVING_AFTER_S? True: it is the target, come out unseen while its prediction
+        lagged; False: it stays put or goes elsewhere (a parked twin); None: not the same
+        object, or too soon to tell."""
+        first = self.refused
+        speed = float(np.linalg.norm(velocity))
+        if first is None or speed < _MIN_SPEED_MPS:
+            return None
+        dt = t - first.timestamp
+        moved = np.asarray(position, dtype=float) - first.position
+        if float(np.linalg.norm(moved)) > size_m + 2.0 * speed * dt + _REACH_M:
+            return None
+        if dt < _MOVING_AFTER_S:
+            return None
+        return float(moved @ velocity) / (speed * dt) >= 0.5 * speed
+
+    def _on_cover(self, colour: FloatArray | None, tolerance: float) -> bool:
+        return colour is not None and self.cover is not None and \
+            same_cover(self.cover, colour, tolerance)
+
+
+def behind(position: FloatArray, velocity: FloatArray, size_m: float) -> FloatArray | None:
+    """The ground point `size_m` behind `position`, against `velocity` (None when that is
+    too slow to have a direction)."""
+    speed = float(np.linalg.norm(velocity))
+    if speed < _MIN_SPEED_MPS:
+        return None
+    return np.asarray(position, dtype=float) - np.asarray(velocity) / speed * size_m
+
+
+def across(position: FloatArray, velocity: FloatArray, size_m: float) -> list[FloatArray]:
+    """`position`, then points half and one `size_m` to either side of the motion
+    (`position` alone when it is too slow to have a direction)."""
+    speed = float(np.linalg.norm(velocity))
+    p = np.asarray(position, dtype=float)
+    if speed < _MIN_SPEED_MPS:
+        return [p]
+    side = np.array([-velocity[1], velocity[0]]) / speed * size_m
+    return [p + k * side for k in (0.0, 0.5, -0.5, 1.0, -1.0)]

@@ -11,8 +11,7 @@ import pytest
 
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.servo import CameraMount
-from fan_core.estimation.target_filter import GroundMeasurement
-from fan_core.follower import Follower, FollowerState, _Sighting, _Track
+from fan_core.follower import Follower, FollowerState
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike
 from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame, Pose
@@ -641,20 +640,3 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
         assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
     else:
         assert on_twin > 50  # frames (10 a second)
-
-
-@pytest.mark.parametrize("dt,moved,verdict", [
-    (0.3, (0.3, 0.0), True),     # on along the prediction at its speed: the target
-    (0.3, (0.12, 0.02), False),  # 0.4 of its speed: not the target
-    (0.3, (0.0, 0.0), False),    # stays put: a parked twin
-    (0.3, (0.0, 0.3), False),    # across the predicted motion
-    (0.1, (0.1, 0.0), None),     # too soon to tell
-    (0.3, (3.0, 0.0), None),     # beyond its reach: another object
-])
-def test_a_report_refused_off_the_cover_is_judged_by_its_motion(dt, moved, verdict):
-    """A report refused while the prediction lies on the cover (nothing of the cover
-    behind it) is the target after all when it moves on as the target is predicted to
-    (it came out unseen while its prediction lagged), a look-alike when it does not."""
-    track = _Track(filter=None, size_m=0.3, refused=_Sighting(10.0, np.zeros(2)))
-    m = GroundMeasurement(10.0 + dt, np.array(moved), 1e-4 * np.eye(2))
-    assert Follower._moves_as_predicted(track, m, np.array([1.0, 0.0])) is verdict

@@ -1,4 +1,4 @@
-"""The cover's colour test: patch means, the image's border, the tolerance."""
+"""The cover: patch means, the image's border, the tolerance, the motion of a refused report."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fan_core.estimation.cover import patch_colour, same_cover
+from fan_core.estimation.cover import CoverWatch, Seen, patch_colour, same_cover
 
 
 def _image() -> np.ndarray:
@@ -40,3 +40,22 @@ def test_a_patch_not_wholly_in_the_image_has_no_colour(pixel):
 def test_same_cover_is_an_rms_difference_within_the_tolerance(delta, tolerance, same):
     cover = np.array([0.7, 0.7, 0.76])
     assert same_cover(cover, cover + delta, tolerance) is same
+
+
+@pytest.mark.parametrize("dt,moved,verdict", [
+    (0.3, (0.3, 0.0), True),     # on along the prediction at its speed: the target
+    (0.3, (0.12, 0.02), False),  # 0.4 of its speed: not the target
+    (0.3, (0.0, 0.0), False),    # stays put: a parked twin
+    (0.3, (0.0, 0.3), False),    # across the predicted motion
+    (0.1, (0.1, 0.0), None),     # too soon to tell
+    (0.3, (3.0, 0.0), None),     # beyond its reach: another object
+])
+def test_a_report_refused_off_the_cover_is_judged_by_its_motion(dt, moved, verdict):
+    """A report refused while the prediction lies on the cover (nothing of the cover
+    behind it) is the target after all when it moves on as the target is predicted to
+    (it came out unseen while its prediction lagged), a look-alike when it does not."""
+    watch = CoverWatch(refused=Seen(10.0, np.zeros(2)))
+    velocity = np.array([1.0, 0.0])
+    assert watch.moves_as_predicted(10.0 + dt, np.array(moved), velocity, 0.3) is verdict
+    if verdict is not None:  # refusing it again settles it: a look-alike unless it moved on
+        assert watch.refuse(10.0 + dt, np.array(moved), velocity, 0.3) is (not verdict)
