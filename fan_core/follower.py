@@ -57,9 +57,9 @@ from fan_core.control.view import ViewBudget
 from fan_core.estimation.cover import CoverWatch, patch_colour
 from fan_core.estimation.measurement import (
     ground_measurement,
+    ground_scale,
     pixels_per_metre,
     project_covariance,
-    project_ground,
 )
 from fan_core.estimation.target_filter import (
     FilterParams,
@@ -683,10 +683,10 @@ class Follower:
         h = self.servo_config.target_height_m
 
         def colour(point: FloatArray) -> FloatArray | None:
-            pixel = project_ground(point, intrinsics, pose, h)
-            ppm = pixels_per_metre(point, intrinsics, pose, h)
-            if pixel is None or not ppm:
+            got = ground_scale(point, intrinsics, pose, h)
+            if got is None or not got[1]:
                 return None
+            pixel, ppm = got
             return patch_colour(image, pixel, max(_COVER_PATCH * size_m * ppm, 1.0))
         return colour
 
@@ -725,12 +725,7 @@ class Follower:
         if track is None or track.last_seen is None:
             return False
         cfg = self.tracking
-        since_t, since_xy = track.last_seen.timestamp, track.last_seen.position
-        covered = track.cover.covered
-        if track.filter.hidden and covered is not None and covered.timestamp > since_t and \
-                t - since_t <= cfg.coast_cover_s:
-            # Still under what hid it: the bounds count from there.
-            since_t, since_xy = covered.timestamp, covered.position
+        since_t, since_xy = self._coast_origin(track, t)
         if t - since_t > cfg.coast_s:
             return False
         est = track.filter.peek(t)
@@ -738,6 +733,19 @@ class Follower:
             return False  # it left the image manoeuvring: its prediction soon says little
         ahead = est.position - since_xy
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
+
+    def _coast_origin(self, track: _Track, t: float) -> tuple[float, FloatArray]:
+        """Where the coast's bounds count from: the last sighting, or, while a hidden
+        target's prediction still lies on what hid it (within `coast_cover_s` of the
+        sighting), the last time it did."""
+        assert track.last_seen is not None
+        since = track.last_seen
+        covered = track.cover.covered
+        if track.filter.hidden and covered is not None and \
+                covered.timestamp > since.timestamp and \
+                t - since.timestamp <= self.tracking.coast_cover_s:
+            return covered.timestamp, covered.position
+        return since.timestamp, since.position
 
     def _note_frame_time(self, t: float) -> None:
         """Perception's period as the follower sees it: the interval between the frames
@@ -800,7 +808,8 @@ class Follower:
             return None
         span = min(_PLAN_SPAN * period, MAX_PLAN_S)
         if coasting and track.last_seen is not None:
-            span = min(span, track.last_seen.timestamp + self.tracking.coast_s - start)
+            since_t, _ = self._coast_origin(track, start)
+            span = min(span, since_t + self.tracking.coast_s - start)
         n = int(span / _PLAN_STEP_S + 1e-9)
         if n < 1:
             return None

@@ -80,18 +80,28 @@ class CoverWatch:
     cover: FloatArray | None = None
     covered: Seen | None = None
     refused: Seen | None = None
+    # The last complete view, kept until the target hides: its ground is only needed
+    # then, and taking it costs a projection (~0.2 ms) on every frame otherwise.
+    _view: tuple[FloatArray, FloatArray, float, ColourAt] | None = None
 
     def hide(self, t: float) -> None:
-        """The target went under something at `t`."""
+        """The target went under something at `t`: the ground behind it in its last
+        complete view is what the cover must differ from."""
+        if self._view is not None:
+            position, velocity, size_m, colour_at = self._view
+            point = behind(position, velocity, size_m)
+            colour = None if point is None else colour_at(point)
+            if colour is not None:
+                self.ground = colour
+            self._view = None
         self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
 
     def see_ground(self, position: FloatArray, velocity: FloatArray, size_m: float,
                    colour_at: ColourAt) -> None:
-        """A complete view: the ground a target size behind the moving target."""
-        point = behind(position, velocity, size_m)
-        colour = None if point is None else colour_at(point)
-        if colour is not None:
-            self.ground = colour
+        """A complete view: the ground a target size behind the moving target (`colour_at`
+        on this view's image), taken if the target hides next."""
+        self._view = (np.asarray(position, dtype=float).copy(),
+                      np.asarray(velocity, dtype=float).copy(), size_m, colour_at)
 
     def watch(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
               colour_at: ColourAt, tolerance: float) -> None:

@@ -96,7 +96,15 @@ def pixels_per_metre(point_xy: FloatArray, intrinsics: CameraIntrinsics, pose: P
                      plane_height: float = 0.0) -> float | None:
     """Ground scale at a point: pixels per metre (the mean of the projection's two
     singular values); None when the point is behind the camera."""
+    got = ground_scale(point_xy, intrinsics, pose, plane_height)
+    return None if got is None else got[1]
+
+
+def ground_scale(point_xy: FloatArray, intrinsics: CameraIntrinsics, pose: Pose,
+                 plane_height: float = 0.0) -> tuple[tuple[float, float], float] | None:
+    """The pixel of a ground point (`project_ground`) and the ground scale there
+    (`pixels_per_metre`), from one projection; None when it is behind the camera."""
     got = project_covariance(point_xy, np.eye(2), intrinsics, pose, plane_height)
     if got is None:
         return None
-    return float(np.sqrt(np.linalg.eigvalsh(got[1])).mean())
+    return got[0], float(np.sqrt(np.linalg.eigvalsh(got[1])).mean())
