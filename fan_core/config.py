@@ -230,7 +230,9 @@ class TrackingConfig(StrictModel):
     cover_tolerance: StrictFloat = Field(
         0.06, gt=0.0, le=1.0,
         description="... the prediction lies on the cover while the mean colour about it "
-        "differs from the cover's by at most this (RMS over R, G, B in 0-1)")
+        "differs from the cover's by at most this (RMS over R, G, B in 0-1); a cover "
+        "differs from the ground in hue by more than this (RMS of each channel over the "
+        "channels' mean) or in brightness by more than 1.6x")
     search_hover_s: StrictFloat = Field(
         3.0, ge=0.0, le=600.0,
         description="a target lost in plain view (not hidden), beyond the coast bounds: "

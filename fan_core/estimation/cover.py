@@ -6,7 +6,9 @@ A long tunnel hides a slow car for longer than any fixed bound a user would set 
 target lost in the open (an 8 m tunnel at 1.2 m/s: 6.7 s). But while the prediction still
 lies on what hid the target, the target is most likely still under it: the coast's bounds
 then count from there. "On what hid it" is judged by colour: the mean colour of a patch
-about the prediction's pixel, against the same patch just after the target went under.
+about the prediction's pixel, against the same patch just after the target went under,
+which must be unlike the ground in the target's last complete view (`unlike_ground`: in
+hue, or beyond what light alone does to its brightness).
 A prediction that leaves the cover (the tunnel's exit, the canopy's edge) looks like the
 ground again, and from there the usual bounds apply.
 
@@ -52,6 +54,23 @@ def same_cover(cover: FloatArray, colour: FloatArray, tolerance: float) -> bool:
     return float(np.sqrt(np.mean((np.asarray(colour) - np.asarray(cover)) ** 2))) <= tolerance
 
 
+def unlike_ground(ground: FloatArray, colour: FloatArray, tolerance: float) -> bool:
+    """Can `colour` be a cover over the `ground` (both mean RGB, 0-1), not the same ground
+    in other light? Shade, a cloud's shadow or the exposure scale all channels alike, so
+    the ground elsewhere keeps its hue and changes its brightness (measured under
+    `paper_dino`: 1.2x brighter 1 m away, hue within 0.001): a cover differs in hue
+    (chromaticity, each channel over their mean, RMS beyond `tolerance`) or is more than
+    _LIGHT_RATIO brighter or darker."""
+    g = np.asarray(ground, dtype=float)
+    c = np.asarray(colour, dtype=float)
+    bg, bc = float(g.mean()), float(c.mean())
+    if bg <= _DARK or bc <= _DARK:  # black has no hue: brightness alone tells
+        return max(bg, bc) > _LIGHT_RATIO * max(min(bg, bc), _DARK)
+    if max(bg, bc) > _LIGHT_RATIO * min(bg, bc):
+        return True
+    return float(np.sqrt(np.mean((c / bc - g / bg) ** 2))) > tolerance
+
+
 ColourAt = Callable[[FloatArray], FloatArray | None]
 """A ground point (world xy) -> the mean colour of the patch about its pixel (`patch_colour`
 over the cover's patch), None where it cannot be taken."""
@@ -61,6 +80,8 @@ _MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
 _RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
 _MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
 _REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
+_LIGHT_RATIO = 1.6  # light alone changes the ground's brightness by less than this
+_DARK = 0.02  # mean RGB below this: too dark for a hue
 
 
 @dataclass
@@ -113,10 +134,11 @@ class CoverWatch:
             return
         if self.cover is None:
             colour = colour_at(position)
-            # A cover that looks like the ground it hides cannot be told from it.
+            # A cover that looks like the ground it hides (or like it in other light)
+            # cannot be told from it.
             if colour is not None and t - self.hid_at >= _AFTER_S and \
                     self.ground is not None and \
-                    not same_cover(self.ground, colour, tolerance):
+                    unlike_ground(self.ground, colour, tolerance):
                 self.cover = colour
             return
         if any(self._on_cover(colour_at(p), tolerance)

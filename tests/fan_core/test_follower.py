@@ -580,6 +580,7 @@ def _through_tunnel(follower, vehicle, perception, length, roof=ROOF_RGB):
     (20.0, ROOF_RGB, (-0.3, 0.3)),    # the roof is not the ground: coasts to the exit
     (0.0, ROOF_RGB, (2.0, 3.5)),      # no cover: hovers 1.5 s after it went under
     (20.0, GROUND_RGB, (2.0, 3.5)),   # a roof the ground's colour cannot be told from it
+    (20.0, (117, 143, 91), (2.0, 3.5)),  # nor one of its hue 1.3x brighter (other light)
 ])
 def test_a_long_tunnel_is_coasted_through_while_the_prediction_is_under_its_roof(
         cover_s, roof, behind_m):

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from fan_core.estimation.cover import CoverWatch, Seen, patch_colour, same_cover
+from fan_core.estimation.cover import (
+    CoverWatch,
+    Seen,
+    patch_colour,
+    same_cover,
+    unlike_ground,
+)
 
 
 def _image() -> np.ndarray:
@@ -59,3 +65,31 @@ def test_a_report_refused_off_the_cover_is_judged_by_its_motion(dt, moved, verdi
     assert watch.moves_as_predicted(10.0 + dt, np.array(moved), velocity, 0.3) is verdict
     if verdict is not None:  # refusing it again settles it: a look-alike unless it moved on
         assert watch.refuse(10.0 + dt, np.array(moved), velocity, 0.3) is (not verdict)
+
+
+GRASS = np.array([0.347, 0.430, 0.318])
+
+
+@pytest.mark.parametrize("colour,unlike", [
+    (GRASS, False),
+    (GRASS * 1.2, False),  # the same grass 1 m away under paper_dino's light drift
+    (GRASS * 0.7, False),  # in a cloud's shadow
+    (GRASS * 1.7, True),  # brighter than light alone makes it
+    (GRASS * 0.55, True),
+    (np.array([0.692, 0.692, 0.757]), True),  # the tunnel's roof
+    (np.array([0.43, 0.43, 0.43]), True),  # grey, as bright as the grass: another hue
+    (np.array([0.35, 0.41, 0.33]), False),  # a hue within the tolerance
+])
+def test_a_cover_differs_from_the_ground_in_hue_or_beyond_what_light_does(
+        colour: np.ndarray, unlike: bool) -> None:
+    assert unlike_ground(GRASS, colour, 0.06) is unlike
+
+
+@pytest.mark.parametrize("ground,colour,unlike", [
+    (np.zeros(3), np.zeros(3), False),  # black on black
+    (np.zeros(3), np.full(3, 0.3), True),  # a lit cover over a black ground
+    (np.full(3, 0.01), np.full(3, 0.015), False),
+])
+def test_black_has_no_hue_only_brightness(ground: np.ndarray, colour: np.ndarray,
+                                          unlike: bool) -> None:
+    assert unlike_ground(ground, colour, 0.06) is unlike

@@ -76,6 +76,23 @@ def test_the_scenarios_own_follower_follows_over_seeds(tmp_path: Path, seed: int
     _follows(_fly(tmp_path, feedforward=True, seed=seed), tracking_bound_m=0.5)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 2])
+def test_the_whole_scenario_keeps_the_car_through_both_tunnel_passes(
+        tmp_path: Path, seed: int) -> None:
+    """72 s, two tunnel passes. Seed 2 found the cover test taking the ground for a cover:
+    a prediction heading off the tunnel onto ground 1.2x brighter under the profile's
+    light drift (same hue) "lay on the cover" and coasted away for 7 s (following error
+    5.44 m, in view 0.695); with the hue test 0.211 m, 0.985."""
+    s = _fly(tmp_path, feedforward=True, duration_s=72.0, seed=seed).summary
+    assert s["following_error_mean_m"] <= 0.30
+    assert s["target_in_view_fraction"] >= 0.95
+    tunnels = [o for o in s["occlusions"] if o["hidden_by"] == "tunnel" and o["end_s"]]
+    assert len(tunnels) == 2
+    assert all(o["reacquired_after_s"] is not None and o["reacquired_after_s"] <= 1.0
+               for o in tunnels)
+
+
 @pytest.mark.parametrize("latency_s,tracking_bound_m", [(0.15, 0.35), (0.5, 0.7)])
 def test_slower_pipelines_keep_the_car(tmp_path: Path, latency_s: float,
                                        tracking_bound_m: float) -> None:
