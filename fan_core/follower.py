@@ -87,6 +87,8 @@ from fan_core.vehicle.base import MAX_PLAN_S, Vehicle
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
+_STEADY_S = 1.0  # the complete views' velocities averaged for a hidden target's motion
+_STEADY_OFF = 0.3  # m/s, and this share of the average: the last estimate is off it
 _LEAD_WINDOW = 15  # frames over which perception's period is averaged
 _MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
 _PLAN_STEP_S = 0.1  # between a plan's commands
@@ -181,6 +183,8 @@ class _Track:
     size_m: float = 0.0
     noise: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
     clean: TargetFilter | None = None  # the estimate after the last complete view
+    # (time, velocity) of the estimates after the complete views of the last _STEADY_S.
+    steady: deque[tuple[float, FloatArray]] = field(default_factory=deque)
     # Covariance matching (`Follower._matched`): mean squared innovation, its expected
     # value under the model, and the measurement variance added (m^2).
     innovation: float = 0.0
@@ -412,6 +416,9 @@ class Follower:
         track.search_since = None
         if result.visible_fraction >= cfg.min_visible_fraction:
             track.clean = track.filter.copy()
+            track.steady.append((m.timestamp, track.filter.estimate().velocity))
+            while track.steady and track.steady[0][0] < m.timestamp - _STEADY_S:
+                track.steady.popleft()
         self._forget_lookalikes_at(m.position, track.size_m)
         return True
 
@@ -635,7 +642,7 @@ class Follower:
         if clean is not None and track.last_seen is not None and \
                 track.last_seen.timestamp - clean.timestamp <= _CLEAN_WITHIN_S:
             track.filter = clean.copy()
-        track.filter.hide()
+        track.filter.hide(_steady_velocity(track))
         track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
@@ -947,6 +954,22 @@ class Follower:
             knots = np.column_stack([plan, vz * decay])
         return VelocityCommand(timestamp=timestamp, velocity=np.array([xy[0], xy[1], vz]),
                                yaw=self._yaw, plan=knots, plan_step_s=_PLAN_STEP_S)
+
+
+def _steady_velocity(track: _Track) -> FloatArray | None:
+    """The velocity to predict a hidden target on with: the mean of the complete views'
+    estimates over their last _STEADY_S where the last estimate is well off it (None: the
+    last estimate). Under latency and an estimated pose the estimate swings about the
+    target's velocity (a 1.2 m/s car: 0.5-1.8 m/s from one 0.2 s to the next), and a
+    tunnel's entrance caught at a low swing (0.04 m/s) left the car unfound at the exit."""
+    t_end = track.clean.timestamp if track.clean is not None else None
+    recent = [v for t, v in track.steady if t_end is not None and t >= t_end - _STEADY_S]
+    if len(recent) < 2 or track.clean is None:
+        return None
+    mean = np.mean(recent, axis=0)
+    last = track.clean.estimate().velocity
+    off = float(np.linalg.norm(last - mean))
+    return mean if off > max(_STEADY_OFF, _STEADY_OFF * float(np.linalg.norm(mean))) else None
 
 
 def _centroid(result: PerceptionStep) -> tuple[float, float] | None:

@@ -92,11 +92,15 @@ class Seen:
 
 @dataclass
 class CoverWatch:
-    """One track's cover: the ground's colour behind the target in its complete views,
-    the cover's colour once it went under, the last time its prediction lay on the cover
-    (`covered`), and the first refusal of a report off the cover (`refused`)."""
+    """One track's cover: the ground's colour behind the target in its complete views (and
+    the target's own), the cover's colour once it went under, the last time its prediction
+    lay on the cover (`covered`), and the first refusal of a report off the cover
+    (`refused`)."""
 
-    ground: FloatArray | None = None
+    # The ground behind the target in that view, one and two target sizes back (where
+    # the estimate runs ahead of the target, the first falls on the target itself).
+    ground: tuple[FloatArray, ...] = ()
+    target: FloatArray | None = None  # the target's own colour in that view
     hid_at: float | None = None
     cover: FloatArray | None = None
     covered: Seen | None = None
@@ -107,13 +111,14 @@ class CoverWatch:
 
     def hide(self, t: float) -> None:
         """The target went under something at `t`: the ground behind it in its last
-        complete view is what the cover must differ from."""
+        complete view, and the target itself there, are what the cover must differ from."""
         if self._view is not None:
             position, velocity, size_m, colour_at = self._view
-            point = behind(position, velocity, size_m)
-            colour = None if point is None else colour_at(point)
-            if colour is not None:
-                self.ground = colour
+            points = [behind(position, velocity, k * size_m) for k in (1.0, 2.0)]
+            colours = [None if p is None else colour_at(p) for p in points]
+            if colours[0] is not None:
+                self.ground = tuple(c for c in colours if c is not None)
+            self.target = colour_at(position)
             self._view = None
         self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
 
@@ -135,10 +140,11 @@ class CoverWatch:
         if self.cover is None:
             colour = colour_at(position)
             # A cover that looks like the ground it hides (or like it in other light)
-            # cannot be told from it.
-            if colour is not None and t - self.hid_at >= _AFTER_S and \
-                    self.ground is not None and \
-                    unlike_ground(self.ground, colour, tolerance):
+            # cannot be told from it; one that looks like the target is the target (lost
+            # in plain view with the prediction on it).
+            if colour is not None and t - self.hid_at >= _AFTER_S and self.ground and \
+                    all(unlike_ground(g, colour, tolerance) for g in self.ground) and \
+                    (self.target is None or unlike_ground(self.target, colour, tolerance)):
                 self.cover = colour
             return
         if any(self._on_cover(colour_at(p), tolerance)

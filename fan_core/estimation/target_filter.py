@@ -157,13 +157,16 @@ class TargetFilter:
         self._t = max(timestamp, self._t)
         return self.estimate()
 
-    def hide(self) -> None:
-        """The target is hidden from now on: predict it straight on. The acceleration is
-        set to zero (the manoeuvre seen last is often an artefact of the target
-        disappearing: its visible part slows down) and, until the next update, the
-        manoeuvres are `hidden_accel_std_mps2`."""
+    def hide(self, velocity: FloatArray | None = None) -> None:
+        """The target is hidden from now on: predict it straight on (at `velocity`, world
+        xy m/s, where given: the caller knows better). The acceleration is set to zero
+        (the manoeuvre seen last is often an artefact of the target disappearing: its
+        visible part slows down) and, until the next update, the manoeuvres are
+        `hidden_accel_std_mps2`."""
         self._require()
         self._hidden = True
+        if velocity is not None:
+            self._x[2:4] = np.asarray(velocity, dtype=float)
         self._x[4:] = 0.0
         self._p[4:, :] = 0.0
         self._p[:, 4:] = 0.0

@@ -11,7 +11,8 @@ import pytest
 
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.servo import CameraMount
-from fan_core.follower import Follower, FollowerState
+from fan_core.estimation.target_filter import GroundMeasurement, TargetFilter
+from fan_core.follower import Follower, FollowerState, _steady_velocity, _Track
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike
 from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame, Pose
@@ -641,3 +642,29 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
         assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
     else:
         assert on_twin > 50  # frames (10 a second)
+
+
+def _swinging_track(last: tuple[float, float]) -> _Track:
+    """A 1.2 m/s car's complete views over 1 s, the estimate swinging about its velocity
+    (as under latency and an estimated pose), the last estimate `last`."""
+    swings = [(1.2 + 0.5 * math.sin(7.0 * k), 0.2 * math.cos(5.0 * k)) for k in range(15)]
+    track = _Track(filter=TargetFilter())
+    for k, v in enumerate([*swings, last]):
+        track.steady.append((k / 15.0, np.array(v)))
+    clean = TargetFilter()
+    clean.initialize(GroundMeasurement(1.0, np.zeros(2), 0.01 * np.eye(2)),
+                     velocity=np.array(last))
+    track.clean = clean
+    return track
+
+
+@pytest.mark.parametrize("last,steady", [
+    ((0.04, 0.25), True),   # caught at a low swing at the tunnel's entrance: the mean
+    ((1.30, 0.05), False),  # near the mean: the last estimate itself
+])
+def test_a_hidden_target_goes_on_at_its_steady_velocity_where_the_last_estimate_is_off(
+        last, steady):
+    got = _steady_velocity(_swinging_track(last))
+    assert (got is not None) is steady
+    if got is not None:
+        assert abs(got[0] - 1.2) < 0.15 and abs(got[1]) < 0.1

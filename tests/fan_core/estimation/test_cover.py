@@ -93,3 +93,38 @@ def test_a_cover_differs_from_the_ground_in_hue_or_beyond_what_light_does(
 def test_black_has_no_hue_only_brightness(ground: np.ndarray, colour: np.ndarray,
                                           unlike: bool) -> None:
     assert unlike_ground(ground, colour, 0.06) is unlike
+
+
+def _hidden_watch(colour_of, position=(0.0, 0.0), velocity=(1.0, 0.0), size_m=0.3):
+    """A CoverWatch whose last complete view was at `position`, moving at `velocity`, on a
+    ground whose colour at a point is `colour_of(xy)`; hidden at t = 0 and watched at the
+    prediction 0.3 s on (1 m/s: 0.3 m ahead)."""
+    watch = CoverWatch()
+    p, v = np.array(position, float), np.array(velocity, float)
+    watch.see_ground(p, v, size_m, colour_of)
+    watch.hide(0.0)
+    for t in (0.1, 0.3):
+        watch.watch(t, p + v * t, v, size_m, colour_of, 0.06)
+    return watch
+
+
+ROOF = np.array([0.69, 0.70, 0.72])
+CAR = np.array([0.65, 0.17, 0.16])
+
+
+@pytest.mark.parametrize("name,colour_of,cover", [
+    # The tunnel's roof from 0.1 m ahead of the last complete view: a cover.
+    ("roof ahead", lambda xy: ROOF if xy[0] > 0.1 else GRASS, True),
+    # Grass all round, 1.2x brighter ahead (other light): no cover.
+    ("brighter grass", lambda xy: GRASS * 1.2 if xy[0] > 0.1 else GRASS, False),
+    # The estimate ran ahead of the car (paper_dino): a target size behind it is the car
+    # itself, the estimate's own patch half car, half grass, two sizes behind the grass;
+    # the grass ahead is no cover.
+    ("car behind", lambda xy: CAR if -0.45 < xy[0] < -0.15 else
+     (0.5 * (CAR + GRASS) if abs(xy[0]) < 0.1 else GRASS), False),
+    # The prediction lies on the target itself (lost in plain view): no cover.
+    ("on the target", lambda xy: CAR if abs(xy[0] - 0.3) < 0.2 or abs(xy[0]) < 0.1
+     else GRASS, False),
+])
+def test_the_cover_is_unlike_the_ground_behind_and_the_target(name, colour_of, cover):
+    assert (_hidden_watch(colour_of).cover is not None) is cover, name

@@ -164,3 +164,13 @@ def test_copy_is_independent_and_use_before_a_track_is_an_error():
     assert g.estimate().position[0] == 0.0 and f.estimate().position[0] > 0.5
     with pytest.raises(ValueError, match="accel_time_s"):
         TargetFilter(FilterParams(accel_time_s=0.0))
+
+
+def test_a_hidden_target_is_predicted_on_at_the_velocity_the_caller_gives():
+    """`hide(velocity)`: the follower's steadier velocity replaces a swing of the estimate."""
+    f = TargetFilter()
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), SIGMA ** 2 * np.eye(2)),
+                 velocity=np.array([0.04, 0.25]))
+    f.hide(np.array([1.2, 0.0]))
+    np.testing.assert_allclose(f.peek(2.0).position, [2.4, 0.0], atol=1e-9)
+    np.testing.assert_allclose(f.peek(2.0).velocity, [1.2, 0.0], atol=1e-9)

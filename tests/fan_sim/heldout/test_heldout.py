@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fan_sim.expect import evaluate_expectations
-from fan_sim.runner import RunOptions, run_scenario
+from fan_sim.runner import RunOptions, apply_options, run_scenario
 
 from .family import family
 
@@ -91,3 +91,22 @@ def test_a_slow_car_is_coasted_through_a_long_tunnel(tmp_path: Path,
                  if n in NOT_YET else []) for n in FAMILY])
 def test_held_out_scenario_meets_the_targets(tmp_path: Path, name: str) -> None:
     assert _failed(name, None, tmp_path) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["tunnel_6m_turn", "bridge_7m_turn", "tunnel_8m_turn"])
+def test_a_long_occlusion_is_bridged_under_the_realistic_profile(tmp_path: Path,
+                                                                 name: str) -> None:
+    """paper_dino (seed 0): the estimate's velocity swings about the car's (0.5-1.8 m/s for
+    1.2 m/s); caught at a low swing (0.04 m/s) as the car went under, the 6 m tunnel and the
+    bridge were never reacquired (in view 0.588 / 0.561) until the hidden car was predicted
+    on at the complete views' mean velocity."""
+    sc, full = FAMILY[name]
+    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=0))
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
+                                              record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["false_lock_frames"] == 0
+    hidden = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert hidden and all(o["reacquired_after_s"] is not None and
+                          o["reacquired_after_s"] <= 1.0 for o in hidden)
