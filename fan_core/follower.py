@@ -400,6 +400,7 @@ class Follower:
                 return False
             track.filter = self._new_filter()  # its old motion ended: a new track
             track.filter.initialize(m)
+            track.steady.clear()
         else:
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
@@ -639,10 +640,12 @@ class Follower:
         those measurements are undone (a target that only looked smaller, seen from
         another angle, never disappears and keeps them)."""
         clean = track.clean
+        steady = None
         if clean is not None and track.last_seen is not None and \
                 track.last_seen.timestamp - clean.timestamp <= _CLEAN_WITHIN_S:
             track.filter = clean.copy()
-        track.filter.hide(_steady_velocity(track))
+            steady = _steady_velocity(track)
+        track.filter.hide(steady)
         track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
@@ -962,9 +965,11 @@ def _steady_velocity(track: _Track) -> FloatArray | None:
     last estimate). Under latency and an estimated pose the estimate swings about the
     target's velocity (a 1.2 m/s car: 0.5-1.8 m/s from one 0.2 s to the next), and a
     tunnel's entrance caught at a low swing (0.04 m/s) left the car unfound at the exit."""
-    t_end = track.clean.timestamp if track.clean is not None else None
-    recent = [v for t, v in track.steady if t_end is not None and t >= t_end - _STEADY_S]
-    if len(recent) < 2 or track.clean is None:
+    if track.clean is None:
+        return None
+    t_end = track.clean.timestamp
+    recent = [v for t, v in track.steady if t >= t_end - _STEADY_S]
+    if len(recent) < 2:
         return None
     mean = np.mean(recent, axis=0)
     last = track.clean.estimate().velocity
