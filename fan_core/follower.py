@@ -87,6 +87,8 @@ from fan_core.vehicle.base import MAX_PLAN_S, Vehicle
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
+_MAX_ACCEL_MPS2 = 10.0  # beyond a car's braking, a drone's 35 degree tilt (7 m/s^2)
+_VELOCITY_SLACK_MPS = 1.0  # the estimate's velocity swings this much under paper_dino
 _STEADY_S = 1.0  # the complete views' velocities averaged for a hidden target's motion
 _STEADY_OFF = 0.3  # m/s, and this share of the average: the last estimate is off it
 _LEAD_WINDOW = 15  # frames over which perception's period is averaged
@@ -404,7 +406,8 @@ class Follower:
         else:
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
-            if track.filter.gate(padded) > cfg.gate_sigma ** 2:
+            if track.filter.gate(padded) > cfg.gate_sigma ** 2 or \
+                    not self._manoeuvrable(track, m):
                 if result.state is PerceptionState.TRACKING and self.perception is not None:
                     self.perception.drop()  # that track is not the target: search again
                 return False
@@ -445,6 +448,21 @@ class Follower:
         assert track.last_seen is not None
         floor = math.hypot(self.tracking.gate_min_m, 0.5 * track.size_m)
         return floor + self.tracking.max_speed_mps * max(t - track.last_seen.timestamp, 0.0)
+
+    def _manoeuvrable(self, track: _Track, m: GroundMeasurement) -> bool:
+        """Could the target have got to `m` from the prediction since its last sighting, at
+        _MAX_ACCEL_MPS2 and with the estimate's velocity off by _VELOCITY_SLACK_MPS? A
+        bound in metres beside the Mahalanobis gate, which a swollen covariance widens:
+        under latency and an estimated pose, two frames after a car went into a tunnel a
+        twin parked 0.9 m behind it passed a 4-sigma gate and was followed for good."""
+        assert track.last_seen is not None
+        dt = max(m.timestamp - track.last_seen.timestamp, 0.0)
+        noise_m = math.sqrt(max(float(np.linalg.eigvalsh(m.covariance)[-1]), 0.0))
+        reach = math.hypot(self.tracking.gate_min_m, 0.5 * track.size_m) + \
+            self.tracking.gate_sigma * noise_m + \
+            (_VELOCITY_SLACK_MPS + 0.5 * _MAX_ACCEL_MPS2 * dt) * dt
+        pred = track.filter.peek(m.timestamp).position
+        return float(np.linalg.norm(m.position - pred)) <= reach
 
     def _reachable(self, track: _Track, m: GroundMeasurement) -> bool:
         assert track.last_seen is not None

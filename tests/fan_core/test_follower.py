@@ -12,7 +12,13 @@ import pytest
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.servo import CameraMount
 from fan_core.estimation.target_filter import GroundMeasurement, TargetFilter
-from fan_core.follower import Follower, FollowerState, _steady_velocity, _Track
+from fan_core.follower import (
+    Follower,
+    FollowerState,
+    _Sighting,
+    _steady_velocity,
+    _Track,
+)
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike
 from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame, Pose
@@ -668,3 +674,25 @@ def test_a_hidden_target_goes_on_at_its_steady_velocity_where_the_last_estimate_
     assert (got is not None) is steady
     if got is not None:
         assert abs(got[0] - 1.2) < 0.15 and abs(got[1]) < 0.1
+
+
+@pytest.mark.parametrize("offset,taken", [
+    ((-0.77, 0.44), False),  # a twin parked 0.9 m behind the car two frames on
+    ((0.05, -0.03), True),   # the car where its motion takes it
+    ((-0.15, 0.0), True),    # its visible part's centroid lagging as it goes under
+])
+def test_a_report_beyond_the_targets_manoeuvre_is_refused_whatever_the_covariance(
+        offset, taken):
+    """A swollen covariance (under latency and an estimated pose: 1.4 m/s of velocity
+    uncertainty) lets a 4-sigma gate take a twin 0.9 m behind the target 0.13 s after its
+    last sighting; what a car can do in 0.13 s cannot."""
+    _, _, follower = _make()
+    f = TargetFilter()
+    cov = 0.0004 * np.eye(2)
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), 0.01 * np.eye(2)),
+                 velocity=np.array([1.2, 0.0]), velocity_std_mps=1.4)
+    track = _Track(filter=f, size_m=0.3, last_seen=_Sighting(0.0, np.zeros(2)))
+    dt = 0.132
+    m = GroundMeasurement(dt, np.array([1.2 * dt, 0.0]) + np.array(offset), cov)
+    assert f.gate(GroundMeasurement(dt, m.position, cov + follower._gate_floor(track))) <= 16.0
+    assert follower._manoeuvrable(track, m) is taken

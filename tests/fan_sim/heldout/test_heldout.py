@@ -110,3 +110,21 @@ def test_a_long_occlusion_is_bridged_under_the_realistic_profile(tmp_path: Path,
     hidden = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert hidden and all(o["reacquired_after_s"] is not None and
                           o["reacquired_after_s"] <= 1.0 for o in hidden)
+
+
+@pytest.mark.slow
+def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile(
+        tmp_path: Path) -> None:
+    """paper_dino seed 1: two frames after the car went under, its twin parked 0.9 m behind
+    the entrance passed the swollen 4-sigma gate and was followed for the rest of the run
+    (162 false-lock frames, the car never reacquired, in view 0.764); bounded by what the
+    car can do in that time (`Follower._manoeuvrable`): 24 frames of perception's reports
+    on the twin, refused, the car reacquired 0.13 s after it came out."""
+    sc, full = FAMILY["twin_parked_entrance"]
+    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=1))
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
+                                              record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["false_lock_frames"] <= 30
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
