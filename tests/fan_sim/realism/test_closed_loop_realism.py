@@ -10,9 +10,9 @@ The follower as the scenario configures it (P with the target-velocity feedforwa
 casts each frame with the vehicle's state at the frame's capture time, predicts the
 target and itself to when the command takes effect, and matches the measurement noise
 to its innovations (docs/tracking.md, *Latency and telemetry*), and releases the tilt
-budget for a catch-up (*Catch-up*). Measured over seeds 0-3 (2026-12-23): following
-error 0.178 / 0.263 / 0.260 / 0.219 m, tracking error 0.246 / 0.342 / 0.372 / 0.369 m, in
-view 0.994 / 0.989 / 0.977 / 1.000 (without the catch-up seed 1 ended 2 m behind the car
+budget for a catch-up (*Catch-up*). Measured over seeds 0-3 (2026-12-24): following
+error 0.178 / 0.204 / 0.185 / 0.222 m, tracking error 0.246 / 0.278 / 0.273 / 0.359 m, in
+view 0.994 / 0.989 / 0.988 / 1.000 (without the catch-up seed 1 ended 2 m behind the car
 after the tunnel's exit, 0.429 m of following error); without those (the follower
 before) it lost the car: in view 0.18-0.48, tracking error 4.7-10 m. Without the
 feedforward the P servo follows too (following error 0.12-0.14 m, tracking error
