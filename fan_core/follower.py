@@ -446,8 +446,8 @@ class Follower:
         """How far the target can be from its last sighting: the gate's floor plus its
         top speed times the time since."""
         assert track.last_seen is not None
-        floor = math.hypot(self.tracking.gate_min_m, 0.5 * track.size_m)
-        return floor + self.tracking.max_speed_mps * max(t - track.last_seen.timestamp, 0.0)
+        since = max(t - track.last_seen.timestamp, 0.0)
+        return _gate_radius_m(self.tracking, track) + self.tracking.max_speed_mps * since
 
     def _manoeuvrable(self, track: _Track, m: GroundMeasurement) -> bool:
         """Could the target have got to `m` from the prediction since its last sighting, at
@@ -458,7 +458,7 @@ class Follower:
         assert track.last_seen is not None
         dt = max(m.timestamp - track.last_seen.timestamp, 0.0)
         noise_m = math.sqrt(max(float(np.linalg.eigvalsh(m.covariance)[-1]), 0.0))
-        reach = math.hypot(self.tracking.gate_min_m, 0.5 * track.size_m) + \
+        reach = _gate_radius_m(self.tracking, track) + \
             self.tracking.gate_sigma * noise_m + \
             (_VELOCITY_SLACK_MPS + 0.5 * _MAX_ACCEL_MPS2 * dt) * dt
         pred = track.filter.peek(m.timestamp).position
@@ -494,7 +494,7 @@ class Follower:
         """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
         radius of gate_sigma standard deviations."""
         cfg = self.tracking
-        radius = math.hypot(cfg.gate_min_m, 0.5 * track.size_m)
+        radius = _gate_radius_m(cfg, track)
         return (radius / cfg.gate_sigma) ** 2 * np.eye(2)
 
     def _prior(self, intrinsics: CameraIntrinsics, pose: Pose, t: float) -> TargetPrior:
@@ -977,17 +977,21 @@ class Follower:
                                yaw=self._yaw, plan=knots, plan_step_s=_PLAN_STEP_S)
 
 
+def _gate_radius_m(cfg: TrackingConfig, track: _Track) -> float:
+    """The motion gate's floor (m): `gate_min_m` and half the target's size in quadrature."""
+    return math.hypot(cfg.gate_min_m, 0.5 * track.size_m)
+
+
 def _steady_velocity(track: _Track) -> FloatArray | None:
     """The velocity to predict a hidden target on with: the mean of the complete views'
     estimates over their last _STEADY_S where the last estimate is well off it (None: the
     last estimate). Under latency and an estimated pose the estimate swings about the
     target's velocity (a 1.2 m/s car: 0.5-1.8 m/s from one 0.2 s to the next), and a
     tunnel's entrance caught at a low swing (0.04 m/s) left the car unfound at the exit."""
-    if track.clean is None:
-        return None
-    t_end = track.clean.timestamp
-    recent = [v for t, v in track.steady if t >= t_end - _STEADY_S]
-    if len(recent) < 2:
+    # `steady` ends with the last complete view (appended with `clean`) and holds the
+    # _STEADY_S before it.
+    recent = [v for _, v in track.steady]
+    if track.clean is None or len(recent) < 2:
         return None
     mean = np.mean(recent, axis=0)
     last = track.clean.estimate().velocity
