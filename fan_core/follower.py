@@ -68,7 +68,7 @@ from fan_core.estimation.target_filter import (
     TargetFilter,
 )
 from fan_core.estimation.vehicle_history import ClockMap, VehicleHistory
-from fan_core.perception.detection.masks import describe_mask
+from fan_core.perception.detection.masks import describe_mask, touches_border
 from fan_core.perception.pipeline import PerceptionState
 from fan_core.perception.prior import Lookalike, TargetPrior
 from fan_core.types import (
@@ -193,6 +193,7 @@ class _Track:
     expected: float = 0.0
     extra_noise: float = 0.0
     search_since: float | None = None  # when the search beyond the coast bounds began
+    at_border: bool = False  # the last accepted view was cut by the image's edge
     cover: CoverWatch = field(default_factory=CoverWatch)  # what hid it, if anything
 
 
@@ -416,6 +417,7 @@ class Follower:
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
         track.noise = m.covariance
+        track.at_border = _cut_by_border(result.target)
         track.last_seen = _Sighting(m.timestamp, m.position.copy())
         track.search_since = None
         if result.visible_fraction >= cfg.min_visible_fraction:
@@ -738,8 +740,12 @@ class Follower:
 
     def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
         """Was the target lost at (or beyond) the image's border rather than hidden? Then
-        its manoeuvre is real (it turned out of view) and is kept in the prediction."""
-        if prior.center_px is None:
+        its manoeuvre is real (it turned out of view) and is kept in the prediction. Its
+        last view cut by the edge says so too: the prediction's centre may lie a little
+        inside while the target drives out (measured: a car at 2.8 m/s leaving by the top,
+        its predicted centre 12 pixels in, was taken as hidden and rewound to a view from
+        the corner before, 0.7 s old; the prediction ran off the road)."""
+        if prior.center_px is None or (self._track is not None and self._track.at_border):
             return True
         u, v = prior.center_px
         pad = 0.5 * self._track.size_m * (prior.px_per_m or 0.0) if self._track else 0.0
@@ -1010,6 +1016,13 @@ def _centroid(result: PerceptionStep) -> tuple[float, float] | None:
         return fm.centroid
     x0, y0, x1, y1 = result.target.boxes[0]
     return 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+
+
+def _cut_by_border(target: Detections) -> bool:
+    if len(target) == 0:
+        return False
+    _, height, width = target.masks.shape
+    return touches_border(target.boxes[0], (height, width))
 
 
 def _mask_size_px(target: Detections) -> float:

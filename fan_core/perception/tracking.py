@@ -40,7 +40,12 @@ import numpy as np
 from fan_core.config import TrackingConfig
 from fan_core.perception.descriptors.base import DescriptorMap, F32Array, normalize
 from fan_core.perception.detection.base import cell_area_px, close_gaps, grid_components
-from fan_core.perception.detection.masks import FrameMask, describe_mask, frame_mask
+from fan_core.perception.detection.masks import (
+    FrameMask,
+    describe_mask,
+    frame_mask,
+    touches_border,
+)
 from fan_core.perception.linalg import rows_matmul
 from fan_core.perception.prior import TargetPrior
 from fan_core.perception.query import QuerySet
@@ -140,6 +145,7 @@ class MaskTracker:
         self._weak_frames = 0
         self._visible = 1.0
         self._px_per_m: float | None = None  # ground scale when the area was learnt
+        self._scale: float | None = None  # ground scale the expected area is at
         self._partial: tuple[float, float] | None = None  # since when, at what area
         self._template: Template | None = None  # the target's shape, last confirmed
         self._peak: tuple[float, float | None] = (0.0, None)  # largest whole area, its scale
@@ -186,7 +192,7 @@ class MaskTracker:
         self._expected_area = float(len(xs))
         self._full_area = float(max(len(xs), full_area or 0.0))
         self._visible = min(1.0, len(xs) / self._full_area)
-        self._px_per_m = px_per_m
+        self._px_per_m = self._scale = px_per_m
         self._partial = None
         self._template = Template.of(mask)
         self._peak = (self._full_area, px_per_m)
@@ -239,6 +245,7 @@ class MaskTracker:
         a position, it replaces the image-space motion model and its gate."""
         if not self._active:
             raise RuntimeError("MaskTracker.update: not tracking; call start() first")
+        self._rescale(prior)
         pred, radius, gate = self._gate(timestamp, prior)
         comps = self._components(dmap, queries, pred, radius)
         chosen, rejected, merged = self._associate(comps, np.array(pred), radius, gate, dmap,
@@ -251,7 +258,7 @@ class MaskTracker:
                         chosen[0].background)
         # Cut by the image border, the object is not hidden but partly out of view: its
         # visible area says nothing about occlusion (nor its centroid about its motion).
-        at_border = fm.area > 0 and _touches_border(fm.box, dmap.image_size)
+        at_border = fm.area > 0 and touches_border(fm.box, dmap.image_size)
         part = None if at_border else self.separate(fm, pred, prior)
         if part is not None:
             fm, grid_mask = part.target, dmap.grid_mask(part.target.mask)
@@ -388,6 +395,26 @@ class MaskTracker:
             inside = _within(pred, radius)
             return pred, radius, lambda c: inside(c) and not prior.avoided(c)
         return pred, radius, _within(pred, radius)
+
+    def _rescale(self, prior: TargetPrior | None) -> None:
+        """Carry the area that confidence compares with over to this frame's ground scale
+        (the prior's `px_per_m` where the target is predicted). A rigid camera tilting
+        with the vehicle sweeps the target across the image, and a pinhole stretches what
+        it sees off its axis: measured, a car 0.4 m from under a 30 degree tilted camera,
+        at the image's edge, showed 470 pixels and 230 at the centre 0.5 s later (the
+        scale 71 -> 49 px/m); compared with the area learnt at the edge, its confidence
+        fell below `min_confidence` and it was lost in plain view.
+
+        The whole area behind the visible fraction is not carried over: the occlusion
+        logic downstream (the follower's `min_visible_fraction`, the cover's ground) was
+        measured with it as learnt, and carried over, a car sliding under a bridge towards
+        the image's centre looked whole for longer, its lagging centroid was taken for a
+        complete view and the bridge for ground (under paper_dino: never found again)."""
+        if prior is None or prior.px_per_m is None:
+            return
+        if self._scale is not None and self._scale > 0.0:
+            self._expected_area *= (prior.px_per_m / self._scale) ** 2
+        self._scale = prior.px_per_m
 
     def _expected_area_for(self, prior: TargetPrior | None) -> float:
         if prior is None or prior.px_per_m is None or self._px_per_m is None:
@@ -552,8 +579,3 @@ def _span(centre_px: float, reach_px: float, size_px: int, cells: int) -> tuple[
     hi = int(np.ceil((centre_px + reach_px) * scale)) + 2
     return max(lo, 0), min(hi, cells)
 
-
-def _touches_border(box: np.ndarray, image_size: tuple[int, int]) -> bool:
-    big_h, big_w = image_size
-    x0, y0, x1, y1 = box
-    return bool(x0 <= 1 or y0 <= 1 or x1 >= big_w - 1 or y1 >= big_h - 1)

@@ -20,7 +20,7 @@ from fan_core.follower import (
     _Track,
 )
 from fan_core.perception.pipeline import PerceptionState
-from fan_core.perception.prior import Lookalike
+from fan_core.perception.prior import Lookalike, TargetPrior
 from fan_core.types import CameraIntrinsics, Detections, FlightMode, Frame, Pose
 from fan_core.vehicle.kinematic import KinematicVehicle
 
@@ -696,3 +696,15 @@ def test_a_report_beyond_the_targets_manoeuvre_is_refused_whatever_the_covarianc
     m = GroundMeasurement(dt, np.array([1.2 * dt, 0.0]) + np.array(offset), cov)
     assert f.gate(GroundMeasurement(dt, m.position, cov + follower._gate_floor(track))) <= 16.0
     assert follower._manoeuvrable(track, m) is taken
+
+
+@pytest.mark.parametrize("at_border,left", [(True, True), (False, False)])
+def test_a_target_lost_from_a_view_cut_by_the_edge_left_the_view(at_border, left):
+    """A car at 2.8 m/s driving out by the image's top: its last masks were cut by the
+    border while the prediction's centre still lay 12 pixels inside (more than half its
+    size). Taken as hidden, its estimate was rewound to a complete view 0.7 s old, from
+    the corner before, and the prediction ran off the road; it left the view."""
+    _, _, follower = _make()
+    follower._track = _Track(filter=TargetFilter(), size_m=0.3, at_border=at_border)
+    prior = TargetPrior(center_px=(80.0, 12.0), covariance_px=4.0 * np.eye(2), px_per_m=40.0)
+    assert follower._left_view(K, prior) is left

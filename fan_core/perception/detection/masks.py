@@ -230,6 +230,14 @@ def _describe(full: BoolArray, crop: BoolArray, y0: int, x0: int) -> FrameMask:
                                           float(ys.mean() + 0.5 + y0)))
 
 
+def touches_border(box: FloatArray, image_size: tuple[int, int]) -> bool:
+    """Whether a box (xyxy, pixels) reaches the border of an (H, W) image: its object is
+    cut by the image's edge, partly out of view rather than hidden."""
+    big_h, big_w = image_size
+    x0, y0, x1, y1 = box
+    return bool(x0 <= 1 or y0 <= 1 or x1 >= big_w - 1 or y1 >= big_h - 1)
+
+
 def describe_mask(mask: BoolArray) -> FrameMask:
     """Box, area and centroid of a frame mask."""
     if not mask.any():

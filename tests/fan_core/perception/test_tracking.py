@@ -194,3 +194,28 @@ def test_a_refined_mask_that_leaves_the_gate_is_not_reported(
     image, masks = scene(car_x=74.0, extra=(twin,))
     res = tracker.update(image, backend.describe(image), queries, 7 / 30)
     assert res.found is not None and mask_iou(res.mask, masks["car"]) >= 0.8
+
+
+@pytest.mark.parametrize("with_scale", [True, False])
+def test_a_target_that_shrinks_with_the_ground_scale_keeps_its_confidence(
+        scene, backend, click_specs, with_scale: bool) -> None:
+    """Swept from the image's edge to its centre by the vehicle's tilt, a car's area halves
+    in half a second (the pinhole's stretch off its axis: measured 470 -> 230 pixels, the
+    ground scale 71 -> 49 px/m, in the closed loop its confidence fell to 0.49, below
+    min_confidence, and it was lost in plain view). Given that scale in the prior, the
+    area confidence compares with is carried over: confidence >= 0.8 while the car
+    shrinks to 0.36 of its area in 0.67 s; without it, it sags to 0.73-0.76."""
+    tracker, queries = _start(scene, backend, click_specs, x=80.0)
+    confidence = []
+    for i in range(1, 21):
+        k = 1.0 - 0.02 * i  # linear size 1 -> 0.6
+        car = Blob("car", (200, 40, 40), (80.0, 120.0), (24.0 * k, 12.0 * k), 0.0)
+        image, masks = scene(car_x=None, extra=(car,))
+        prior = TargetPrior(px_per_m=70.0 * k) if with_scale else None
+        res = tracker.update(image, backend.describe(image), queries, i / 30, prior=prior)
+        assert res.found is not None and mask_iou(res.mask, masks["car"]) >= 0.8, i
+        confidence.append(res.confidence)
+    if with_scale:
+        assert min(confidence) >= 0.8
+    else:
+        assert min(confidence) <= 0.77
