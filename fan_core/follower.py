@@ -405,14 +405,16 @@ class Follower:
             track.filter.initialize(m)
             track.steady.clear()
         else:
+            # One prediction to the report's time for the gates and the noise matching.
+            pred = track.filter.peek(m.timestamp)
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
-            if track.filter.gate(padded) > cfg.gate_sigma ** 2 or \
-                    not self._manoeuvrable(track, m):
+            if pred.gate(padded) > cfg.gate_sigma ** 2 or \
+                    not self._manoeuvrable(track, m, pred):
                 if result.state is PerceptionState.TRACKING and self.perception is not None:
                     self.perception.drop()  # that track is not the target: search again
                 return False
-            track.filter.update(self._matched(track, m))
+            track.filter.update(self._matched(track, m, pred))
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
@@ -451,35 +453,37 @@ class Follower:
         since = max(t - track.last_seen.timestamp, 0.0)
         return _gate_radius_m(self.tracking, track) + self.tracking.max_speed_mps * since
 
-    def _manoeuvrable(self, track: _Track, m: GroundMeasurement) -> bool:
+    def _manoeuvrable(self, track: _Track, m: GroundMeasurement,
+                      pred: TargetEstimate) -> bool:
         """Could the target have got to `m` from the prediction since its last sighting, at
         _MAX_ACCEL_MPS2 and with the estimate's velocity off by _VELOCITY_SLACK_MPS? A
         bound in metres beside the Mahalanobis gate, which a swollen covariance widens:
         under latency and an estimated pose, two frames after a car went into a tunnel a
-        twin parked 0.9 m behind it passed a 4-sigma gate and was followed for good."""
+        twin parked 0.9 m behind it passed a 4-sigma gate and was followed for good.
+        `pred`: the track's prediction at the report's time."""
         assert track.last_seen is not None
         dt = max(m.timestamp - track.last_seen.timestamp, 0.0)
         noise_m = math.sqrt(max(float(np.linalg.eigvalsh(m.covariance)[-1]), 0.0))
         reach = _gate_radius_m(self.tracking, track) + \
             self.tracking.gate_sigma * noise_m + \
             (_VELOCITY_SLACK_MPS + 0.5 * _MAX_ACCEL_MPS2 * dt) * dt
-        pred = track.filter.peek(m.timestamp).position
-        return float(np.linalg.norm(m.position - pred)) <= reach
+        return float(np.linalg.norm(m.position - pred.position)) <= reach
 
     def _reachable(self, track: _Track, m: GroundMeasurement) -> bool:
         assert track.last_seen is not None
         gap = float(np.linalg.norm(m.position - track.last_seen.position))
         return gap <= self._reach_m(track, m.timestamp)
 
-    def _matched(self, track: _Track, m: GroundMeasurement) -> GroundMeasurement:
+    def _matched(self, track: _Track, m: GroundMeasurement,
+                 pred: TargetEstimate) -> GroundMeasurement:
         """`m` with the noise its innovations show beyond the model's (covariance
         matching): the pixel noise model knows nothing of the telemetry's position and
         attitude noise, which enters every measurement and, differentiated, the velocity
-        and acceleration the feedforward adds. Isotropic, at most `noise_match_max_m`."""
+        and acceleration the feedforward adds. Isotropic, at most `noise_match_max_m`.
+        `pred`: the track's prediction at the measurement's time."""
         cfg = self.tracking
         if cfg.noise_match_rate <= 0:
             return m
-        pred = track.filter.peek(m.timestamp)
         nu = m.position - pred.position
         a = cfg.noise_match_rate
         expected = float(np.trace(pred.position_covariance + m.covariance)) + \
@@ -994,14 +998,13 @@ def _steady_velocity(track: _Track) -> FloatArray | None:
     last estimate). Under latency and an estimated pose the estimate swings about the
     target's velocity (a 1.2 m/s car: 0.5-1.8 m/s from one 0.2 s to the next), and a
     tunnel's entrance caught at a low swing (0.04 m/s) left the car unfound at the exit."""
-    # `steady` ends with the last complete view (appended with `clean`) and holds the
-    # _STEADY_S before it.
+    # `steady` ends with the last complete view's velocity (appended with `clean`) and
+    # holds the _STEADY_S before it.
     recent = [v for _, v in track.steady]
-    if track.clean is None or len(recent) < 2:
+    if len(recent) < 2:
         return None
     mean = np.mean(recent, axis=0)
-    last = track.clean.estimate().velocity
-    off = float(np.linalg.norm(last - mean))
+    off = float(np.linalg.norm(recent[-1] - mean))
     return mean if off > max(_STEADY_OFF, _STEADY_OFF * float(np.linalg.norm(mean))) else None
 
 

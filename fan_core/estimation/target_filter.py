@@ -64,6 +64,12 @@ class TargetEstimate:
     def velocity_covariance(self) -> FloatArray:
         return self.covariance[2:4, 2:4]
 
+    def gate(self, m: GroundMeasurement) -> float:
+        """Squared Mahalanobis distance of `m` from this estimate's position (2 dof), the
+        estimate taken at the measurement's time."""
+        nu = m.position - self.position
+        return float(nu @ np.linalg.solve(self.position_covariance + m.covariance, nu))
+
     @property
     def position_std_m(self) -> float:
         """The largest standard deviation of the position (m), along its worst axis."""
@@ -175,10 +181,7 @@ class TargetFilter:
     def gate(self, m: GroundMeasurement) -> float:
         """Squared Mahalanobis distance of `m` from the prediction at its time (2 dof)."""
         self._require()
-        x, p = self._predicted(m.timestamp)
-        nu = m.position - x[:2]
-        s = p[:2, :2] + m.covariance
-        return float(nu @ np.linalg.solve(s, nu))
+        return self.peek(m.timestamp).gate(m)
 
     def update(self, m: GroundMeasurement) -> float:
         """Predict to the measurement's time and fuse it; returns its squared Mahalanobis

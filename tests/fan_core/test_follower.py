@@ -695,7 +695,7 @@ def test_a_report_beyond_the_targets_manoeuvre_is_refused_whatever_the_covarianc
     dt = 0.132
     m = GroundMeasurement(dt, np.array([1.2 * dt, 0.0]) + np.array(offset), cov)
     assert f.gate(GroundMeasurement(dt, m.position, cov + follower._gate_floor(track))) <= 16.0
-    assert follower._manoeuvrable(track, m) is taken
+    assert follower._manoeuvrable(track, m, f.peek(dt)) is taken
 
 
 @pytest.mark.parametrize("at_border,left", [(True, True), (False, False)])
