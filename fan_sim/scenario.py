@@ -52,6 +52,12 @@ MAX_PATH_M = 10_000.0  # length of a path through its waypoints (resampled every
 # Longest climb to the altitude (and descent from it) at the vehicle's speeds: the runner
 # gives take-off and landing 30 s each, and the last metres go slower.
 CLIMB_LIMIT_S = 20.0
+# The vehicle's frame and feet from its centre (scenes/quadrotor.xml: what collides; the
+# props, 0.42 m, are drawn only), and the free air it needs above its altitude.
+VEHICLE_REACH_M = 0.2
+VEHICLE_HEADROOM_M = 0.3
+# Ground footprint (a radius) of a distractor that is a parked copy of a target model.
+MODEL_REACH_M = {"rc_car": 0.2, "drone": 0.3, "brick": 0.15}
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", max_length=40)]
 Coord = Annotated[StrictFloat, Field(ge=-MAX_COORD_M, le=MAX_COORD_M)]
@@ -175,7 +181,9 @@ class CameraSection(StrictModel):
 
 
 class VehicleSection(StrictModel):
-    start: Vec2 = Field((0.0, 0.0), description="where it stands, disarmed, at t = 0")
+    start: Vec2 = Field((0.0, 0.0), description="where it stands, disarmed, at t = 0: not "
+                        "under nor within 0.2 m of a tunnel, occluder or distractor lower "
+                        "than its altitude (it climbs straight up)")
     altitude_m: StrictFloat = Field(
         4.0, ge=0.5, le=100.0, description="take-off altitude above the start (the follower "
         "flies there); climbing to it at `takeoff_speed_mps`, and down at `land_speed_mps`, "
@@ -431,6 +439,52 @@ def _check_expect(value: dict[str, Any] | None) -> dict[str, Any] | None:
 ExpectSection = Annotated[dict[str, Any] | None, AfterValidator(_check_expect)]
 
 
+def _to_rectangle(point: tuple[float, float], centre: tuple[float, ...], yaw_deg: float,
+                  half: tuple[float, float]) -> float:
+    """Distance on the ground from `point` to a rectangle of half-extents `half` (along and
+    across its yaw) centred at `centre`; 0 inside."""
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    dx, dy = point[0] - centre[0], point[1] - centre[1]
+    u, v = abs(c * dx + s * dy) - half[0], abs(-s * dx + c * dy) - half[1]
+    return math.hypot(max(u, 0.0), max(v, 0.0))
+
+
+def _obstacle_distance(obj: TunnelSpec | Occluder | DistractorSpec,
+                       point: tuple[float, float]) -> float:
+    """How far `point` lies from the object's footprint on the ground (0: under or in it)."""
+    if isinstance(obj, TunnelSpec | TubeOccluder):
+        half = (obj.length_m / 2, obj.inner_width_m / 2 + obj.wall_m)
+        return _to_rectangle(point, obj.position, obj.yaw_deg, half)
+    if isinstance(obj, BridgeOccluder):
+        return _to_rectangle(point, obj.position, obj.yaw_deg, (obj.length_m / 2,
+                                                                 obj.width_m / 2))
+    if isinstance(obj, BoxOccluder):
+        return _to_rectangle(point, obj.position, obj.yaw_deg, (obj.size[0] / 2,
+                                                                 obj.size[1] / 2))
+    if isinstance(obj, DistractorSpec) and obj.shape == "box":
+        return _to_rectangle(point, obj.position, obj.yaw_deg, (obj.size[0] / 2,
+                                                                 obj.size[1] / 2))
+    if isinstance(obj, TreeOccluder):
+        radius = obj.canopy_radius_m
+    elif obj.shape in MODEL_REACH_M:
+        radius = MODEL_REACH_M[obj.shape]
+    else:  # a cylinder's or a sphere's radius
+        radius = obj.size[0]
+    return max(0.0, math.hypot(point[0] - obj.position[0], point[1] - obj.position[1])
+               - radius)
+
+
+def _underside_m(obj: TunnelSpec | Occluder | DistractorSpec) -> float:
+    """Height of the object's lowest part: what lies below the altitude blocks the climb."""
+    if isinstance(obj, BoxOccluder):
+        return obj.elevation_m
+    if isinstance(obj, TubeOccluder):
+        return obj.elevation_m - obj.wall_m
+    if isinstance(obj, DistractorSpec):
+        return obj.position[2] if len(obj.position) == 3 else 0.0
+    return 0.0  # tunnels, bridges (their piers) and trees stand on the ground
+
+
 class Scenario(StrictModel):
     scenario: ScenarioSection
     world: WorldSection = WorldSection()
@@ -519,7 +573,27 @@ class Scenario(StrictModel):
                     raise ValueError(
                         f"target {t.name!r} flies up to {top} m, not below the follower's "
                         f"altitude {self.vehicle.altitude_m} m less 0.5 m; lower its path")
+        self._check_vehicle_start_is_clear()
         return self
+
+    def _check_vehicle_start_is_clear(self) -> None:
+        """The vehicle stands and climbs where nothing is over or under it: under a roof it
+        would never reach its altitude (the run fails at take-off, 30 s later)."""
+        v = self.vehicle
+        start = (v.start[0], v.start[1])
+        for obj in [*self.tunnels, *self.occluders, *self.distractors]:
+            if _underside_m(obj) >= v.altitude_m + VEHICLE_HEADROOM_M:
+                continue  # above the vehicle's altitude: it flies under it
+            gap = _obstacle_distance(obj, start)
+            if gap < VEHICLE_REACH_M:
+                kind = "tunnel" if isinstance(obj, TunnelSpec) else (
+                    "distractor" if isinstance(obj, DistractorSpec) else obj.type)
+                where = "under" if gap == 0.0 else f"{gap:.2f} m from"
+                raise ValueError(
+                    f"vehicle.start {list(v.start)} lies {where} the {kind} {obj.name!r} (at "
+                    f"{list(obj.position)}), which is in the vehicle's way at take-off (its "
+                    f"frame reaches {VEHICLE_REACH_M} m from its centre); move [vehicle] start "
+                    f"or the {kind} to leave at least {VEHICLE_REACH_M} m between them")
 
     @property
     def target_name(self) -> str:

@@ -32,6 +32,9 @@ type = "path"
 waypoints = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]
 speed_mps = 1.0
 
+[vehicle]
+start = [0.0, -1.0]
+
 [[tunnels]]
 name = "tunnel"
 position = [1.0, 0.0]
@@ -175,6 +178,35 @@ def test_drone_must_fly_below_the_follower(tmp_path: Path) -> None:
         "speed_mps = 1.0", "speed_mps = 1.0\nheight_m = 3.8")
     message = error_of(tmp_path, text)
     assert "flies up to 3.8 m" in message and "altitude 4.0 m" in message
+
+
+@pytest.mark.parametrize(("obstacle", "message"), [
+    # The fuzz test's mutant (twin_crossing): a 10 m wide tunnel whose roof covers the start.
+    ('[[tunnels]]\nname = "wide"\nposition = [0.0, -1.8]\ninner_width_m = 10.0',
+     "lies under the tunnel 'wide'"),
+    ('[[occluders]]\ntype = "tree"\nname = "oak"\nposition = [0.3, -1.0]',
+     "lies under the tree 'oak'"),
+    ('[[occluders]]\ntype = "bridge"\nname = "deck"\nposition = [0.0, 0.0]\n'
+     'width_m = 1.8', "lies 0.10 m from the bridge 'deck'"),
+    ('[[distractors]]\nname = "crate"\nshape = "box"\nposition = [0.0, -0.7]',
+     "lies 0.15 m from the distractor 'crate'"),
+])
+def test_vehicle_must_start_clear_of_what_would_block_its_climb(
+        tmp_path: Path, obstacle: str, message: str) -> None:
+    text = error_of(tmp_path, MINIMAL + obstacle + "\n")
+    assert "vehicle.start [0.0, -1.0] " + message in text
+    assert "move [vehicle] start" in text
+
+
+@pytest.mark.parametrize("obstacle", [
+    # 0.21 m beside the start, beyond the vehicle's frame (a box to land on: test_vehicle).
+    '[[occluders]]\ntype = "box"\nname = "crate"\nposition = [0.71, -1.0]',
+    # Over the start but above the vehicle's altitude (4 m): it climbs and flies below.
+    '[[occluders]]\ntype = "box"\nname = "roof"\nposition = [0.0, -1.0]\n'
+    'size = [3.0, 3.0, 0.2]\nelevation_m = 4.5',
+])
+def test_an_obstacle_clear_of_the_climb_is_allowed(tmp_path: Path, obstacle: str) -> None:
+    assert load_scenario(write(tmp_path, MINIMAL + obstacle + "\n")).vehicle.start == (0.0, -1.0)
 
 
 def test_bad_toml_gives_the_line(tmp_path: Path) -> None:

@@ -83,7 +83,8 @@ def _covered(size: list[float], position: list[float]) -> World:
     sc = scenario_from_targets([still_target("brick", "brick", [0.0, 0.0])],
                                camera={"width": 320, "height": 240},
                                occluders=[{"type": "box", "name": "plate", "size": size,
-                                           "position": position, "elevation_m": 0.5}])
+                                           "position": position, "elevation_m": 0.5}],
+                               vehicle={"start": [-8.0, -8.0]})  # placed below
     world = World(sc)
     world.place_vehicle((0.0, 0.0, 1.04))
     return world

@@ -36,6 +36,7 @@ def tilted(angle: float, axis: tuple[float, float, float]) -> np.ndarray:
     return np.array([math.cos(angle / 2), *(math.sin(angle / 2) * a)])
 
 
+CLEAR = [-8.0, -8.0]  # the vehicle's start, clear of the objects (the tests place it)
 POSES = [
     ((0.0, 0.0, 4.0), math.pi / 2, None),
     ((0.3, -0.2, 4.5), 0.4, None),
@@ -118,7 +119,8 @@ def test_frame_metadata(world: World) -> None:
 def test_tunnel_hides_a_car_inside() -> None:
     sc = make_scenario([still("car", "rc_car", [0.0, 0.0], 0.0),
                         still("beside", "rc_car", [0.0, 0.8], 0.0)],
-                       tunnels=[{"name": "tunnel", "position": [0.0, 0.0]}])
+                       tunnels=[{"name": "tunnel", "position": [0.0, 0.0]}],
+                       vehicle={"start": CLEAR})
     with World(sc) as world:
         for pos in [(0.0, 0.0, 4.0), (1.2, -1.0, 4.0), (-1.5, 1.0, 3.0)]:
             world.place_vehicle(pos, yaw=0.3)
@@ -215,7 +217,8 @@ def test_visibility_outside_the_image_comes_from_rays() -> None:
     """Out of the image, a car in a tunnel is hidden and one beside it is not."""
     sc = make_scenario([still("car", "rc_car", [0.0, 0.0], 0.0),
                         still("beside", "rc_car", [0.0, 0.8], 0.0)],
-                       tunnels=[{"name": "tunnel", "position": [0.0, 0.0]}])
+                       tunnels=[{"name": "tunnel", "position": [0.0, 0.0]}],
+                       vehicle={"start": CLEAR})
     with World(sc) as world:
         world.place_vehicle((0.0, 8.0, 4.0), yaw=0.0)
         sim = world.render()

@@ -14,7 +14,8 @@ from fan_sim.world import World
 def _seen(target: dict[str, Any], occluders: list[dict[str, Any]],
           camera_height: float = 5.0) -> tuple[int, bool]:
     """(visible pixels, occluded) of the target from straight above it."""
-    sc = scenario_from_targets([target], occluders=occluders, vehicle={"altitude_m": 6.0})
+    sc = scenario_from_targets([target], occluders=occluders,
+                               vehicle={"altitude_m": 6.0, "start": CLEAR})
     with World(sc, external_motors=True) as w:
         p = w.target_pose(target["name"]).position
         w.place_vehicle((float(p[0]), float(p[1]), camera_height))
@@ -24,6 +25,7 @@ def _seen(target: dict[str, Any], occluders: list[dict[str, Any]],
 
 
 CAR = still_target("car", "rc_car", [1.0, 0.5], yaw_deg=90.0)
+CLEAR = [-8.0, -8.0]  # the vehicle's start, clear of the objects (the tests place it)
 
 
 @pytest.mark.parametrize("occluder", [
@@ -59,7 +61,8 @@ def test_a_drone_in_a_raised_tube_is_occluded_and_out_of_it_is_not() -> None:
 def test_occluders_are_world_objects() -> None:
     sc = scenario_from_targets([CAR], occluders=[
         {"name": "oak", "type": "tree", "position": [0.0, 0.0]},
-        {"name": "span", "type": "bridge", "position": [3.0, 0.0], "yaw_deg": 90.0}])
+        {"name": "span", "type": "bridge", "position": [3.0, 0.0], "yaw_deg": 90.0}],
+        vehicle={"start": CLEAR})
     with World(sc, external_motors=True) as w:
         w.place_vehicle((1.5, 0.0, 8.0))
         assert w.project_box("oak") is not None
