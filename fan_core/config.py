@@ -252,6 +252,15 @@ class TrackingConfig(StrictModel):
     noise_match_max_m: StrictFloat = Field(
         0.15, ge=0.0, le=10.0, description="estimator: at most this much (m, standard "
         "deviation) is added to the measurement noise by covariance matching")
+    manoeuvre_sigma: StrictFloat = Field(
+        3.0, gt=0.0, le=100.0, description="estimator: manoeuvre detection; the running mean "
+        "of the innovations (whitened) beyond this many of its own standard deviations is a "
+        "manoeuvre the model did not expect (a turn at speed), and scales up the "
+        "acceleration model in proportion")
+    manoeuvre_max_scale: StrictFloat = Field(
+        1.0, ge=1.0, le=20.0, description="estimator: ... by at most this factor (1: off, the "
+        "default: under paper_dino it kept fast targets in some runs and lost others, "
+        "docs/tracking.md)")
     # -- the camera's pose -------------------------------------------------------------
     pose_at_capture: StrictBool = Field(
         True, description="cast each frame with the vehicle's state at the frame's capture "

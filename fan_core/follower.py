@@ -89,6 +89,10 @@ _MAX_LOOKALIKES = 8
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
 _MAX_ACCEL_MPS2 = 10.0  # beyond a car's braking, a drone's 35 degree tilt (7 m/s^2)
 _VELOCITY_SLACK_MPS = 1.0  # the estimate's velocity swings this much under paper_dino
+_MANOEUVRE_RATE = 0.5  # weight of each innovation in the manoeuvre detector's running mean
+# A smaller bias is the mask's centroid sliding over a 3-D target as the tilted view turns
+# (its top and a side: up to 0.1 m on the RC car under paper_dino), not a manoeuvre.
+_MANOEUVRE_MIN_M = 0.15
 _STEADY_S = 1.0  # the complete views' velocities averaged for a hidden target's motion
 _STEADY_OFF = 0.3  # m/s, and this share of the average: the last estimate is off it
 _LEAD_WINDOW = 15  # frames over which perception's period is averaged
@@ -192,6 +196,9 @@ class _Track:
     innovation: float = 0.0
     expected: float = 0.0
     extra_noise: float = 0.0
+    # Manoeuvre detection (`Follower._manoeuvre`): running mean of the whitened innovations.
+    bias: FloatArray = field(default_factory=lambda: np.zeros(2))
+    bias_m: FloatArray = field(default_factory=lambda: np.zeros(2))  # the same in metres
     search_since: float | None = None  # when the search beyond the coast bounds began
     at_border: bool = False  # the last accepted view was cut by the image's edge
     cover: CoverWatch = field(default_factory=CoverWatch)  # what hid it, if anything
@@ -404,6 +411,7 @@ class Follower:
             track.filter = self._new_filter()  # its old motion ended: a new track
             track.filter.initialize(m)
             track.steady.clear()
+            track.bias, track.bias_m = np.zeros(2), np.zeros(2)
         else:
             # One prediction to the report's time for the gates and the noise matching.
             pred = track.filter.peek(m.timestamp)
@@ -414,7 +422,9 @@ class Follower:
                 if result.state is PerceptionState.TRACKING and self.perception is not None:
                     self.perception.drop()  # that track is not the target: search again
                 return False
-            track.filter.update(self._matched(track, m, pred))
+            matched = self._matched(track, m, pred)
+            track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
+            track.filter.update(matched)
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
@@ -495,6 +505,40 @@ class Follower:
                                           cfg.noise_match_max_m ** 2))
         return GroundMeasurement(m.timestamp, m.position,
                                  m.covariance + track.extra_noise * np.eye(2))
+
+    def _manoeuvre(self, track: _Track, m: GroundMeasurement, pred: TargetEstimate) -> float:
+        """The factor on the acceleration model for this update: a running mean of the
+        whitened innovations that lies beyond `manoeuvre_sigma` of its own spread is a
+        bias, not noise (noise averages out): the prediction runs off the target, as it
+        does in a turn at speed when the model's manoeuvres are small against the
+        measurements' noise. Measured, `car_3mps_r3` under paper_dino: innovations of
+        2-4 standard deviations, all outwards of the turn, for five frames; the sixth lay
+        outside the gate and the car was lost in plain view. A larger acceleration
+        widens the gate and lets the estimate follow the turn; the factor falls back as
+        the innovations do (they are whitened by the widened prediction). Not for a
+        bias under _MANOEUVRE_MIN_M, nor while a known look-alike is within the widest
+        gate the factor could give."""
+        cfg = self.tracking
+        if cfg.manoeuvre_max_scale <= 1.0:
+            return 1.0
+        nu = m.position - pred.position
+        s = pred.position_covariance + m.covariance
+        a = _MANOEUVRE_RATE
+        track.bias = (1.0 - a) * track.bias + a * np.linalg.solve(np.linalg.cholesky(s), nu)
+        track.bias_m = (1.0 - a) * track.bias_m + a * nu
+        sigmas = math.sqrt(float(track.bias @ track.bias) * (2.0 - a) / a)
+        factor = float(np.clip(sigmas / cfg.manoeuvre_sigma, 1.0, cfg.manoeuvre_max_scale))
+        if float(np.linalg.norm(track.bias_m)) < _MANOEUVRE_MIN_M:
+            return 1.0
+        if factor > 1.0:
+            # Never where the widened gate could take a known look-alike (under paper_dino a
+            # twin crossing the target's path in a corner was followed for 64 frames).
+            reach = _gate_radius_m(cfg, track) + cfg.gate_sigma * cfg.manoeuvre_max_scale * \
+                math.sqrt(max(float(np.linalg.eigvalsh(s)[-1]), 0.0))
+            if any(float(np.linalg.norm(k.filter.peek(m.timestamp).position - pred.position))
+                   <= reach for k in self._lookalikes):
+                return 1.0
+        return factor
 
     def _gate_floor(self, track: _Track) -> FloatArray:
         """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
@@ -670,6 +714,7 @@ class Follower:
             track.filter = clean.copy()
             steady = _steady_velocity(track)
         track.filter.hide(steady)
+        track.bias, track.bias_m = np.zeros(2), np.zeros(2)
         track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,

@@ -103,12 +103,25 @@ class TargetFilter:
         self._t = 0.0
         self._initialized = False
         self._hidden = False
+        self._manoeuvre = 1.0
         self._matrices: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
 
     @property
     def hidden(self) -> bool:
         """Predicting through an occlusion (since `hide()`, until the next update)."""
         return self._hidden
+
+    @property
+    def manoeuvre(self) -> float:
+        """The factor on `accel_std_mps2` of the predictions from now on (1: the model's
+        own): raised by a caller that sees a manoeuvre the model did not expect."""
+        return self._manoeuvre
+
+    @manoeuvre.setter
+    def manoeuvre(self, factor: float) -> None:
+        if not factor >= 1.0:
+            raise ValueError(f"TargetFilter.manoeuvre: the factor must be >= 1, got {factor}")
+        self._manoeuvre = float(factor)
 
     @property
     def initialized(self) -> bool:
@@ -123,6 +136,7 @@ class TargetFilter:
         other = TargetFilter(self.params)
         other._x, other._p, other._t = self._x.copy(), self._p.copy(), self._t
         other._initialized, other._hidden = self._initialized, self._hidden
+        other._manoeuvre = self._manoeuvre
         other._matrices = self._matrices.copy()  # the matrices are never written to
         return other
 
@@ -146,6 +160,7 @@ class TargetFilter:
         self._t = m.timestamp
         self._initialized = True
         self._hidden = False
+        self._manoeuvre = 1.0
 
     def estimate(self) -> TargetEstimate:
         """The state at the time of the last predict / update."""
@@ -171,6 +186,7 @@ class TargetFilter:
         `hidden_accel_std_mps2`."""
         self._require()
         self._hidden = True
+        self._manoeuvre = 1.0
         if velocity is not None:
             self._x[2:4] = np.asarray(velocity, dtype=float)
         self._x[4:] = 0.0
@@ -215,7 +231,7 @@ class TargetFilter:
         if dt <= 0.0:
             return x, cov
         p = self.params
-        accel = p.hidden_accel_std_mps2 if self._hidden else p.accel_std_mps2
+        accel = p.hidden_accel_std_mps2 if self._hidden else p.accel_std_mps2 * self._manoeuvre
         steps = min(math.ceil(dt / _MAX_STEP_S), _MAX_STEPS)
         key = (round(dt / steps, 9), accel)  # to the nanosecond: frame times differ in ulps
         matrices = self._matrices.get(key)

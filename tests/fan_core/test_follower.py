@@ -15,6 +15,7 @@ from fan_core.estimation.target_filter import GroundMeasurement, TargetFilter
 from fan_core.follower import (
     Follower,
     FollowerState,
+    _Lookalike,
     _Sighting,
     _steady_velocity,
     _Track,
@@ -708,3 +709,52 @@ def test_a_target_lost_from_a_view_cut_by_the_edge_left_the_view(at_border, left
     follower._track = _Track(filter=TargetFilter(), size_m=0.3, at_border=at_border)
     prior = TargetPrior(center_px=(80.0, 12.0), covariance_px=4.0 * np.eye(2), px_per_m=40.0)
     assert follower._left_view(K, prior) is left
+
+
+def _manoeuvre_factors(follower: Follower, offsets_sigma: np.ndarray,
+                       std_m: float = 0.1) -> list[float]:
+    """The detector's factor for a run of innovations, each given in standard deviations
+    of the predicted innovation (prediction and measurement `std_m` each)."""
+    f = TargetFilter()
+    cov = std_m ** 2 * np.eye(2)
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), cov))
+    track = _Track(filter=f)
+    pred = f.estimate()
+    sd = math.sqrt(pred.position_covariance[0, 0] + std_m ** 2)
+    return [follower._manoeuvre(track, GroundMeasurement(0.0, sd * np.asarray(o), cov), pred)
+            for o in offsets_sigma]
+
+
+def test_innovations_all_on_one_side_are_a_manoeuvre_and_noise_is_not():
+    """car_3mps_r3 under paper_dino: innovations of 2-4 standard deviations outwards of a
+    turn for five frames, then one outside the gate (the car lost in plain view). Such a
+    run scales up the acceleration model from its second frame, more for a larger bias;
+    white innovations of the model's own size seldom do, and little; the factor falls
+    back when the bias ends."""
+    _, _, follower = _make(manoeuvre_max_scale=3.0)
+    biased = _manoeuvre_factors(follower, np.array([[2.5, 0.5]] * 5 + [[0.0, 0.0]] * 6))
+    assert biased[0] == 1.0 and biased[1] > 1.05 and biased[4] > 1.4
+    assert biased[-1] == 1.0
+    strong = _manoeuvre_factors(follower, np.array([[4.0, 0.0]] * 5))
+    assert strong[1] > 1.6 and 2.0 < strong[4] <= 3.0
+    noise = _manoeuvre_factors(follower, np.random.default_rng(0).normal(size=(2000, 2)))
+    assert np.mean(np.array(noise) > 1.0) < 0.02 and max(noise) < 1.5
+    _, _, off = _make()  # off by default
+    assert set(_manoeuvre_factors(off, np.array([[4.0, 0.0]] * 5))) == {1.0}
+    # The same in sigmas, but 0.1 m in all (a tight model): the centroid sliding over a 3-D
+    # target as the view tilts, not a manoeuvre.
+    assert set(_manoeuvre_factors(follower, np.array([[4.0, 0.0]] * 5), std_m=0.0125)) == {1.0}
+
+
+@pytest.mark.parametrize("twin_m,widened", [(0.8, False), (4.0, True)])
+def test_no_manoeuvre_widens_the_gate_over_a_known_lookalike(twin_m, widened):
+    """Under paper_dino a twin crossing the target's path in a corner, where the gate had
+    widened for the turn, was followed for 64 frames: a look-alike within the widest gate
+    the factor could give keeps the model's own."""
+    _, _, follower = _make(manoeuvre_max_scale=3.0)
+    twin = TargetFilter()
+    twin.initialize(GroundMeasurement(0.0, np.array([twin_m, 0.0]), 0.01 * np.eye(2)))
+    follower._lookalikes.append(_Lookalike(twin, size_m=0.3, last_seen=0.0, sure=True))
+    factors = _manoeuvre_factors(follower, np.array([[4.0, 0.0]] * 5))
+    assert (max(factors) > 2.0) is widened
+    assert widened or set(factors) == {1.0}

@@ -174,3 +174,28 @@ def test_a_hidden_target_is_predicted_on_at_the_velocity_the_caller_gives():
     f.hide(np.array([1.2, 0.0]))
     np.testing.assert_allclose(f.peek(2.0).position, [2.4, 0.0], atol=1e-9)
     np.testing.assert_allclose(f.peek(2.0).velocity, [1.2, 0.0], atol=1e-9)
+
+
+def test_the_manoeuvre_factor_scales_the_acceleration_until_a_new_track_or_a_hide():
+    """A factor k on the acceleration: the prediction widens as under accel_std k times as
+    large; copies keep it, a new track and a hidden target go back to the model's own."""
+    f = TargetFilter()
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), SIGMA ** 2 * np.eye(2)),
+                 velocity_std_mps=0.01)
+    plain = f.peek(0.2).position_std_m
+    f.manoeuvre = 3.0
+    wide = f.peek(0.2).position_std_m
+    g = TargetFilter(FilterParams(accel_std_mps2=6.0))
+    g.initialize(GroundMeasurement(0.0, np.zeros(2), SIGMA ** 2 * np.eye(2)),
+                 velocity_std_mps=0.01)
+    g._p[4:, 4:] = f._p[4:, 4:]  # the same start: only the manoeuvres differ
+    assert wide == pytest.approx(g.peek(0.2).position_std_m, rel=1e-9)
+    assert wide > 1.3 * plain
+    assert f.copy().manoeuvre == 3.0
+    f.hide()
+    assert f.manoeuvre == 1.0
+    f.manoeuvre = 2.0
+    f.initialize(GroundMeasurement(1.0, np.zeros(2), SIGMA ** 2 * np.eye(2)))
+    assert f.manoeuvre == 1.0
+    with pytest.raises(ValueError, match="must be >= 1"):
+        f.manoeuvre = 0.5
