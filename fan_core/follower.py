@@ -203,6 +203,10 @@ class _Track:
     at_border: bool = False  # the last accepted view was cut by the image's edge
     cover: CoverWatch = field(default_factory=CoverWatch)  # what hid it, if anything
 
+    def forget_manoeuvre(self) -> None:
+        """A new motion (a new filter, or hidden): the detector's running means restart."""
+        self.bias, self.bias_m = np.zeros(2), np.zeros(2)
+
 
 class Follower:
     """Drives a `Vehicle` from the target that perception reports in each frame.
@@ -411,7 +415,7 @@ class Follower:
             track.filter = self._new_filter()  # its old motion ended: a new track
             track.filter.initialize(m)
             track.steady.clear()
-            track.bias, track.bias_m = np.zeros(2), np.zeros(2)
+            track.forget_manoeuvre()
         else:
             # One prediction to the report's time for the gates and the noise matching.
             pred = track.filter.peek(m.timestamp)
@@ -528,17 +532,15 @@ class Follower:
         track.bias_m = (1.0 - a) * track.bias_m + a * nu
         sigmas = math.sqrt(float(track.bias @ track.bias) * (2.0 - a) / a)
         factor = float(np.clip(sigmas / cfg.manoeuvre_sigma, 1.0, cfg.manoeuvre_max_scale))
-        if float(np.linalg.norm(track.bias_m)) < _MANOEUVRE_MIN_M:
+        if factor <= 1.0 or float(np.linalg.norm(track.bias_m)) < _MANOEUVRE_MIN_M:
             return 1.0
-        if factor > 1.0:
-            # Never where the widened gate could take a known look-alike (under paper_dino a
-            # twin crossing the target's path in a corner was followed for 64 frames).
-            reach = _gate_radius_m(cfg, track) + cfg.gate_sigma * cfg.manoeuvre_max_scale * \
-                math.sqrt(max(float(np.linalg.eigvalsh(s)[-1]), 0.0))
-            if any(float(np.linalg.norm(k.filter.peek(m.timestamp).position - pred.position))
-                   <= reach for k in self._lookalikes):
-                return 1.0
-        return factor
+        # Never where the widened gate could take a known look-alike (under paper_dino a
+        # twin crossing the target's path in a corner was followed for 64 frames).
+        reach = _gate_radius_m(cfg, track) + cfg.gate_sigma * cfg.manoeuvre_max_scale * \
+            math.sqrt(max(float(np.linalg.eigvalsh(s)[-1]), 0.0))
+        near = any(float(np.linalg.norm(k.filter.peek(m.timestamp).position - pred.position))
+                   <= reach for k in self._lookalikes)
+        return 1.0 if near else factor
 
     def _gate_floor(self, track: _Track) -> FloatArray:
         """Extra gate variance: `gate_min_m` and half the target's size, in quadrature, as a
@@ -714,7 +716,7 @@ class Follower:
             track.filter = clean.copy()
             steady = _steady_velocity(track)
         track.filter.hide(steady)
-        track.bias, track.bias_m = np.zeros(2), np.zeros(2)
+        track.forget_manoeuvre()
         track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,

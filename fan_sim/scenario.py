@@ -182,8 +182,8 @@ class CameraSection(StrictModel):
 
 class VehicleSection(StrictModel):
     start: Vec2 = Field((0.0, 0.0), description="where it stands, disarmed, at t = 0: not "
-                        "under nor within 0.2 m of a tunnel, occluder or distractor lower "
-                        "than its altitude (it climbs straight up)")
+                        f"under nor within {VEHICLE_REACH_M:g} m of a tunnel, occluder or "
+                        "distractor lower than its altitude (it climbs straight up)")
     altitude_m: StrictFloat = Field(
         4.0, ge=0.5, le=100.0, description="take-off altitude above the start (the follower "
         "flies there); climbing to it at `takeoff_speed_mps`, and down at `land_speed_mps`, "
@@ -347,6 +347,11 @@ class TunnelSpec(StrictModel):
     wall_m: StrictFloat = Field(0.06, gt=0.005, le=1.0, description="wall and roof thickness")
     color: Rgb = Field((0.50, 0.50, 0.56), description="`[r, g, b]`")
 
+    @property
+    def outer_width_m(self) -> float:
+        """Across its walls: its footprint's width."""
+        return self.inner_width_m + 2 * self.wall_m
+
 
 class _OccluderBase(StrictModel):
     name: Name = Field(description="unique; queries may click `on` it")
@@ -404,6 +409,11 @@ class TubeOccluder(_OccluderBase):
     elevation_m: StrictFloat = Field(1.0, ge=0.0, le=50.0, description="height of its inner floor")
     wall_m: StrictFloat = Field(0.06, gt=0.005, le=1.0, description="wall thickness")
 
+    @property
+    def outer_width_m(self) -> float:
+        """Across its walls: its footprint's width."""
+        return self.inner_width_m + 2 * self.wall_m
+
 
 Occluder = Annotated[TreeOccluder | BridgeOccluder | BoxOccluder | TubeOccluder,
                      Field(discriminator="type")]
@@ -453,15 +463,12 @@ def _obstacle_distance(obj: TunnelSpec | Occluder | DistractorSpec,
                        point: tuple[float, float]) -> float:
     """How far `point` lies from the object's footprint on the ground (0: under or in it)."""
     if isinstance(obj, TunnelSpec | TubeOccluder):
-        half = (obj.length_m / 2, obj.inner_width_m / 2 + obj.wall_m)
+        half = (obj.length_m / 2, obj.outer_width_m / 2)
         return _to_rectangle(point, obj.position, obj.yaw_deg, half)
     if isinstance(obj, BridgeOccluder):
         return _to_rectangle(point, obj.position, obj.yaw_deg, (obj.length_m / 2,
                                                                  obj.width_m / 2))
-    if isinstance(obj, BoxOccluder):
-        return _to_rectangle(point, obj.position, obj.yaw_deg, (obj.size[0] / 2,
-                                                                 obj.size[1] / 2))
-    if isinstance(obj, DistractorSpec) and obj.shape == "box":
+    if isinstance(obj, BoxOccluder) or (isinstance(obj, DistractorSpec) and obj.shape == "box"):
         return _to_rectangle(point, obj.position, obj.yaw_deg, (obj.size[0] / 2,
                                                                  obj.size[1] / 2))
     if isinstance(obj, TreeOccluder):

@@ -80,7 +80,7 @@ class TraceRecorder:
         """A recorder for the scenario's followed target, with its obstacles' footprints."""
         tunnels = [{"name": t.name, "x": t.position[0], "y": t.position[1],
                     "yaw_deg": t.yaw_deg, "length_m": t.length_m,
-                    "width_m": t.inner_width_m + 2 * t.wall_m} for t in scenario.tunnels]
+                    "width_m": t.outer_width_m} for t in scenario.tunnels]
         distractors = [{"name": d.name, "x": d.position[0], "y": d.position[1]}
                        for d in scenario.distractors]
         return cls(scenario.target_name, {
