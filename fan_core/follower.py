@@ -29,7 +29,9 @@ what hid it (a long tunnel's roof: fan_core.estimation.cover); beyond that it ho
 the follow altitude - a zero-velocity setpoint, not a mode change, so PX4 stays in
 OFFBOARD - and re-detection searches the whole frame, still refusing the look-alikes it
 knows. A measurement that the motion gate refuses is counted (`FollowerStep.rejected`,
-`Follower.rejected_jumps`) and not followed. docs/tracking.md describes all of it.
+`Follower.rejected_jumps`) and not followed - unless it lies where the target was last
+seen, half a second ago at most: the target stopped harder than its prediction could
+(the prior's rest gate, `TargetPrior.rest_px`). docs/tracking.md describes all of it.
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ from fan_core.vehicle.base import MAX_PLAN_S, Vehicle
 
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
+_STOP_WITHIN_S = 0.5  # a refused report where the target was seen this recently: it stopped
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
 _MAX_ACCEL_MPS2 = 10.0  # beyond a car's braking, a drone's 35 degree tilt (7 m/s^2)
 _VELOCITY_SLACK_MPS = 1.0  # the estimate's velocity swings this much under paper_dino
@@ -412,23 +415,23 @@ class Follower:
         elif self._searching(m.timestamp):
             if not self._reachable(track, m):
                 return False
-            track.filter = self._new_filter()  # its old motion ended: a new track
-            track.filter.initialize(m)
-            track.steady.clear()
-            track.forget_manoeuvre()
+            self._restart(track, m)  # its old motion ended
         else:
             # One prediction to the report's time for the gates and the noise matching.
             pred = track.filter.peek(m.timestamp)
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
-            if pred.gate(padded) > cfg.gate_sigma ** 2 or \
-                    not self._manoeuvrable(track, m, pred):
+            if pred.gate(padded) <= cfg.gate_sigma ** 2 and \
+                    self._manoeuvrable(track, m, pred):
+                matched = self._matched(track, m, pred)
+                track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
+                track.filter.update(matched)
+            elif self._stopped(track, m):
+                self._restart(track, m)
+            else:
                 if result.state is PerceptionState.TRACKING and self.perception is not None:
                     self.perception.drop()  # that track is not the target: search again
                 return False
-            matched = self._matched(track, m, pred)
-            track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
-            track.filter.update(matched)
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
@@ -443,6 +446,28 @@ class Follower:
                 track.steady.popleft()
         self._forget_lookalikes_at(m.position, track.size_m)
         return True
+
+    def _restart(self, track: _Track, m: GroundMeasurement) -> None:
+        """The target's old motion ended: a new estimate from `m`, at rest."""
+        track.filter = self._new_filter()
+        track.filter.initialize(m)
+        track.steady.clear()
+        track.forget_manoeuvre()
+
+    def _stopped(self, track: _Track, m: GroundMeasurement) -> bool:
+        """A report the motion gate refused that lies where the target was last seen, not
+        on a known look-alike: the target stopped harder than the motion model's
+        manoeuvres let the estimate follow (a shoved brick: 5 m/s to rest within 0.2 s),
+        and the prediction ran on without it. Refused, it was taken for hidden and
+        predicted on, away from the brick lying in plain view (lost for the rest of the
+        run). Within _STOP_WITHIN_S of the sighting, within the gate's floor of it."""
+        since = track.last_seen
+        if since is None or m.timestamp - since.timestamp > _STOP_WITHIN_S:
+            return False
+        floor = self._gate_floor(track)
+        d = m.position - since.position
+        d2 = float(d @ np.linalg.solve(m.covariance + track.noise + floor, d))
+        return d2 <= self.tracking.gate_sigma ** 2 and self._nearest_lookalike(m) is None
 
     def _searching(self, t: float) -> bool:
         """Lost in plain view (not hidden) and beyond the coast bounds: the prediction no
@@ -572,7 +597,21 @@ class Follower:
         if got is None:
             return TargetPrior(gate_sigma=cfg.gate_sigma, px_per_m=ppm, avoid_px=avoid)
         centre, cov_px = got
-        return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid)
+        rest = None if self._searching(t) else self._rest(track, centre_m, intrinsics, pose, t)
+        return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid, rest)
+
+    def _rest(self, track: _Track, predicted: FloatArray, intrinsics: CameraIntrinsics,
+              pose: Pose, t: float) -> tuple[tuple[float, float], FloatArray] | None:
+        """The prior's second gate (`TargetPrior.rest_px`): the last sighting, where
+        `_stopped` takes a refused report, while the prediction has run off it."""
+        since = track.last_seen
+        if since is None or t - since.timestamp > _STOP_WITHIN_S or \
+                float(np.linalg.norm(predicted - since.position)) <= \
+                _gate_radius_m(self.tracking, track):
+            return None
+        cov = 2.0 * track.noise + self._gate_floor(track)
+        return project_covariance(since.position, cov, intrinsics, pose,
+                                  self.servo_config.target_height_m)
 
     # -- look-alikes -------------------------------------------------------------------
     def _observe_lookalikes(self, result: PerceptionStep, intrinsics: CameraIntrinsics,

@@ -33,13 +33,17 @@ class TargetPrior:
     (search the whole frame). covariance_px: its 2x2 covariance (pixels^2), including the
     measurement's. gate_sigma: candidates farther than this many standard deviations are
     not the target. px_per_m: ground scale at the target. avoid_px: (u, v, radius) of
-    known look-alikes: a candidate centred inside one is that look-alike, not the target."""
+    known look-alikes: a candidate centred inside one is that look-alike, not the target.
+    rest_px: (pixel, covariance) of where the target would be had it stopped at its last
+    sighting, the prediction having run on: a second gate (a target can brake harder than
+    its motion model lets the prediction follow); inside either gate is inside."""
 
     center_px: tuple[float, float] | None = None
     covariance_px: FloatArray | None = None
     gate_sigma: float = 4.0
     px_per_m: float | None = None
     avoid_px: tuple[tuple[float, float, float], ...] = ()
+    rest_px: tuple[tuple[float, float], FloatArray] | None = None
 
     @property
     def positioned(self) -> bool:
@@ -50,19 +54,26 @@ class TargetPrior:
         """Radius of the gate along its widest axis (inf without a position)."""
         if self.covariance_px is None or self.center_px is None:
             return math.inf
-        return self.gate_sigma * math.sqrt(max(float(np.linalg.eigvalsh(self.covariance_px)[-1]),
-                                               0.0))
+        radius = self.gate_sigma * _spread(self.covariance_px)
+        if self.rest_px is not None:
+            (u, v), cov = self.rest_px
+            reach = math.hypot(u - self.center_px[0], v - self.center_px[1]) + \
+                self.gate_sigma * _spread(cov)
+            radius = max(radius, reach)
+        return radius
 
     def distance(self, point: tuple[float, float] | FloatArray) -> float:
         """Mahalanobis distance (standard deviations) of a pixel from the prediction;
         0 without a position."""
         if self.center_px is None or self.covariance_px is None:
             return 0.0
-        d = np.asarray(point, dtype=float) - np.asarray(self.center_px)
-        return math.sqrt(max(float(d @ np.linalg.solve(self.covariance_px, d)), 0.0))
+        return _mahalanobis(point, self.center_px, self.covariance_px)
 
     def contains(self, point: tuple[float, float] | FloatArray) -> bool:
-        return self.distance(point) <= self.gate_sigma
+        if self.distance(point) <= self.gate_sigma:
+            return True
+        return self.rest_px is not None and \
+            _mahalanobis(point, *self.rest_px) <= self.gate_sigma
 
     def avoided(self, point: tuple[float, float] | FloatArray) -> bool:
         """True when the pixel lies on a known look-alike."""
@@ -85,3 +96,14 @@ class TargetPrior:
             if d_part <= r and d_part < math.hypot(rest[0] - a, rest[1] - b):
                 return False
         return True
+
+
+def _spread(covariance: FloatArray) -> float:
+    """Standard deviation along a covariance's widest axis."""
+    return math.sqrt(max(float(np.linalg.eigvalsh(covariance)[-1]), 0.0))
+
+
+def _mahalanobis(point: tuple[float, float] | FloatArray, centre: tuple[float, float],
+                 covariance: FloatArray) -> float:
+    d = np.asarray(point, dtype=float) - np.asarray(centre)
+    return math.sqrt(max(float(d @ np.linalg.solve(covariance, d)), 0.0))

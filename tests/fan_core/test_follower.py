@@ -357,6 +357,50 @@ def test_a_shoved_target_is_found_again_where_it_stopped(distance, duration):
     assert states[-1][1] is FollowerState.FOLLOW
     assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.05
 
+def _shoved_hard(lookalike_at_rest: bool) -> tuple[list, float, Follower, GatingPerception]:
+    """A brick thrown 1.5 m in 0.6 s (peak 4.7 m/s), followed at 3 m/s. lookalike_at_rest:
+    a twin lies where it comes to rest, seen beside it before the throw (a sure
+    look-alike)."""
+    vehicle = KinematicVehicle()
+    perception = GatingPerception(vehicle)
+    servo = ServoConfig(kind="p", kp=1.2, max_speed_mps=3.0)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0)
+    follower.start()
+    rest = np.array([1.5, 0.0, 0.0])
+    if lookalike_at_rest:
+        perception.lookalikes = [rest]
+    _run(follower, vehicle, perception, 6.0)
+    perception.lookalikes = []
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    t0, states = vehicle.time + 0.2, []
+    for i in range(int(3.0 / 0.01)):
+        vehicle.step(0.01)
+        perception.target[0] = _shove(vehicle.time, t0, 1.5, 0.6)
+        if i % 3 == 0:
+            states.append((vehicle.time, follower.on_frame(Frame(image, vehicle.time, K)).state))
+    return states, t0 + 0.6, follower, perception
+
+
+def test_a_target_that_stops_harder_than_its_prediction_is_taken_where_it_stopped():
+    """The prediction runs on past the brick; the report where it was last seen is taken
+    (the prior's rest gate, the follower's `_stopped`) and followed from rest, not taken
+    for a hidden target and predicted on away from it (lost for 2.2 s before)."""
+    states, stopped, follower, perception = _shoved_hard(False)
+    assert all(s is FollowerState.FOLLOW for _, s in states)
+    assert follower.estimate is not None
+    assert np.linalg.norm(follower.estimate.position - perception.target[:2]) < 0.05
+    assert np.linalg.norm(follower.estimate.velocity) < 0.1
+    assert np.linalg.norm(perception.vehicle.position[:2] - perception.target[:2]) < 0.3
+
+
+def test_a_known_lookalike_where_the_target_stopped_is_not_taken_for_it():
+    """The same throw with a twin lying where the brick lands: the rest gate's report is
+    the known look-alike's place, refused; the brick is lost there for now."""
+    states, stopped, _, _ = _shoved_hard(True)
+    assert [s for t, s in states if stopped + 0.1 < t < stopped + 0.6] == \
+        [FollowerState.LOST] * len([t for t, _ in states if stopped + 0.1 < t < stopped + 0.6])
+
+
 class StaleTelemetry(KinematicVehicle):
     """Telemetry `lag_s` old, as an autopilot's state arrives behind the camera's frame."""
 

@@ -37,3 +37,30 @@ def test_a_split_part_is_refused_only_by_a_look_alike_nearer_to_it_than_to_the_r
     # Nearer the part than the rest: the part is the look-alike.
     assert not prior.accepts_split((100.0, 56.0), (100.0, 70.0))
     assert not prior.accepts_split((100.0, 70.0), (100.0, 63.0))  # outside the gate
+
+
+@pytest.mark.parametrize("point,inside", [
+    ((100.0, 50.0), True),   # the prediction
+    ((60.0, 50.0), True),    # where the target was last seen (the rest gate's centre)
+    ((60.0, 57.0), True),    # 3.5 sigma off the rest gate
+    ((60.0, 59.0), False),   # 4.5 sigma off it
+    ((78.0, 50.0), False),   # between the two, outside both
+    ((20.0, 50.0), False),   # as far beyond the sighting
+])
+def test_the_rest_gate_is_a_second_gate_at_the_last_sighting(point, inside):
+    """A target that braked harder than its prediction: the prediction ran 40 px on from
+    where it was last seen, 8 sigma; the rest gate takes a report there too, not between."""
+    prior = TargetPrior((100.0, 50.0), np.eye(2) * 25.0, gate_sigma=4.0,
+                        rest_px=((60.0, 50.0), np.eye(2) * 4.0))
+    assert prior.contains(point) is inside
+    assert prior.accepts(point) is inside
+
+
+def test_the_search_radius_reaches_over_the_rest_gate():
+    prior = TargetPrior((100.0, 50.0), np.eye(2) * 25.0, gate_sigma=4.0,
+                        rest_px=((60.0, 50.0), np.eye(2) * 4.0))
+    assert prior.radius_px == pytest.approx(40.0 + 4.0 * 2.0)
+    assert TargetPrior((100.0, 50.0), np.eye(2) * 25.0, gate_sigma=4.0).radius_px == \
+        pytest.approx(20.0)
+    near = TargetPrior((100.0, 50.0), np.eye(2) * 25.0, rest_px=((98.0, 50.0), np.eye(2)))
+    assert near.radius_px == pytest.approx(20.0)  # inside the main gate: no wider
