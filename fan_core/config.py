@@ -182,6 +182,12 @@ class TrackingConfig(StrictModel):
     max_speed_mps: StrictFloat = Field(
         5.0, gt=0.0, le=30.0, description="estimator: the target's top speed; bounds the velocity "
         "uncertainty, so a long search widens at this speed at most")
+    feedforward_measured_noise: StrictBool = Field(
+        True, description="the feedforward's own estimate of the target's motion, fed the "
+        "accepted reports with their measured white noise instead of the noise model's "
+        "(centroid_noise), where that is under 1 cm and they come at least every 50 ms: "
+        "the model bounds the worst frames, for the gates, and is 10x a clean mask's "
+        "typical noise, which the feedforward follows a turn sooner on")
     centroid_noise: StrictFloat = Field(
         0.05, gt=0.0, le=1.0,
         description="estimator: standard deviation of the mask centroid, as a "

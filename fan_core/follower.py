@@ -15,7 +15,9 @@ projected into the image as a `TargetPrior`, which tells perception where to loo
 which candidates can be the target (its motion gate) and which are known look-alikes;
 the measurement (the tilt-corrected ray through the mask centroid, met with the target's
 plane) gated by the same estimate and fused; then the servo on the estimated offset,
-with the estimated velocity as feedforward and the tilt budget that keeps the target in
+with the estimated velocity as feedforward (where the reports are clean and dense, from a
+second estimate fed their measured noise, which follows a turn sooner than the gates'
+noise model lets the first) and the tilt budget that keeps the target in
 view (fan_core.control.view), released for a catch-up where holding the target in view
 would keep the follower behind it (fan_core.control.catch_up). When perception's results
 come `[servo] plan_min_period_s` or more apart, each command carries a plan: the servo's
@@ -39,7 +41,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Protocol
 
@@ -88,6 +90,12 @@ from fan_core.vehicle.base import MAX_PLAN_S, Vehicle
 
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
+_FF_MAX_NOISE_M = 0.01  # the feedforward's own estimate on reports cleaner than this (m)
+_FF_MAX_PERIOD_S = 0.05  # ... and coming at least this often
+_WHITE_SPAN_S = 0.2  # three reports within this span measure the white noise
+_WHITE_RATE = 0.1  # weight of each residual in its running mean
+_WHITE_MIN_N = 10  # residuals before the noise is known
+_WHITE_MIN_SCALE = 0.01  # the measured noise is taken down to this share of the model's
 _STOP_WITHIN_S = 0.5  # a refused report where the target was seen this recently: it stopped
 _CLEAN_WITHIN_S = 1.0  # a complete view older than this before a loss is not used
 _MAX_ACCEL_MPS2 = 10.0  # beyond a car's braking, a drone's 35 degree tilt (7 m/s^2)
@@ -98,6 +106,7 @@ _MANOEUVRE_RATE = 0.5  # weight of each innovation in the manoeuvre detector's r
 _MANOEUVRE_MIN_M = 0.15
 _STEADY_S = 1.0  # the complete views' velocities averaged for a hidden target's motion
 _STEADY_OFF = 0.3  # m/s, and this share of the average: the last estimate is off it
+_STEADY_SPEED_OFF = 0.08  # the last speed off the mean by this share (at least 1 m/s's)
 _LEAD_WINDOW = 15  # frames over which perception's period is averaged
 _MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
 _PLAN_STEP_S = 0.1  # between a plan's commands
@@ -205,6 +214,15 @@ class _Track:
     search_since: float | None = None  # when the search beyond the coast bounds began
     at_border: bool = False  # the last accepted view was cut by the image's edge
     cover: CoverWatch = field(default_factory=CoverWatch)  # what hid it, if anything
+    # The feedforward's own estimate (`[tracking] feedforward_measured_noise`), fed the
+    # reports the gates accept with their measured noise; None: hidden, or off.
+    ff_filter: TargetFilter | None = None
+    # The reports' white noise (`Follower._note_noise`): the last accepted reports
+    # (time, position), the running mean of the squared residual per axis (m^2) and how
+    # many residuals it holds.
+    recent: deque[tuple[float, FloatArray]] = field(default_factory=lambda: deque(maxlen=3))
+    white: float = 0.0
+    white_n: int = 0
 
     def forget_manoeuvre(self) -> None:
         """A new motion (a new filter, or hidden): the detector's running means restart."""
@@ -426,6 +444,8 @@ class Follower:
                 matched = self._matched(track, m, pred)
                 track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
                 track.filter.update(matched)
+                self._update_ff_filter(track, matched,
+                                    result.visible_fraction >= cfg.min_visible_fraction)
             elif self._stopped(track, m):
                 self._restart(track, m)
             else:
@@ -436,6 +456,7 @@ class Follower:
         if ppm is not None and size_px > 0:
             track.size_m = size_px / ppm
         track.noise = m.covariance
+        self._note_noise(track, m)
         track.at_border = _cut_by_border(result.target)
         track.last_seen = _Sighting(m.timestamp, m.position.copy())
         track.search_since = None
@@ -447,10 +468,48 @@ class Follower:
         self._forget_lookalikes_at(m.position, track.size_m)
         return True
 
+    def _update_ff_filter(self, track: _Track, m: GroundMeasurement, complete: bool) -> None:
+        """Fuse `m` into the feedforward's own estimate (started from the gates', after a
+        new track or a hidden stretch) with the reports' measured white noise, where
+        that is below the noise model's. Not for a partial view (`complete` False): its
+        noise carries the hidden part's offset, a bias the white noise does not show
+        (on the model's it took a car sliding out of a tunnel 0.13 -> 0.20 m)."""
+        if not self.tracking.feedforward_measured_noise:
+            return
+        if track.ff_filter is None:
+            track.ff_filter = track.filter.copy()
+            return
+        model = float(np.trace(m.covariance)) / 2.0
+        scale = 1.0
+        if complete and track.white_n >= _WHITE_MIN_N and model > 0.0:
+            scale = float(np.clip(track.white / model, _WHITE_MIN_SCALE, 1.0))
+        track.ff_filter.update(GroundMeasurement(m.timestamp, m.position, scale * m.covariance))
+
+    def _note_noise(self, track: _Track, m: GroundMeasurement) -> None:
+        """The reports' white noise, from how far each lies off the line through its two
+        neighbours (accepted reports within _WHITE_SPAN_S): noise moves it by sqrt(1.5)
+        sigma on each axis, a manoeuvre by a * dt^2 / 2 only (2.5 mm at 4.5 m/s^2 and
+        30 Hz), where the innovations take a turn for noise. Masks alone are 2 mm
+        noisy at 4 m; an estimated pose (GPS and EKF) adds 3-4 cm, about what the noise
+        model assumes."""
+        track.recent.append((m.timestamp, m.position.copy()))
+        if len(track.recent) < 3:
+            return
+        (t0, p0), (t1, p1), (t2, p2) = track.recent
+        if t2 - t0 > _WHITE_SPAN_S or t2 <= t0:
+            return
+        r = p1 - (p0 + (p2 - p0) * (t1 - t0) / (t2 - t0))
+        variance = float(r @ r) / 3.0  # 1.5 sigma^2 on each of the two axes
+        a = _WHITE_RATE if track.white_n else 1.0
+        track.white = (1.0 - a) * track.white + a * variance
+        track.white_n += 1
+
     def _restart(self, track: _Track, m: GroundMeasurement) -> None:
         """The target's old motion ended: a new estimate from `m`, at rest."""
         track.filter = self._new_filter()
         track.filter.initialize(m)
+        track.ff_filter = None
+        track.recent.clear()
         track.steady.clear()
         track.forget_manoeuvre()
 
@@ -719,7 +778,7 @@ class Follower:
             ahead_s = self._clock.to_vehicle(t) + lead - vs.timestamp
             vehicle_xy, vehicle_v = self._vehicle_ahead(vs, ahead_s)
             error = ahead.position - vehicle_xy
-            ff = self._feedforward(ahead)
+            ff = self._feedforward(self._feedforward_from(track, ahead, predicted))
             limit = self._view_limit(frame.intrinsics, vs, ahead, track if not predicted
                                      else None, t, t + lead, (vehicle_xy, vehicle_v))
             xy = self.servo.update(error, t, feedforward=ff, limit=limit)
@@ -756,6 +815,8 @@ class Follower:
             steady = _steady_velocity(track)
         track.filter.hide(steady)
         track.forget_manoeuvre()
+        track.ff_filter = None
+        track.recent.clear()
         track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
@@ -957,6 +1018,22 @@ class Follower:
             targets.append((est.position, self._feedforward(est)))
         return targets
 
+    def _feedforward_from(self, track: _Track, calm: TargetEstimate,
+                          predicted: bool) -> TargetEstimate:
+        """The estimate the feedforward takes: the gates' (`calm`, predicted to when the
+        command lands), or, while the target is seen in reports that come densely (at
+        least every _FF_MAX_PERIOD_S) and clean (white noise under _FF_MAX_NOISE_M), the
+        motion of the estimate fed their measured noise (`_update_ff_filter`): it follows
+        a turn sooner. Not on noisy or sparse reports: an estimate with 8x the
+        manoeuvres took the default rc_car from 0.31 to 0.73 m under paper_dino's
+        estimated pose (its noise is partly slow drift, which the white noise misses),
+        and car_3mps_r3 from 0.55 to 0.67 m under DINO's latency alone."""
+        if predicted or track.ff_filter is None or track.white_n < _WHITE_MIN_N or \
+                track.white > _FF_MAX_NOISE_M ** 2 or self._period_s() > _FF_MAX_PERIOD_S:
+            return calm
+        measured = track.ff_filter.peek(calm.timestamp)
+        return replace(calm, velocity=measured.velocity, acceleration=measured.acceleration)
+
     def _feedforward(self, est: TargetEstimate) -> FloatArray:
         """The target's velocity, led by the vehicle's velocity lag (its acceleration times
         `feedforward_lead_s`) and turned along its turn (`feedforward_turn_s`), so the
@@ -1080,18 +1157,30 @@ def _gate_radius_m(cfg: TrackingConfig, track: _Track) -> float:
 
 def _steady_velocity(track: _Track) -> FloatArray | None:
     """The velocity to predict a hidden target on with: the mean of the complete views'
-    estimates over their last _STEADY_S where the last estimate is well off it (None: the
-    last estimate). Under latency and an estimated pose the estimate swings about the
-    target's velocity (a 1.2 m/s car: 0.5-1.8 m/s from one 0.2 s to the next), and a
-    tunnel's entrance caught at a low swing (0.04 m/s) left the car unfound at the exit."""
+    estimates over their last _STEADY_S where the last estimate is well off it, else the
+    last one at their mean speed where its speed alone is off (None: the last estimate).
+    Under latency and an estimated pose the estimate swings about the target's velocity
+    (a 1.2 m/s car: 0.5-1.8 m/s from one 0.2 s to the next), and a tunnel's entrance
+    caught at a low swing (0.04 m/s) left the car unfound at the exit. Ideal views slow
+    down instead as the target slides under (a view 0.8 visible is still complete): a
+    1.2 m/s car went under a bridge at 0.99 m/s, and came out 1.4 m ahead of its
+    prediction; the mean speed keeps the last direction, where the mean velocity would
+    turn a car that came out of a corner 1 s before back into it."""
     # `steady` ends with the last complete view's velocity (appended with `clean`) and
     # holds the _STEADY_S before it.
     recent = [v for _, v in track.steady]
     if len(recent) < 2:
         return None
+    last = recent[-1]
     mean = np.mean(recent, axis=0)
-    off = float(np.linalg.norm(recent[-1] - mean))
-    return mean if off > max(_STEADY_OFF, _STEADY_OFF * float(np.linalg.norm(mean))) else None
+    off = float(np.linalg.norm(last - mean))
+    if off > max(_STEADY_OFF, _STEADY_OFF * float(np.linalg.norm(mean))):
+        return mean
+    speed = float(np.mean([np.linalg.norm(v) for v in recent]))
+    last_speed = float(np.linalg.norm(last))
+    if last_speed > 0.0 and abs(last_speed - speed) > _STEADY_SPEED_OFF * max(speed, 1.0):
+        return last * (speed / last_speed)
+    return None
 
 
 def _centroid(result: PerceptionStep) -> tuple[float, float] | None:

@@ -721,6 +721,25 @@ def test_a_hidden_target_goes_on_at_its_steady_velocity_where_the_last_estimate_
         assert abs(got[0] - 1.2) < 0.15 and abs(got[1]) < 0.1
 
 
+@pytest.mark.parametrize("last,expected", [
+    ((0.99, 0.015), (1.187, 0.018)),  # slowed as it slid under: on at the mean speed
+    ((1.17, 0.0), None),            # within 8 %: the last estimate itself
+])
+def test_a_target_that_slowed_as_it_went_under_goes_on_at_its_mean_speed(last, expected):
+    """Ideal views of a 1.2 m/s car, the last of them slowed by the roof it slides under
+    (0.8 of it visible is still a complete view)."""
+    track = _Track(filter=TargetFilter())
+    for k in range(15):
+        track.steady.append((k / 15.0, np.array([1.2, 0.0])))
+    track.steady.append((1.0, np.array(last)))
+    got = _steady_velocity(track)
+    if expected is None:
+        assert got is None
+    else:
+        assert got is not None
+        np.testing.assert_allclose(got, expected, atol=0.01)
+
+
 @pytest.mark.parametrize("offset,taken", [
     ((-0.77, 0.44), False),  # a twin parked 0.9 m behind the car two frames on
     ((0.05, -0.03), True),   # the car where its motion takes it
@@ -802,3 +821,62 @@ def test_no_manoeuvre_widens_the_gate_over_a_known_lookalike(twin_m, widened):
     factors = _manoeuvre_factors(follower, np.array([[4.0, 0.0]] * 5))
     assert (max(factors) > 2.0) is widened
     assert widened or set(factors) == {1.0}
+
+
+def _circling_reports(noise: float, n: int = 300, rate_hz: float = 30.0):
+    """Reports of a car on a 2 m circle at 3 m/s (4.5 m/s^2 towards the centre)."""
+    rng = np.random.default_rng(1)
+    for k in range(n):
+        t = k / rate_hz
+        a = 1.5 * t
+        xy = np.array([2.0 * math.cos(a), 2.0 * math.sin(a)]) + rng.normal(0.0, noise, 2)
+        yield GroundMeasurement(t, xy, 0.03 ** 2 * np.eye(2))
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.002, 0.01, 0.03])
+def test_the_reports_white_noise_is_measured_and_a_turn_is_not_taken_for_it(noise):
+    """The follower's estimate of its reports' white noise: each report off the line
+    through its neighbours. A 4.5 m/s^2 turn bends that line by a dt^2 / 2 = 2.5 mm at
+    30 Hz, which reads as 1.4 mm of noise on each axis: it adds to the noise, never
+    hides it, and stays far under the 1 cm beyond which the feedforward's measured-noise
+    estimate is not used."""
+    _, _, follower = _make()
+    track = _Track(TargetFilter())
+    for m in _circling_reports(noise):
+        follower._note_noise(track, m)
+    measured = math.sqrt(track.white)
+    turn = 4.5 * (1 / 30) ** 2 / 2 / math.sqrt(3)
+    expected = math.hypot(noise, turn)
+    assert 0.75 * expected < measured < 1.25 * expected
+    assert track.white_n == 298
+
+
+@pytest.mark.parametrize("noise,period_s,measured", [
+    (0.002, 1 / 30, True),   # clean and dense: the estimate on the measured noise
+    (0.03, 1 / 30, False),   # an estimated pose's 3 cm: the gates' estimate
+    (0.002, 0.07, False),    # DINO's 15 Hz: the gates' estimate
+])
+def test_the_feedforward_takes_the_measured_noise_estimate_only_on_clean_dense_reports(
+        noise, period_s, measured):
+    """Both estimates fed the same circling car; the measured-noise one follows the turn:
+    its velocity lies nearer the car's (0.02 m/s off against the gates' 0.1)."""
+    _, _, follower = _make()
+    track = _Track(TargetFilter())
+    for m in _circling_reports(noise):
+        if not track.filter.initialized:
+            track.filter.initialize(m, velocity=np.array([0.0, 3.0]))
+        else:
+            track.filter.update(m)
+            follower._update_ff_filter(track, m, complete=True)
+        follower._note_noise(track, m)
+    for _ in range(10):
+        follower._frame_intervals.append(period_s)
+    calm = track.filter.peek(10.0)
+    used = follower._feedforward_from(track, calm, predicted=False)
+    assert (used is not calm) is measured
+    assert follower._feedforward_from(track, calm, predicted=True) is calm
+    if measured:
+        a = 1.5 * 10.0
+        truth = 3.0 * np.array([-math.sin(a), math.cos(a)])
+        assert np.linalg.norm(used.velocity - truth) < \
+            0.5 * np.linalg.norm(calm.velocity - truth)

@@ -48,14 +48,14 @@ FULL = [*SHORT, "rc_car"]
 # (strict: an XPASS fails the suite, so the mark must then go). The bounds stay at the
 # issue's targets.
 NOT_YET_SHORT: dict[str, str] = {
-    "fast_car": "measured target_in_view_fraction 0.947 (>= 0.95), tracking_error_mean_m "
-                "0.90 m (<= 0.3) over the short run (rigid camera, the altitude band "
-                "climbing 3 m; docs/tracking.md, Limits)",
-    "rc_car_640": "measured tracking_error_mean_m 0.277 m (<= 0.15) over the short run",
+    "fast_car": "measured target_in_view_fraction 0.873 (>= 0.95), tracking_error_mean_m "
+                "0.86 m (<= 0.3) over the short run (rigid camera, 1 m corners at 2.8 m/s; "
+                "docs/tracking.md, Limits)",
+    "rc_car_640": "measured tracking_error_mean_m 0.295 m (<= 0.15) over the short run",
 }
 NOT_YET_FULL: dict[str, str] = {
-    "fast_car": "measured tracking_error_mean_m 0.92 m (<= 0.3) over the 40 s (in view "
-                "0.955 with the altitude band and the catch-up)",
+    "fast_car": "measured tracking_error_mean_m 0.85 m (<= 0.3), target_in_view_fraction "
+                "0.938 (>= 0.95) over the 40 s",
 }
 
 

@@ -214,12 +214,13 @@ def test_turn_feedforward_turns_the_led_velocity_by_the_turn_rate():
     np.testing.assert_allclose(slow, [0.05, 0.25], atol=0.02)
 
 
-def _circle_error(turn_s: float, speed: float, radius: float, noise: float = 0.03) -> float:
+def _circle_error(turn_s: float, speed: float, radius: float, noise: float = 0.03,
+                  told: float | None = None) -> float:
     """Mean ground distance to a target circling at `speed`, followed through the
-    estimator (30 Hz, `noise` m of measurement noise) and a P servo (kp 1.5) by a
-    vehicle that answers a command 0.1 s late, critically damped at 6 rad/s (the
-    simulated quadrotor's velocity response, fitted to its closed-loop trace on a 2.5 m/s
-    car), from 3 s to 12 s."""
+    estimator (30 Hz, `noise` m of measurement noise, the estimator told `told`, by
+    default the truth) and a P servo (kp 1.5) by a vehicle that answers a command 0.1 s
+    late, critically damped at 6 rad/s (the simulated quadrotor's velocity response,
+    fitted to its closed-loop trace on a 2.5 m/s car), from 3 s to 12 s."""
     rng = np.random.default_rng(0)
     f = TargetFilter(FilterParams())
     servo = Servo(ServoConfig(kp=1.5, max_speed_mps=4.0))
@@ -233,7 +234,8 @@ def _circle_error(turn_s: float, speed: float, radius: float, noise: float = 0.0
         t = k * dt
         x = radius * np.array([math.cos(rate * t), math.sin(rate * t)])
         if k % round(1 / (30 * dt)) == 0:
-            m = GroundMeasurement(t, x + rng.normal(0.0, noise, 2), noise ** 2 * np.eye(2))
+            m = GroundMeasurement(t, x + rng.normal(0.0, noise, 2),
+                                  (noise if told is None else told) ** 2 * np.eye(2))
             if f.initialized:
                 f.update(m)
             else:
@@ -263,6 +265,19 @@ def test_the_feedforward_led_along_the_turn_keeps_a_circling_target(speed, radiu
     assert straight > bound_m  # the mechanism, not the set-up, meets the bound
     assert turned < bound_m
     assert turned < 0.87 * straight
+
+
+@pytest.mark.parametrize("speed,radius", [(3.0, 2.0), (3.0, 3.0), (2.5, 1.5)])
+def test_the_feedforward_on_the_measured_noise_keeps_a_circling_target_closer(speed, radius):
+    """A clean mask's centroid moves 2 mm from frame to frame while the noise model says
+    2-4 cm (what the gates need for the worst frames): told the model's noise, the
+    estimate follows the turn late; told the measured noise (the follower's
+    `feedforward_measured_noise`), the feedforward keeps the target 3-5x closer.
+    Measured (m, told 2 cm -> told the truth): 0.57 -> 0.13, 0.33 -> 0.06, 0.61 -> 0.12."""
+    told_model = _circle_error(0.4, speed, radius, noise=0.002, told=0.02)
+    told_truth = _circle_error(0.4, speed, radius, noise=0.002)
+    assert told_truth < 0.15
+    assert told_truth < 0.3 * told_model
 
 
 def _plan_targets(n: int, start: float = 0.0, speed: float = 1.0, step: float = 0.1):

@@ -2,7 +2,11 @@
 scenarios do not have (other speeds and corner radii, other stop timings, tunnels of
 3-8 m and a 7 m wide bridge with a turn after the exit, twins crossing or parked
 elsewhere, a 1280x720 camera, altitudes 3-7 m, a flying target). They are not shipped
-and not tuned on: they measure how the follower generalises.
+and not tuned on: they measure how the follower generalises. A second batch adds other
+paths (a figure eight, a slalom, a square of straight legs, hard brakes at 3 m/s), other
+lenses (40 and 90 degrees), a brick thrown rather than pushed, a drone climbing and
+sinking or far below, a twin in convoy, head-on or alongside, a car that stops inside
+the tunnel, a tree's canopy, a blue car among a red car and a blue box.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -154,6 +158,115 @@ def _drone(d: dict[str, Any]) -> None:
     d["servo"]["target_height_m"] = 2.0
 
 
+def _path(waypoints: list[list[float]], speed: float, start: list[float],
+          interpolation: str = "spline",
+          profile: list[list[float]] | None = None) -> Callable[[dict[str, Any]], None]:
+    """The target along `waypoints` (a closed loop) from 8 s, the vehicle from `start`."""
+    def change(d: dict[str, Any]) -> None:
+        d["targets"][0]["motion"].update(waypoints=waypoints, speed_mps=speed, accel_mps2=2.0,
+                                         start_s=8.0, speed_profile=profile,
+                                         interpolation=interpolation, closed=True)
+        d["vehicle"]["start"] = start
+    return change
+
+
+def figure_eight(half_length: float, n: int = 24) -> list[list[float]]:
+    """A figure eight `2 half_length` long and `half_length` wide, through the origin."""
+    pts = []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        pts.append([round(half_length * math.sin(a), 3),
+                    round(half_length * math.sin(a) * math.cos(a), 3)])
+    return pts
+
+
+def slalom() -> list[list[float]]:
+    """y = sin(pi x / 4) from x = -8 to 8 (1.6 m radius at the crests), back along
+    y = -4 with 2 m corners."""
+    pts = [[round(0.8 * i, 3), round(math.sin(0.8 * i * math.pi / 4.0), 3)]
+           for i in range(-10, 11)]
+    return pts + [[9.5, -1.5], [8.0, -4.0], [-8.0, -4.0], [-9.5, -1.5]]
+
+
+def _thrown_brick(d: dict[str, Any]) -> None:
+    """Pushes of 1.5-2.5 m in 0.6-0.9 s (peaks of 3-8 m/s), 1-2 s apart."""
+    d["targets"][0]["motion"].update(distance_m=[1.5, 2.5], push_s=[0.6, 0.9],
+                                     pause_s=[1.0, 2.0], first_s=7.0)
+
+
+def _drone_below(d: dict[str, Any]) -> None:
+    """A 3 m/s drone 1 m up, 5 m below the follower, already under way as following
+    starts."""
+    d["targets"][0]["motion"].update(
+        waypoints=[[0.0, -3.0], [4.5, -2.0], [4.0, 2.5], [0.0, 4.0], [-4.5, 2.0], [-4.0, -2.5]],
+        speed_mps=3.0, height_m=1.0, accel_mps2=2.5)
+    d["vehicle"]["altitude_m"] = 6.0
+    d["servo"]["target_height_m"] = 1.0
+
+
+def _drone_up_down(d: dict[str, Any]) -> None:
+    """The shipped drone's loop, climbing and sinking between 1 and 2.5 m."""
+    d["targets"][0]["motion"].update(waypoints=[
+        [0.0, -3.0, 1.0], [3.0, -3.0, 2.5], [4.0, 0.0, 1.0], [3.0, 3.0, 2.5], [0.0, 3.5, 1.0],
+        [-3.0, 3.0, 2.5], [-4.0, 0.0, 1.0], [-3.0, -3.0, 2.5]], height_m=None)
+
+
+def _twin_moves(where: str) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        car, twin = d["targets"][0]["motion"], d["targets"][1]["motion"]
+        if where == "convoy":  # 3 m behind the car all the way, through the tunnel
+            w = car["waypoints"]
+            twin.clear()
+            twin.update(type="path", waypoints=w[-1:] + w[:-1], closed=True,
+                        speed_mps=car["speed_mps"], start_s=car["start_s"],
+                        accel_mps2=car["accel_mps2"], interpolation="spline")
+        elif where == "head_on":  # along the north straight the other way, 0.7 m aside
+            twin.update(waypoints=[[-8.0, 2.5], [6.0, 2.5]], start_s=9.0, speed_mps=1.2)
+        elif where == "parallel":  # alongside 1 m off, then away
+            twin.update(waypoints=[[2.5, 2.8], [-4.0, 2.8], [-6.0, 5.0]], start_s=8.0)
+    return change
+
+
+def _stop_in_tunnel(d: dict[str, Any]) -> None:
+    """The car stops 3 s inside the tunnel (27.3-30.5 s), then drives on."""
+    d["targets"] = d["targets"][:1]
+    d["targets"][0]["motion"]["speed_profile"] = [
+        [8.0, 0.0], [9.0, 1.0], [27.0, 1.0], [27.3, 0.0], [30.5, 0.0], [31.5, 1.0]]
+
+
+def _tree(d: dict[str, Any]) -> None:
+    """No tunnel and no twin: a tree's canopy over the west corner."""
+    d["targets"] = d["targets"][:1]
+    d["tunnels"] = []
+    d["occluders"] = [{"type": "tree", "name": "tree", "position": [-4.5, 1.8]}]
+    d["perception"]["queries"] = [q for q in d["perception"]["queries"]
+                                  if q.get("on") != "tunnel"]
+
+
+def _lens(fovy: float, altitude: float, speed: float, radius: float,
+          half: tuple[float, float] = (4.5, 2.2)) -> Callable[[dict[str, Any]], None]:
+    """A car loop seen through another lens or from another altitude."""
+    def change(d: dict[str, Any]) -> None:
+        _path(rounded_rectangle(*half, radius), speed, [0.0, half[1] - 1.5])(d)
+        d["camera"]["fovy_deg"] = fovy
+        d["vehicle"]["altitude_m"] = altitude
+    return change
+
+
+def _decoys(d: dict[str, Any]) -> None:
+    """A blue car among a red car and a blue box of its size."""
+    _path(rounded_rectangle(4.5, 2.2, 1.5), 1.5, [0.0, 0.7])(d)
+    d["targets"][0]["color"] = [0.1, 0.3, 0.9]
+    d["distractors"] = [
+        {"name": "redcar", "shape": "rc_car", "position": [-2.0, 2.6]},
+        {"name": "bluebox", "shape": "box", "position": [2.0, -1.0], "size": [0.4, 0.25, 0.2],
+         "color": [0.1, 0.3, 0.9]}]
+
+
+HARD_BRAKES = [[8.0, 0.0], [9.0, 3.0], [12.0, 3.0], [12.5, 0.0], [14.0, 0.0], [15.0, 3.0],
+               [18.0, 3.0], [18.4, 0.0], [19.0, 0.0], [20.0, 2.5], [30.0, 2.5]]
+
+
 def family() -> dict[str, tuple[Scenario, float]]:
     """name: (scenario, seconds of following of its full run)."""
     f: dict[str, tuple[Scenario, float]] = {}
@@ -182,6 +295,26 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("alt_3m_2mps", "fast_car", _altitude(3.0), 30.0)
     add("alt_7m_2mps", "fast_car", _altitude(7.0), 30.0)
     add("drone_2p5mps", "fast_drone", _drone, 30.0)
+    # The second batch (written after the first was met; the rest gate was built on
+    # brick_thrown, so that one is no longer held out).
+    add("brick_thrown", "brick", _thrown_brick, 30.0)
+    add("fig8_2mps", "fast_car", _path(figure_eight(5.0), 2.0, [0.0, -1.0]), 30.0)
+    add("slalom_2p5mps", "fast_car", _path(slalom(), 2.5, [-8.0, -1.5]), 30.0)
+    add("square_linear_1p5mps", "fast_car",
+        _path([[-3, -3], [3, -3], [3, 3], [-3, 3]], 1.5, [-3.0, -1.5], "linear"), 30.0)
+    add("hard_brake_3mps", "fast_car",
+        _path(rounded_rectangle(6.0, 3.0, 2.0), 0.0, [0.0, 1.5], profile=HARD_BRAKES), 30.0)
+    add("oval_3mps_r2p5_alt5", "fast_car", _lens(60.0, 5.0, 3.0, 2.5, (6.0, 3.0)), 30.0)
+    add("wide_fov_2p5mps_alt3", "fast_car", _lens(90.0, 3.0, 2.5, 1.2), 30.0)
+    add("narrow_fov_2mps_alt5", "fast_car", _lens(40.0, 5.0, 2.0, 1.5), 30.0)
+    add("drone_3mps_below", "fast_drone", _drone_below, 30.0)
+    add("drone_up_down", "fast_drone", _drone_up_down, 30.0)
+    add("twin_convoy", "twin_crossing", _twin_moves("convoy"), 30.0, TUNNEL_BOUNDS)
+    add("twin_head_on", "twin_crossing", _twin_moves("head_on"), 25.0)
+    add("twin_parallel", "twin_crossing", _twin_moves("parallel"), 25.0)
+    add("stop_in_tunnel", "twin_crossing", _stop_in_tunnel, 32.0, TUNNEL_BOUNDS)
+    add("tree_over_path", "twin_crossing", _tree, 30.0, TUNNEL_BOUNDS)
+    add("blue_car_decoys", "fast_car", _decoys, 30.0)
     return f
 
 

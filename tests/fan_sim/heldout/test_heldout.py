@@ -20,9 +20,14 @@ FAMILY = family()
 
 # Measured on this branch (full length, seed 0); see docs/tracking.md, *Held out*.
 NOT_YET: dict[str, str] = {
-    "car_2p5mps_r1p5": "tracking error 0.34 m (<= 0.3): the lag in 1.5 m corners",
-    "car_3mps_r3": "tracking error 0.31 m (<= 0.3): the lag in 3 m corners at 3 m/s",
-    "stop_go_other": "tracking error 0.36 m (<= 0.3): the lag at 3 m/s pull-aways",
+    "brick_thrown": "in view 0.877 (>= 0.95), tracking error 0.82 m (<= 0.3): throws out "
+                    "of the image, and a gate miss mid-throw taken for an occlusion",
+    "drone_3mps_below": "in view 0.938, tracking error 0.95 m: the drone leaves the image "
+                        "as following starts, then 3 m/s against the 4 m/s clamp",
+    "slalom_2p5mps": "in view 0.898, tracking error 0.99 m: lost in the 1 m hairpin at "
+                     "the east end (fast_car's class, docs/tracking.md, Limits)",
+    "square_linear_1p5mps": "tracking error 0.32 m (<= 0.3): each instant 90 degree turn "
+                            "a 1.5 m/s step the vehicle's velocity loop lags",
 }
 
 
@@ -38,6 +43,21 @@ def _failed(name: str, duration: float | None, tmp: Path) -> list[str]:
 def test_a_short_held_out_run_meets_the_targets(tmp_path: Path) -> None:
     """15 s of following: a 2 m/s car's first corners (1.2 m radius)."""
     assert _failed("car_2mps_r1p2", 15.0, tmp_path) == []
+
+
+def test_a_thrown_brick_is_taken_where_it_lands(tmp_path: Path) -> None:
+    """Thrown 1.5-2.5 m at a time (peaks of 3-8 m/s), the brick stops harder than the
+    estimate can follow and lies where it was last seen, outside the prediction's gate:
+    the rest gate takes it there (15 s: tracking error 0.77 m, in view 0.88, lost 2.8 s,
+    the losses throws out of the image; before it 1.91 m, 0.72 and 7.1 s, the brick
+    refused where it lay, taken for hidden and coasted away from)."""
+    sc, _ = FAMILY["brick_thrown"]
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=15.0, progress=False,
+                                              record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.85
+    assert s["lost_time_s"] <= 4.0
+    assert s["tracking_error_mean_m"] <= 1.2
+    assert s["false_lock_frames"] == 0
 
 
 @pytest.mark.parametrize("catch_up_out_s", [0.8, 0.0])
