@@ -64,10 +64,11 @@ def test_a_thrown_brick_is_taken_where_it_lands(tmp_path: Path) -> None:
 def test_a_drone_pulling_away_is_caught_up(tmp_path: Path, catch_up_out_s: float) -> None:
     """A 2.5 m/s drone already under way when following starts, 3 m below the camera
     (a small footprint), at the image's edge: the tilt budget alone holds the vehicle
-    behind it (9 s: tracking error 2.17 m, the drone kept at the image's edge, in view
-    1.00; 3.3 m and 0.87 before the tracker's confidence followed the ground scale);
-    released for a catch-up (fan_core.control.catch_up) the gap closes within a second,
-    the drone out of the image for 0.3 s (0.44 m, in view 0.97)."""
+    behind it (9 s: tracking error 1.54 m, the drone kept at the image's edge, in view
+    1.00; 2.17 m before the feedforward on the measured noise, 3.3 m and 0.87 before the
+    tracker's confidence followed the ground scale); released for a catch-up
+    (fan_core.control.catch_up) the gap closes within a second, the drone out of the
+    image for 0.3 s (0.43 m, in view 0.97)."""
     sc, _ = FAMILY["drone_2p5mps"]
     sc = sc.model_copy(update={"servo": sc.servo.model_copy(
         update={"catch_up_out_s": catch_up_out_s})})
@@ -77,7 +78,7 @@ def test_a_drone_pulling_away_is_caught_up(tmp_path: Path, catch_up_out_s: float
         assert s["tracking_error_mean_m"] <= 0.6
         assert s["target_in_view_fraction"] >= 0.95
     else:
-        assert s["tracking_error_mean_m"] >= 2.0
+        assert s["tracking_error_mean_m"] >= 1.2
     assert s["false_lock_frames"] == 0
 
 
