@@ -427,6 +427,7 @@ class Follower:
         """Gate the measurement on the prediction and fuse it; False: refused."""
         cfg = self.tracking
         track = self._track
+        complete = result.visible_fraction >= cfg.min_visible_fraction
         if track is None or not track.filter.initialized:
             track = self._track = _Track(self._new_filter())
             track.filter.initialize(m)
@@ -444,8 +445,7 @@ class Follower:
                 matched = self._matched(track, m, pred)
                 track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
                 track.filter.update(matched)
-                self._update_ff_filter(track, matched,
-                                    result.visible_fraction >= cfg.min_visible_fraction)
+                self._update_ff_filter(track, matched, complete)
             elif self._stopped(track, m):
                 self._restart(track, m)
             else:
@@ -460,7 +460,7 @@ class Follower:
         track.at_border = _cut_by_border(result.target)
         track.last_seen = _Sighting(m.timestamp, m.position.copy())
         track.search_since = None
-        if result.visible_fraction >= cfg.min_visible_fraction:
+        if complete:
             track.clean = track.filter.copy()
             track.steady.append((m.timestamp, track.filter.estimate().velocity))
             while track.steady and track.steady[0][0] < m.timestamp - _STEADY_S:
@@ -491,7 +491,9 @@ class Follower:
         sigma on each axis, a manoeuvre by a * dt^2 / 2 only (2.5 mm at 4.5 m/s^2 and
         30 Hz), where the innovations take a turn for noise. Masks alone are 2 mm
         noisy at 4 m; an estimated pose (GPS and EKF) adds 3-4 cm, about what the noise
-        model assumes."""
+        model assumes. Kept only for `feedforward_measured_noise`, its one reader."""
+        if not self.tracking.feedforward_measured_noise:
+            return
         track.recent.append((m.timestamp, m.position.copy()))
         if len(track.recent) < 3:
             return
@@ -520,8 +522,8 @@ class Follower:
         and the prediction ran on without it. Refused, it was taken for hidden and
         predicted on, away from the brick lying in plain view (lost for the rest of the
         run). Within _STOP_WITHIN_S of the sighting, within the gate's floor of it."""
-        since = track.last_seen
-        if since is None or m.timestamp - since.timestamp > _STOP_WITHIN_S:
+        since = _recent_sighting(track, m.timestamp)
+        if since is None:
             return False
         floor = self._gate_floor(track)
         d = m.position - since.position
@@ -643,7 +645,8 @@ class Follower:
             below = pose.position[:2]
             return TargetPrior(gate_sigma=cfg.gate_sigma, avoid_px=avoid,
                                px_per_m=pixels_per_metre(below, intrinsics, pose, h))
-        if self._searching(t):
+        searching = self._searching(t)
+        if searching:
             assert track.last_seen is not None
             centre_m = track.last_seen.position
             cov = (self._reach_m(track, t) / cfg.gate_sigma) ** 2 * np.eye(2)
@@ -656,16 +659,15 @@ class Follower:
         if got is None:
             return TargetPrior(gate_sigma=cfg.gate_sigma, px_per_m=ppm, avoid_px=avoid)
         centre, cov_px = got
-        rest = None if self._searching(t) else self._rest(track, centre_m, intrinsics, pose, t)
+        rest = None if searching else self._rest(track, centre_m, intrinsics, pose, t)
         return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid, rest)
 
     def _rest(self, track: _Track, predicted: FloatArray, intrinsics: CameraIntrinsics,
               pose: Pose, t: float) -> tuple[tuple[float, float], FloatArray] | None:
         """The prior's second gate (`TargetPrior.rest_px`): the last sighting, where
         `_stopped` takes a refused report, while the prediction has run off it."""
-        since = track.last_seen
-        if since is None or t - since.timestamp > _STOP_WITHIN_S or \
-                float(np.linalg.norm(predicted - since.position)) <= \
+        since = _recent_sighting(track, t)
+        if since is None or float(np.linalg.norm(predicted - since.position)) <= \
                 _gate_radius_m(self.tracking, track):
             return None
         cov = 2.0 * track.noise + self._gate_floor(track)
@@ -1153,6 +1155,12 @@ class Follower:
 def _gate_radius_m(cfg: TrackingConfig, track: _Track) -> float:
     """The motion gate's floor (m): `gate_min_m` and half the target's size in quadrature."""
     return math.hypot(cfg.gate_min_m, 0.5 * track.size_m)
+
+
+def _recent_sighting(track: _Track, t: float) -> _Sighting | None:
+    """The last sighting, if at most _STOP_WITHIN_S before `t`: where the rest gate lies."""
+    since = track.last_seen
+    return since if since is not None and t - since.timestamp <= _STOP_WITHIN_S else None
 
 
 def _steady_velocity(track: _Track) -> FloatArray | None:
