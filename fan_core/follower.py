@@ -246,9 +246,14 @@ class Follower:
         mount: CameraMount | None = None,
         altitude_gain: float = 1.0,
         tracking: TrackingConfig | None = None,
+        result_ready: Callable[[Frame], None] | None = None,
     ) -> None:
+        """`result_ready`: called when perception's result for a frame exists, before the
+        follower reads the vehicle's state again to cast it (FrameSource.result_ready: a
+        simulator lets perception's latency pass there)."""
         self.vehicle = vehicle
         self.perception = perception
+        self.result_ready = result_ready
         self.servo_config = servo
         self.servo = Servo(servo)
         self.altitude_m = altitude_m
@@ -343,6 +348,7 @@ class Follower:
         pose = self._camera_pose(self._state_at(tv) or vs, tv)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
+        vs, pose = self._after_perception(frame, vs, pose, tv)
         self._detected_last = bool(result.detector_ran)
         pixel = _centroid(result)
         rejected = result.rejected
@@ -367,6 +373,20 @@ class Follower:
                          rejected)
 
     # -- the vehicle's state -------------------------------------------------------------
+    def _after_perception(self, frame: Frame, vs: VehicleState, pose: Pose, tv: float
+                          ) -> tuple[VehicleState, Pose]:
+        """The state and the capture pose again once perception is done: telemetry that
+        came in meanwhile covers the capture time, where before it had to be
+        extrapolated over the telemetry's age (20 ms of it at 3 m/s: 5 cm off on the
+        ground, 0.19 -> 2 m behind a car on a 3 m circle). The prior keeps the first
+        pose; the clock map the first read (the freshest against the frame)."""
+        if self.result_ready is not None:
+            self.result_ready(frame)
+        newer = self._read_state()
+        if newer.timestamp == vs.timestamp:
+            return vs, pose
+        return newer, self._camera_pose(self._state_at(tv) or newer, tv)
+
     def _read_state(self) -> VehicleState:
         vs = self.vehicle.state()
         cfg = self.tracking

@@ -68,6 +68,13 @@ class FrameSource(Protocol):
         the mission's clock). A source that cannot deliver raises, saying why."""
         ...
 
+    def result_ready(self, frame: Frame) -> None:
+        """Perception's result for `frame` exists. Live, time went on while it ran; a
+        simulator lets perception's latency pass here, so that what the follower does
+        next (read the vehicle's state, cast the target, command) happens when it would
+        on the drone."""
+        ...
+
 
 class MissionPhase(str, Enum):
     PREFLIGHT = "preflight"  # inputs and models checked on the ground
@@ -148,7 +155,8 @@ class Mission:
         self.observers = list(observers)
         self.resolve_queries = resolve_queries
         self.stop_request = stop or StopRequest()
-        self.follower = Follower(vehicle, None, config.servo, options.altitude_m, mount=mount)
+        self.follower = Follower(vehicle, None, config.servo, options.altitude_m, mount=mount,
+                                 result_ready=source.result_ready)
         self.report = MissionReport()
         self._models = models
         self._wall = wall_clock

@@ -86,6 +86,9 @@ class SimFrameSource:
         _check_reached(self.world, t, "rendering the next frame")
         return _for_core(self.last)
 
+    def result_ready(self, frame: Frame) -> None:
+        """Perception takes no simulated time here (no latency model)."""
+
     def last_vehicle_pose(self) -> Pose:
         """The vehicle's true pose when `last` was taken (the world is still there; a
         source with latency, fan_sim.realism, keeps it from then)."""

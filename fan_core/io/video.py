@@ -179,6 +179,9 @@ class LatestFrameReader:
             return None
         return self._wait_frame()
 
+    def result_ready(self, frame: Frame) -> None:
+        """FrameSource: nothing to do, time went on while perception ran."""
+
     def _wait_frame(self) -> Frame:
         frame = self.read(timeout_s=self.frame_timeout_s)
         if frame is not None:

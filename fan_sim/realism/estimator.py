@@ -36,6 +36,10 @@ from fan_sim.realism.config import EstimatorSection
 from fan_sim.realism.processes import rotation_vector_quat
 from fan_sim.realism.timeline import TIME_EPS, CostMeter, Timeline
 
+# Telemetry kept for `states_since`: a follower reads at perception's rate (1.7 s per
+# frame at the slowest profile's detections).
+_KEEP_S = 2.0
+
 
 class StateErrors:
     """The estimator's errors, one draw per sample at `rate_hz`. The drifts are one
@@ -85,8 +89,10 @@ class EstimatedPose(Vehicle):
         with self.meter.measure("estimator"):
             sample = self.errors.apply(self.inner.state())
             self._samples.append(sample)
-            # Keep what a read `lag_s` from now may still need.
-            keep_after = self.timeline.now - self.cfg.lag_s - 2 * self._period
+            # Keep what a read `lag_s` from now may still need, and the samples a
+            # follower reading at perception's rate has not fetched yet (states_since).
+            keep_after = self.timeline.now - self.cfg.lag_s - max(2 * self._period,
+                                                                  _KEEP_S)
             while len(self._samples) > 1 and self._samples[1].timestamp <= keep_after:
                 self._samples.popleft()
             self._next += 1
@@ -101,6 +107,12 @@ class EstimatedPose(Vehicle):
                 break
             chosen = sample
         return chosen
+
+    def states_since(self, t: float) -> list[VehicleState]:
+        """The samples already delivered (at least `lag_s` old) stamped after `t`: the
+        telemetry stream a MAVLink adapter keeps between two reads."""
+        wanted = self.timeline.now - self.cfg.lag_s + TIME_EPS
+        return [s for s in self._samples if t < s.timestamp <= wanted]
 
     def takeoff(self, altitude_m: float) -> None:
         self.inner.takeoff(altitude_m)

@@ -11,8 +11,9 @@ these models put the time back:
   this machine's measured compute time scaled by a factor (not deterministic);
 - `PerceptionTimer` holds when perception started on the current frame and when it is
   free again (the frame source hands out the next frame then, see source.py);
-- `DelayedCommands` is the Vehicle the follower talks to: it holds each velocity command
-  until perception's result would exist, then passes it on at that simulated time.
+- `DelayedCommands` is the Vehicle the follower talks to: it holds a velocity command
+  sent before perception's result would exist until then (the follower, told by the
+  frame source's `result_ready`, sends its commands at that time already).
 """
 
 from __future__ import annotations
@@ -177,6 +178,9 @@ class DelayedCommands(Vehicle):
 
     def state(self) -> VehicleState:
         return self.inner.state()
+
+    def states_since(self, t: float) -> list[VehicleState]:
+        return self.inner.states_since(t)
 
     def send_velocity(self, command: VelocityCommand) -> None:
         due = self.timer.busy_until()

@@ -6,7 +6,10 @@ the drone would hold then (`FrameArrivals.choose`): the newest frame that has ar
 the ones before it replaced unseen, or else it waits for the next to arrive. That frame
 is rendered at its capture time (its timestamp), the camera faults applied, and time
 goes on to when perception starts on it; there the follower reads the vehicle's state
-and sends its command, which `DelayedCommands` holds for the frame's latency.
+(for the prior). When the follower has the result (`result_ready`) time goes on to the
+start plus the frame's latency, where it reads the state again, casts the target and
+sends its command, as on the drone; a command sent earlier `DelayedCommands` holds
+until then.
 
 Frames are rendered only when perception will take them. A frame still in transit while
 time passes its capture (a transport latency) is rendered then: with a latency known in
@@ -84,7 +87,7 @@ class RealismFrameSource(SimFrameSource):
             frame = self._render_at_capture(take.k)
         self._rendered = {j: f for j, f in self._rendered.items() if j > take.k}
         with self.meter.measure("schedule"):
-            self._render_ahead(take)
+            self._render_ahead(take, take.start)
         self.timeline.advance(take.start)
         _check_reached(self.world, take.start, "waiting for perception")
         self.timer.start(take.start, take.latency)
@@ -94,6 +97,25 @@ class RealismFrameSource(SimFrameSource):
         self._taken = take
         self.last, self._pose = frame
         return _for_core(frame[0])
+
+    def result_ready(self, frame: Frame) -> None:
+        """Perception's result for the frame taken last exists: time goes on to then (the
+        frames the camera takes meanwhile rendered at their capture), so the follower
+        reads the vehicle's state, casts the target and commands when it would on the
+        drone, with the telemetry of the meantime."""
+        take = self._taken
+        if take is None or self.last is None or self.last.frame.index != frame.index:
+            return
+        due = self.timer.busy_until()
+        if due <= self.world.time + TIME_EPS:
+            return
+        with self.meter.measure("schedule"):
+            if take.latency is None and not self._plan:
+                # Measured or staged: known now, and with it the next take.
+                self._plan.append(self._take_after(take.k, due))
+            self._render_ahead(take, due)
+        self.timeline.advance(due)
+        _check_reached(self.world, due, "waiting for perception's result")
 
     def last_vehicle_pose(self) -> Pose:
         """The vehicle's true pose when the last frame was taken (metrics pair it with the
@@ -118,23 +140,25 @@ class RealismFrameSource(SimFrameSource):
         latency = self.timer.latency.draw() if self.timer.latency.known_in_advance else None
         return Take(k, start, latency, lost, len(replaced))
 
-    def _render_ahead(self, take: Take) -> None:
-        """Schedule the rendering of the frames perception takes later but that are taken
-        by the camera before `take.start`, while time passes them (frames in transit)."""
+    def _render_ahead(self, take: Take, until: float) -> None:
+        """Schedule the rendering of the frames perception takes later but that the
+        camera takes before `until` (the take's start, then its result), while time
+        passes them (frames in transit)."""
         capture = self.arrivals.capture_time
         ahead: list[int] = []
         if take.latency is not None:
             # Latencies known in advance: the takes to come are known too.
             last = self._plan[-1] if self._plan else take
-            while capture(last.k) < take.start - TIME_EPS:
+            while capture(last.k) < until - TIME_EPS:
                 assert last.latency is not None
                 last = self._take_after(last.k, last.start + last.latency)
                 self._plan.append(last)
-            ahead = [t.k for t in self._plan if capture(t.k) < take.start - TIME_EPS]
+            ahead = [t.k for t in self._plan if capture(t.k) < until - TIME_EPS]
         else:
-            # Measured: any frame in transit may be the next; render them all.
-            j = take.k + 1
-            while capture(j) < take.start - TIME_EPS:
+            # Measured or staged: any frame in transit from the next take on (known once
+            # this one's result exists) may be taken; render them all.
+            j = self._plan[0].k if self._plan else take.k + 1
+            while capture(j) < until - TIME_EPS:
                 if not self.arrivals.lost(j):
                     ahead.append(j)
                 j += 1

@@ -460,6 +460,37 @@ def test_frames_are_cast_with_the_vehicles_state_at_capture(at_capture, bound):
     assert bound[0] <= lag <= bound[1]
 
 
+@pytest.mark.parametrize("ready,bound", [(True, (-0.005, 0.005)), (False, (0.04, 0.06))])
+def test_the_frame_is_cast_with_the_state_read_once_its_result_exists(ready, bound):
+    """Telemetry 50 ms old, no extrapolation, perception taking 60 ms, a target at 1 m/s:
+    read again once the result exists (the source's `result_ready` lets the 60 ms pass
+    first), the telemetry covers the frame's capture and the cast is exact; read only
+    when perception started, the estimate lags by v x 50 ms."""
+    vehicle = StaleTelemetry(lag_s=0.05)
+    perception, follower = _make_on(vehicle, pose_extrapolation_s=0.0)
+    def perceive(frame: Frame | None = None) -> None:  # 60 ms, the telemetry on meanwhile
+        for _ in range(6):
+            vehicle.step(0.01)
+
+    if ready:
+        follower.result_ready = perceive
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    image = np.zeros((K.height, K.width, 3), np.uint8)
+    captured = perception.target.copy()
+    for i in range(900):
+        vehicle.step(0.01)
+        perception.target[0] += 0.03  # 3 cm per 10 ms step: 1 m/s with the 60 ms
+        if i % 3 == 0:
+            captured = perception.target.copy()
+            follower.on_frame(Frame(image, vehicle.time, K, None, i))
+            if not ready:
+                perceive()  # the same time passes, after the follower read
+    est = follower.estimate
+    assert est is not None
+    assert bound[0] <= captured[0] - est.position[0] <= bound[1]
+
+
 def _circle_error(vehicle: KinematicVehicle, follower: Follower,
                   perception: ProjectingPerception, frame_every: int) -> float:
     """RMS distance to a target driving a 2 m circle at 1 m/s, a frame every

@@ -89,6 +89,9 @@ class SquareCamera:
         self.clock.wait_until(t)
         return self._render()
 
+    def result_ready(self, frame: Frame) -> None:
+        """Perception takes no time on this clock."""
+
 
 class Log(MissionObserver):
     def __init__(self) -> None:

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from fan_sim.expect import evaluate_expectations
+from fan_sim.realism.config import RealismSection
 from fan_sim.runner import RunOptions, apply_options, run_scenario
 
 from .family import family
@@ -106,6 +107,26 @@ def test_a_slow_car_is_coasted_through_a_long_tunnel(tmp_path: Path,
     assert s["false_lock_frames"] == 0
 
 
+def test_a_late_telemetry_stream_is_read_when_the_result_exists(tmp_path: Path) -> None:
+    """DINO-SOLO's latency (64 ms) and a telemetry stream 20 ms old (50 Hz, no other
+    error), a 2.5 m/s car on 1.5 m corners, 15 s: the follower reads the state again once
+    perception's result exists and casts the frame with the stream interpolated at its
+    capture (0.62 m, in view 0.991); read when perception started, the pose was
+    extrapolated over the stream's age and cast the car 5-15 cm off while the vehicle
+    tilted: 1.70 m, in view 0.932."""
+    sc, _ = FAMILY["car_2p5mps_r1p5"]
+    late = {"rate_hz": 50.0, "lag_s": 0.02, "position_drift_m": 0.0, "altitude_drift_m": 0.0,
+            "position_noise_m": 0.0, "velocity_noise_mps": 0.0, "attitude_drift_deg": 0.0,
+            "yaw_drift_deg": 0.0, "attitude_noise_deg": 0.0}
+    realism = RealismSection.model_validate({"pose": "estimated", "estimator": late,
+                                             "latency": {"perception": "dino_solo"}})
+    s = run_scenario(sc.model_copy(update={"realism": realism}), tmp_path,
+                     RunOptions(duration_s=15.0, progress=False, record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.97
+    assert s["tracking_error_mean_m"] <= 0.9
+    assert s["false_lock_frames"] == 0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
     pytest.param(n, marks=[pytest.mark.xfail(strict=True, reason=NOT_YET[n])]
@@ -140,12 +161,13 @@ def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile
     the entrance passed the swollen 4-sigma gate and was followed for the rest of the run
     (162 false-lock frames, the car never reacquired, in view 0.764); bounded by what the
     car can do in that time (`Follower._manoeuvrable`): 24 frames of perception's reports
-    on the twin, refused, the car reacquired 0.13 s after it came out."""
+    on the twin, refused, the car reacquired 0.13 s after it came out; with the frames
+    cast once their result exists (the telemetry interpolated, not extrapolated) none."""
     sc, full = FAMILY["twin_parked_entrance"]
     sc = apply_options(sc, RunOptions(realism="paper_dino", seed=1))
     s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
                                               record=False)).summary
     assert s["target_in_view_fraction"] >= 0.95
-    assert s["false_lock_frames"] <= 30
+    assert s["false_lock_frames"] == 0
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0

@@ -12,6 +12,7 @@ from fan_core.geometry import quat_multiply
 from fan_core.types import FlightMode, VehicleState, VelocityCommand, quat_to_matrix
 from fan_sim.realism.config import EstimatorSection
 from fan_sim.realism.estimator import EstimatedPose
+from fan_sim.realism.latency import DelayedCommands, PerceptionLatency, PerceptionTimer
 from fan_sim.realism.processes import rotation_vector_quat
 from fan_sim.realism.timeline import Timeline
 
@@ -82,6 +83,30 @@ def test_samples_are_held_and_late(rate: float, lag: float) -> None:
     assert min(ages) >= lag - 1e-9
     assert max(ages) < lag + 1.0 / rate + world.physics_dt
     assert max(ages) > lag + 0.5 / rate  # it is held, not fresh each time
+
+
+@pytest.mark.parametrize("read_hz", [30.0, 2.0])
+def test_the_telemetry_between_reads_is_kept(read_hz: float) -> None:
+    """`states_since` hands over every sample delivered since the last read (at least
+    `lag_s` old, none from the future), once: a follower reading at 30 Hz, or at a slow
+    detector's 2 Hz, gets the 50 Hz stream whole."""
+    world, timeline, _, vehicle = _setup(rate_hz=50.0, lag_s=0.02)
+    seen: list[float] = []
+    newest = -math.inf
+    for n in range(1, int(4 * read_hz)):
+        timeline.advance(n / read_hz)
+        got = vehicle.states_since(newest)
+        assert all(world.time - s.timestamp >= 0.02 - 1e-9 for s in got)
+        seen += [s.timestamp for s in got]
+        newest = vehicle.state().timestamp
+        assert not got or got[-1].timestamp == newest
+    stamps = np.array(seen)
+    assert np.diff(stamps) == pytest.approx(0.02, abs=world.physics_dt + 1e-9)
+    assert stamps[-1] == pytest.approx(newest)
+    # The follower's vehicle under a latency model passes the stream on.
+    delayed = DelayedCommands(vehicle, timeline, PerceptionTimer(PerceptionLatency(0.0)))
+    assert [s.timestamp for s in delayed.states_since(1.0)] == \
+        [s.timestamp for s in vehicle.states_since(1.0)] != []
 
 
 def test_without_errors_the_estimate_is_the_truth_and_commands_pass() -> None:

@@ -78,12 +78,18 @@ def _rig(world: World, realism: dict[str, Any]) -> tuple[World, Forwarding, Rig]
     return world, inner, build_rig(sc, world, inner)
 
 
-def _fly(world: World, rig: Rig, seconds: float) -> list[tuple[float, float]]:
-    """Frames until `seconds`, a command for each: (frame timestamp, handed-over time)."""
+def _fly(world: World, rig: Rig, seconds: float, ready: list[float] | None = None
+         ) -> list[tuple[float, float]]:
+    """Frames until `seconds`, a command for each: (frame timestamp, handed-over time).
+    `ready`: the command is sent once the source says the result exists (as the
+    follower does), and the world's time then is noted there."""
     rig.source.reference_frame()
     out = []
     while (frame := rig.source.next_frame(until=seconds)) is not None:
         out.append((frame.timestamp, world.time))
+        if ready is not None:
+            rig.source.result_ready(frame)
+            ready.append(world.time)
         rig.vehicle.send_velocity(VelocityCommand(frame.timestamp, np.array([0.2, 0.0, 0.0])))
     return out
 
@@ -113,6 +119,52 @@ def test_frames_commands_and_times(rig: MakeRig, latency: float, transport: floa
     assert len(arrivals) >= len(frames) - 2
     for t, stamp in arrivals:
         assert t == pytest.approx(starts[stamp] + latency, abs=dt + 1e-9)
+
+
+@pytest.mark.parametrize("latency,transport", [(0.1, 0.0), (0.05, 0.1), (0.3, 0.25)])
+def test_time_goes_on_to_the_result(rig: MakeRig, latency: float, transport: float) -> None:
+    """`result_ready`: the world stands at the frame's start plus its latency, and the
+    command sent then arrives then; the frames taken and their times are those of the
+    run that leaves the command to wait (commands cannot change which frame is next)."""
+    realism = {"latency": {"perception": latency}, "camera": {"transport_latency_s": transport}}
+    world, _, made = rig(realism)
+    waited = _fly(world, made, 2.0)
+    world, inner, made = rig(realism)
+    ready: list[float] = []
+    frames = _fly(world, made, 2.0, ready)
+    assert frames == waited
+    dt = world.physics_dt
+    for (_, start), at in zip(frames, ready, strict=True):
+        assert at == pytest.approx(start + latency, abs=dt + 1e-9)
+    # Sent then, on the physics step before the result's time: the command passes at
+    # that step (the last one's after the run, when time would pass it).
+    at_ready = {stamp: at for (stamp, _), at in zip(frames, ready, strict=True)}
+    sent = {stamp: t for t, stamp in inner.arrivals}
+    assert len(sent) >= len(frames) - 1
+    assert all(t == at_ready[stamp] for stamp, t in sent.items())
+    counts = made.summary() if made.summary else {}
+    assert counts["frames_rendered"] - counts["frames_processed"] - 1 <= 5
+
+
+def test_time_goes_on_to_a_measured_result(rig: MakeRig) -> None:
+    """A latency known only once the frame is processed (measured here; staged alike):
+    the next take is known then, and only it and the frames in transit after it are
+    rendered as time passes them to the result."""
+    world, _, _ = rig({})
+    wall = itertools.count(0.0, 0.025)  # 25 ms per look, x 4: 100 ms a frame
+    timer = PerceptionTimer(PerceptionLatency(None, factor=4.0), wall=lambda: next(wall))
+    timeline = Timeline(world)
+    source = RealismFrameSource(world, timeline, timer, FrameArrivals(world.frame_period, 0.05))
+    vehicle = DelayedCommands(world.vehicle, timeline, timer)
+    ready: list[float] = []
+    frames = _fly(world, Rig(vehicle, source, TimelineClock(timeline)), 2.0, ready)
+    dt = world.physics_dt
+    for (_, start), at in zip(frames, ready, strict=True):
+        assert at == pytest.approx(start + 0.1, abs=dt + 1e-9)
+    starts = np.array([h for _, h in frames])
+    assert np.diff(starts) == pytest.approx(0.1, abs=dt + 1e-9)
+    # Frames in transit at a result (50 ms: at most 2) and the reference frame.
+    assert source.rendered <= 3 * source.processed + 1
 
 
 def test_transport_latency_renders_only_the_frames_taken(rig: MakeRig) -> None:
