@@ -10,13 +10,15 @@ The follower as the scenario configures it (P with the target-velocity feedforwa
 casts each frame with the vehicle's state at the frame's capture time, predicts the
 target and itself to when the command takes effect, and matches the measurement noise
 to its innovations (docs/tracking.md, *Latency and telemetry*), and releases the tilt
-budget for a catch-up (*Catch-up*). Measured over seeds 0-3 (2026-12-24): following
-error 0.178 / 0.204 / 0.185 / 0.222 m, tracking error 0.246 / 0.278 / 0.273 / 0.359 m, in
-view 0.994 / 0.989 / 0.988 / 1.000 (without the catch-up seed 1 ended 2 m behind the car
-after the tunnel's exit, 0.429 m of following error); without those (the follower
-before) it lost the car: in view 0.18-0.48, tracking error 4.7-10 m. Without the
-feedforward the P servo follows too (following error 0.12-0.14 m, tracking error
-0.61-0.73 m: it trails a 1 m/s car by v / kp = 0.67 m). Bounds:
+budget for a catch-up (*Catch-up*), and casts each frame once perception's result exists
+(*The state once the result exists*). Measured over seeds 0-3 (2026-12-24): following
+error 0.178 / 0.175 / 0.169 / 0.168 m, tracking error 0.238 / 0.242 / 0.236 / 0.245 m,
+in view 0.991 / 0.989 / 1.000 / 1.000 (cast when perception started: 0.178 / 0.204 /
+0.185 / 0.222 m, 0.246 / 0.278 / 0.273 / 0.359 m; without the catch-up seed 1 ended 2 m
+behind the car after the tunnel's exit, 0.429 m of following error); without those (the
+follower before) it lost the car: in view 0.18-0.48, tracking error 4.7-10 m. Without
+the feedforward the P servo follows too (following error 0.119-0.128 m, tracking error
+0.63-0.69 m: it trails a 1 m/s car by v / kp = 0.67 m). Bounds:
 - following error <= 0.30 m, the ideal runs' own bound (test_closed_loop.py);
 - tracking error <= 0.5 m with the feedforward, <= 0.9 m without (the P lag, plus
   v x 64 ms of latency);
