@@ -375,11 +375,11 @@ class Follower:
     # -- the vehicle's state -------------------------------------------------------------
     def _after_perception(self, frame: Frame, vs: VehicleState, pose: Pose, tv: float
                           ) -> tuple[VehicleState, Pose]:
-        """The state and the capture pose again once perception is done: telemetry that
-        came in meanwhile covers the capture time, where before it had to be
-        extrapolated over the telemetry's age (20 ms of it at 3 m/s: 5 cm off on the
-        ground, 0.19 -> 2 m behind a car on a 3 m circle). The prior keeps the first
-        pose; the clock map the first read (the freshest against the frame)."""
+        """The state and the capture pose again once perception is done: the telemetry
+        of the meantime covers the capture time, which the first read's had to be
+        extrapolated to over the stream's age (20 ms of it cast a 3 m/s car 5-15 cm off
+        while the vehicle tilted; its tracking error 0.19 -> 2.2 m). The prior keeps the
+        first pose, the clock map the first read (the freshest against the frame)."""
         if self.result_ready is not None:
             self.result_ready(frame)
         newer = self._read_state()
