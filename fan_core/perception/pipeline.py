@@ -44,6 +44,10 @@ from fan_core.perception.segmentation.base import Segmenter
 from fan_core.perception.tracking import MaskTracker, Parts, TrackerParams
 from fan_core.types import BoolArray, Detections, FloatArray, Frame, ImageU8
 
+# A look-alike split off the target's detection is at most this many times the target's
+# expected area: a twin is about its size.
+_TWIN_MAX_AREA = 2.0
+
 
 class PerceptionState(str, Enum):
     DETECTING = "detecting"
@@ -339,15 +343,24 @@ class TargetPipeline:
         min_area = max(float(self.min_area_px),
                        self.tracking.redetect_min_area * self.tracker.full_area_px)
         target = out.target.masks[0]
+        tracked = float(target.sum())
+        full = self.tracker.full_area_px
+        # The target's part the tracked mask misses (of the area it is expected to have).
+        missing = max(full - tracked, 0.0)
         found = []
         for mask, area in zip(det.masks, det.areas, strict=True):
             if area < min_area:
                 continue
-            if (mask & target).sum() > 0.2 * area:
-                # The target's own detection, or the target and a look-alike touching it
-                # (one mask): what lies off the target's grown mask is the look-alike.
+            inter = float((mask & target).sum())
+            if inter > 0.2 * area or inter > 0.5 * tracked:
+                # The target's own detection (one holding most of the tracked mask), or the
+                # target and a look-alike touching it (one mask): what lies off the
+                # target's grown mask, beyond its own missing part, is the look-alike if
+                # it is about the target's size. Much more is the target's own larger mask:
+                # at dusk the lit half of a car was tracked, the whole car detected.
                 rest = _largest(mask & ~_grown(target, out.size_px))
-                if rest.area >= max(min_area, 0.5 * self.tracker.full_area_px):
+                beyond = rest.area - missing
+                if max(min_area, 0.5 * full) <= beyond <= _TWIN_MAX_AREA * full:
                     found.append(Lookalike(rest.centroid, float(rest.area)))
                 continue
             found.append(Lookalike(describe_mask(mask).centroid, float(area)))

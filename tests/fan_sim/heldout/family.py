@@ -263,6 +263,12 @@ def _decoys(d: dict[str, Any]) -> None:
          "color": [0.1, 0.3, 0.9]}]
 
 
+def _dusk(d: dict[str, Any]) -> None:
+    """The shipped look-alikes at dusk: a low, weak sun and little sky light, the car's
+    sides in shadow."""
+    d["world"]["light"] = {"intensity": 0.35, "ambient": 0.12, "elevation_deg": 25.0}
+
+
 HARD_BRAKES = [[8.0, 0.0], [9.0, 3.0], [12.0, 3.0], [12.5, 0.0], [14.0, 0.0], [15.0, 3.0],
                [18.0, 3.0], [18.4, 0.0], [19.0, 0.0], [20.0, 2.5], [30.0, 2.5]]
 
@@ -315,6 +321,7 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("stop_in_tunnel", "twin_crossing", _stop_in_tunnel, 32.0, TUNNEL_BOUNDS)
     add("tree_over_path", "twin_crossing", _tree, 30.0, TUNNEL_BOUNDS)
     add("blue_car_decoys", "fast_car", _decoys, 30.0)
+    add("distractors_dusk", "distractors", _dusk, 30.0, TUNNEL_BOUNDS)
     return f
 
 

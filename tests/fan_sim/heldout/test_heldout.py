@@ -107,6 +107,22 @@ def test_a_slow_car_is_coasted_through_a_long_tunnel(tmp_path: Path,
     assert s["false_lock_frames"] == 0
 
 
+def test_a_car_half_in_shadow_is_not_its_own_lookalike(tmp_path: Path) -> None:
+    """At dusk (a low, weak sun) perception tracked the car's lit part (70 px of 330)
+    and the look-alike check then found the whole car, 3-4 times that, around it: taken
+    for the car and a twin touching it, the rest was a sure look-alike at the car's
+    place, the car refused there and given up for hidden (15 s of the shipped
+    look-alikes: 5.08 m, in view 0.344, lost 14.5 s). A look-alike split off the target
+    is about its size: 0.16 m, in view 0.993."""
+    sc, _ = FAMILY["distractors_dusk"]
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=15.0, progress=False,
+                                              record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["lost_time_s"] <= 1.0
+    assert s["tracking_error_mean_m"] <= 0.4
+    assert s["false_lock_frames"] == 0
+
+
 def test_a_late_telemetry_stream_is_read_when_the_result_exists(tmp_path: Path) -> None:
     """DINO-SOLO's latency (64 ms) and a telemetry stream 20 ms old (50 Hz, no other
     error), a 2.5 m/s car on 1.5 m corners, 15 s: the follower reads the state again once
