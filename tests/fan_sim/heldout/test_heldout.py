@@ -8,6 +8,7 @@ at the issue's targets), so a fix shows up as an XPASS.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -41,6 +42,15 @@ def _failed(name: str, duration: float | None, tmp: Path) -> list[str]:
             for r in evaluate_expectations(sc.expectations, s) if not r.passed]
 
 
+def _short(name: str, tmp: Path, realism: RealismSection | None = None) -> dict[str, Any]:
+    """The summary of 15 s of following of a family scenario (under `realism`)."""
+    sc, _ = FAMILY[name]
+    if realism is not None:
+        sc = sc.model_copy(update={"realism": realism})
+    return run_scenario(sc, tmp, RunOptions(duration_s=15.0, progress=False,
+                                            record=False)).summary
+
+
 def test_a_short_held_out_run_meets_the_targets(tmp_path: Path) -> None:
     """15 s of following: a 2 m/s car's first corners (1.2 m radius)."""
     assert _failed("car_2mps_r1p2", 15.0, tmp_path) == []
@@ -52,9 +62,7 @@ def test_a_thrown_brick_is_taken_where_it_lands(tmp_path: Path) -> None:
     the rest gate takes it there (15 s: tracking error 0.77 m, in view 0.88, lost 2.8 s,
     the losses throws out of the image; before it 1.91 m, 0.72 and 7.1 s, the brick
     refused where it lay, taken for hidden and coasted away from)."""
-    sc, _ = FAMILY["brick_thrown"]
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=15.0, progress=False,
-                                              record=False)).summary
+    s = _short("brick_thrown", tmp_path)
     assert s["target_in_view_fraction"] >= 0.85
     assert s["lost_time_s"] <= 4.0
     assert s["tracking_error_mean_m"] <= 1.2
@@ -114,9 +122,7 @@ def test_a_car_half_in_shadow_is_not_its_own_lookalike(tmp_path: Path) -> None:
     place, the car refused there and given up for hidden (15 s of the shipped
     look-alikes: 5.08 m, in view 0.344, lost 14.5 s). A look-alike split off the target
     is about its size: 0.16 m, in view 0.993."""
-    sc, _ = FAMILY["distractors_dusk"]
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=15.0, progress=False,
-                                              record=False)).summary
+    s = _short("distractors_dusk", tmp_path)
     assert s["target_in_view_fraction"] >= 0.95
     assert s["lost_time_s"] <= 1.0
     assert s["tracking_error_mean_m"] <= 0.4
@@ -130,14 +136,12 @@ def test_a_late_telemetry_stream_is_read_when_the_result_exists(tmp_path: Path) 
     capture (0.62 m, in view 0.991); read when perception started, the pose was
     extrapolated over the stream's age and cast the car 5-15 cm off while the vehicle
     tilted: 1.70 m, in view 0.932."""
-    sc, _ = FAMILY["car_2p5mps_r1p5"]
     late = {"rate_hz": 50.0, "lag_s": 0.02, "position_drift_m": 0.0, "altitude_drift_m": 0.0,
             "position_noise_m": 0.0, "velocity_noise_mps": 0.0, "attitude_drift_deg": 0.0,
             "yaw_drift_deg": 0.0, "attitude_noise_deg": 0.0}
     realism = RealismSection.model_validate({"pose": "estimated", "estimator": late,
                                              "latency": {"perception": "dino_solo"}})
-    s = run_scenario(sc.model_copy(update={"realism": realism}), tmp_path,
-                     RunOptions(duration_s=15.0, progress=False, record=False)).summary
+    s = _short("car_2p5mps_r1p5", tmp_path, realism)
     assert s["target_in_view_fraction"] >= 0.97
     assert s["tracking_error_mean_m"] <= 0.9
     assert s["false_lock_frames"] == 0
