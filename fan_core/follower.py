@@ -224,9 +224,13 @@ class _Track:
     white: float = 0.0
     white_n: int = 0
 
-    def forget_manoeuvre(self) -> None:
-        """A new motion (a new filter, or hidden): the detector's running means restart."""
+    def new_motion(self) -> None:
+        """A new motion (a new filter, or hidden): the manoeuvre detector's running means,
+        the feedforward's own estimate and the white noise's neighbours start again (the
+        noise itself is the reports', kept)."""
         self.bias, self.bias_m = np.zeros(2), np.zeros(2)
+        self.ff_filter = None
+        self.recent.clear()
 
 
 class Follower:
@@ -530,10 +534,8 @@ class Follower:
         """The target's old motion ended: a new estimate from `m`, at rest."""
         track.filter = self._new_filter()
         track.filter.initialize(m)
-        track.ff_filter = None
-        track.recent.clear()
         track.steady.clear()
-        track.forget_manoeuvre()
+        track.new_motion()
 
     def _stopped(self, track: _Track, m: GroundMeasurement) -> bool:
         """A report the motion gate refused that lies where the target was last seen, not
@@ -836,9 +838,7 @@ class Follower:
             track.filter = clean.copy()
             steady = _steady_velocity(track)
         track.filter.hide(steady)
-        track.forget_manoeuvre()
-        track.ff_filter = None
-        track.recent.clear()
+        track.new_motion()
         track.cover.hide(track.filter.timestamp)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
