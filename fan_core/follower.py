@@ -117,6 +117,7 @@ _CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the hel
 # A target accelerating more than this (m/s^2) is turning or braking: its prediction is not
 # what it will do (the straight-on roll-out of a car entering a 1 m corner flew past it).
 _MANOEUVRE_MPS2 = 1.0
+_OFF_COVER_S = 0.3  # a hidden prediction this long off its cover, unseen, is off the target
 _COVER_PATCH = 0.35  # the cover's patch (fan_core.estimation.cover): target sizes, half-width
 
 
@@ -461,7 +462,7 @@ class Follower:
             self._restart(track, m)  # its old motion ended
         else:
             # One prediction to the report's time for the gates and the noise matching.
-            pred = track.filter.peek(m.timestamp)
+            pred = self._gate_estimate(track, m.timestamp)
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
             if pred.gate(padded) <= cfg.gate_sigma ** 2 and \
@@ -673,7 +674,7 @@ class Follower:
             centre_m = track.last_seen.position
             cov = (self._reach_m(track, t) / cfg.gate_sigma) ** 2 * np.eye(2)
         else:
-            est = track.filter.peek(t)
+            est = self._gate_estimate(track, t)
             centre_m = est.position
             cov = est.position_covariance + track.noise + self._gate_floor(track)
         got = project_covariance(centre_m, cov, intrinsics, pose, h)
@@ -683,6 +684,20 @@ class Follower:
         centre, cov_px = got
         rest = None if searching else self._rest(track, centre_m, intrinsics, pose, t)
         return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid, rest)
+
+    def _gate_estimate(self, track: _Track, t: float) -> TargetEstimate:
+        """The prediction the gate and the prior take at `t`: the filter's, or, for a
+        hidden target whose prediction left what hid it more than _OFF_COVER_S ago and
+        was not seen there, the spread of the model's own manoeuvres over the hidden time
+        (`TargetFilter.peek_unseen`): it turned or stopped under the cover. The hidden
+        prediction's small manoeuvres keep the gate tight while it lies on the cover;
+        beyond, they never took a car that turned under a canopy and came out 1-1.6 m
+        off the straight-on path (under `paper_dino`: never found again, 7.2 m)."""
+        covered = track.cover.covered
+        if track.filter.hidden and covered is not None and \
+                t - covered.timestamp > _OFF_COVER_S:
+            return track.filter.peek_unseen(t)
+        return track.filter.peek(t)
 
     def _rest(self, track: _Track, predicted: FloatArray, intrinsics: CameraIntrinsics,
               pose: Pose, t: float) -> tuple[tuple[float, float], FloatArray] | None:

@@ -17,6 +17,15 @@ of a measurement from the prediction: what the identity and the search gates use
 Speed is bounded: the target cannot go faster than `max_speed_mps`, so the velocity
 variance never grows beyond that speed's square (a long prediction then widens in
 position at that speed at most, as a search should).
+
+While the target is hidden (`hide`) it is predicted straight on under small manoeuvres.
+A target that comes out off that prediction turned or braked unseen: the first update
+after the cover then takes the uncertainty the full manoeuvre model would have grown
+over the hidden time, so the reports that follow set its new velocity at once instead
+of over a second (a car turning under a canopy at 2 m/s came out heading south while
+its estimate still drove west; the vehicle overshot the corner and lost it).
+`peek_unseen` is that uncertainty ahead of a report: where a hidden target can be if it
+did not drive straight on.
 """
 
 from __future__ import annotations
@@ -33,6 +42,11 @@ _POS, _VEL, _ACC = (0, 1), (2, 3), (4, 5)
 _MAX_STEP_S = 0.1  # prediction step (frames are shorter; coasting and searching are not)
 _MAX_STEPS = 50
 _MATRIX_CACHE = 16  # step lengths whose transition matrices a filter keeps
+# A report after a hidden stretch this far off the straight-on prediction (squared
+# Mahalanobis, 2 dof) says the target manoeuvred unseen. Measured at emergence: cars
+# that drove straight through tunnels of 1.5-8 m 0.01-0.57, a car that turned under a
+# canopy at 2 m/s 2.1-3.0.
+_EMERGED_OFF_D2 = 1.0
 
 
 @dataclass(frozen=True)
@@ -103,6 +117,8 @@ class TargetFilter:
         self._t = 0.0
         self._initialized = False
         self._hidden = False
+        # (time, covariance) where `hide` began, the manoeuvres the model's own.
+        self._hidden_from: tuple[float, FloatArray] | None = None
         self._manoeuvre = 1.0
         self._matrices: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
 
@@ -137,6 +153,7 @@ class TargetFilter:
         other._x, other._p, other._t = self._x.copy(), self._p.copy(), self._t
         other._initialized, other._hidden = self._initialized, self._hidden
         other._manoeuvre = self._manoeuvre
+        other._hidden_from = self._hidden_from  # never written to, only replaced
         other._matrices = self._matrices.copy()  # the matrices are never written to
         return other
 
@@ -160,6 +177,7 @@ class TargetFilter:
         self._t = m.timestamp
         self._initialized = True
         self._hidden = False
+        self._hidden_from = None
         self._manoeuvre = 1.0
 
     def estimate(self) -> TargetEstimate:
@@ -192,6 +210,9 @@ class TargetFilter:
         self._x[4:] = 0.0
         self._p[4:, :] = 0.0
         self._p[:, 4:] = 0.0
+        full = self._p.copy()
+        full[4:, 4:] = self.params.accel_std_mps2 ** 2 * np.eye(2)
+        self._hidden_from = (self._t, full)
         self._p[4:, 4:] = self.params.hidden_accel_std_mps2 ** 2 * np.eye(2)
 
     def gate(self, m: GroundMeasurement) -> float:
@@ -206,8 +227,12 @@ class TargetFilter:
         self.predict(m.timestamp)
         nu = m.position - self._x[:2]
         s = self._p[:2, :2] + m.covariance
-        k = np.linalg.solve(s, self._p[:2, :]).T  # P H^T S^-1 (S symmetric)
         d2 = float(nu @ np.linalg.solve(s, nu))
+        if self._hidden and d2 > _EMERGED_OFF_D2:
+            self._p = self._manoeuvred_unseen(m.timestamp, self._p)
+            s = self._p[:2, :2] + m.covariance
+        self._hidden_from = None
+        k = np.linalg.solve(s, self._p[:2, :]).T  # P H^T S^-1 (S symmetric)
         self._x = self._x + k @ nu
         # Joseph form: stays symmetric and positive definite over thousands of updates.
         i_kh = np.eye(6)
@@ -217,6 +242,29 @@ class TargetFilter:
         return d2
 
     # -- internals ---------------------------------------------------------------------
+
+    def peek_unseen(self, timestamp: float) -> TargetEstimate:
+        """`peek`, with the covariance of a hidden target widened to what the model's own
+        manoeuvres would have grown since it hid (where wider): where it can be if it did
+        not drive straight on. A seen target's is `peek`'s."""
+        x, p = self._predicted(timestamp)
+        if self._hidden:
+            p = self._manoeuvred_unseen(max(timestamp, self._t), p)
+        return _estimate(max(timestamp, self._t), x, p)
+
+    def _manoeuvred_unseen(self, timestamp: float, current: FloatArray) -> FloatArray:
+        """The covariance at `timestamp` (the filter predicted there) had the target kept
+        the model's own manoeuvres since it hid, where that is the wider (its trace)."""
+        if self._hidden_from is None:
+            return current
+        t0, cov = self._hidden_from
+        dt = timestamp - t0
+        if dt <= 0.0:
+            return current
+        p = self.params
+        f, q = singer_matrices(dt, p.accel_std_mps2, p.accel_time_s)
+        grown = _bound_velocity(f @ cov @ f.T + q, p.max_speed_mps)
+        return grown if float(np.trace(grown)) > float(np.trace(current)) else current
 
     def _require(self) -> None:
         if not self._initialized:

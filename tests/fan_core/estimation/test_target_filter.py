@@ -1,5 +1,6 @@
 """The target estimator: Singer's model against its closed form, consistency on noisy
-tracks, fast stops and turns, prediction through an occlusion, the speed bound."""
+tracks, fast stops and turns, prediction through an occlusion and out of it, the speed
+bound."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from fan_core.estimation import target_filter
 from fan_core.estimation.target_filter import (
     FilterParams,
     GroundMeasurement,
@@ -199,3 +201,87 @@ def test_the_manoeuvre_factor_scales_the_acceleration_until_a_new_track_or_a_hid
     assert f.manoeuvre == 1.0
     with pytest.raises(ValueError, match="must be >= 1"):
         f.manoeuvre = 0.5
+
+
+def _turn_under_cover(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """East at 2 m/s, a right-hand quarter circle of 1 m from 2.2 s, then south: (position,
+    velocity)."""
+    arc_s = math.pi / 2.0 / 2.0
+    if t < 2.2:
+        return np.array([2.0 * t, 0.0]), np.array([2.0, 0.0])
+    if t < 2.2 + arc_s:
+        a = 2.0 * (t - 2.2)
+        return (np.array([4.4 + math.sin(a), math.cos(a) - 1.0]),
+                2.0 * np.array([math.cos(a), -math.sin(a)]))
+    return np.array([5.4, -1.0 - 2.0 * (t - 2.2 - arc_s)]), np.array([0.0, -2.0])
+
+
+def _straight(t: float) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([2.0 * t, 0.0]), np.array([2.0, 0.0])
+
+
+def _out_from_cover(path, n_after: int, monkeypatch: pytest.MonkeyPatch | None = None):
+    """Seen at RATE until 2 s, hidden until 3.1 s, then `n_after` reports: (estimate,
+    true velocity). With `monkeypatch`, the hidden prediction's covariance is kept
+    whatever the report (the filter before the emergence rule)."""
+    if monkeypatch is not None:
+        monkeypatch.setattr(target_filter, "_EMERGED_OFF_D2", math.inf)
+    rng = np.random.default_rng(0)
+    f = TargetFilter()
+    for t in np.arange(0.0, 2.0, 1.0 / RATE):
+        m = GroundMeasurement(float(t), path(t)[0] + rng.normal(0.0, SIGMA, 2),
+                              SIGMA ** 2 * np.eye(2))
+        f.initialize(m) if not f.initialized else f.update(m)
+    f.hide()
+    for k in range(n_after):
+        t = 3.1 + k / RATE
+        f.update(GroundMeasurement(t, path(t)[0] + rng.normal(0.0, SIGMA, 2),
+                                   SIGMA ** 2 * np.eye(2)))
+    return f.estimate(), path(t)[1]
+
+
+@pytest.mark.parametrize("n_after", [1, 3])
+def test_a_target_that_turned_unseen_gets_its_new_velocity_sooner(
+        monkeypatch: pytest.MonkeyPatch, n_after: int):
+    """Out of a 1.1 s cover heading south after a turn it was predicted straight through:
+    the reports off the straight-on prediction take the manoeuvre model's uncertainty over
+    the hidden time, and the velocity follows them (measured: 0.60 / 0.40 m/s off after 1
+    / 3 reports, against 0.94 / 0.62 with the hidden prediction's covariance)."""
+    est, truth = _out_from_cover(_turn_under_cover, n_after)
+    error = float(np.linalg.norm(est.velocity - truth))
+    kept, _ = _out_from_cover(_turn_under_cover, n_after, monkeypatch)
+    error_kept = float(np.linalg.norm(kept.velocity - truth))
+    assert error <= 0.65
+    assert error_kept - error >= 0.2
+
+
+def test_a_target_that_drove_straight_on_keeps_the_hidden_prediction(
+        monkeypatch: pytest.MonkeyPatch):
+    """Out where it was predicted, the report leaves the estimate as the hidden
+    prediction's covariance has it: the same as without the emergence rule."""
+    est, truth = _out_from_cover(_straight, 6)
+    kept, _ = _out_from_cover(_straight, 6, monkeypatch)
+    np.testing.assert_array_equal(est.velocity, kept.velocity)
+    np.testing.assert_array_equal(est.covariance, kept.covariance)
+    assert float(np.linalg.norm(est.velocity - truth)) < 0.25
+
+
+def test_peek_unseen_widens_a_hidden_prediction_to_the_models_own_manoeuvres():
+    """Hidden 1.5 s: where the target can be if it did not drive straight on is the
+    manoeuvre model's spread (over a metre), not the hidden prediction's; the mean is the
+    same. Seen, the two agree."""
+    f = TargetFilter()
+    for k in range(60):
+        t = k / RATE
+        m = GroundMeasurement(t, np.array([2.0 * t, 0.0]), SIGMA ** 2 * np.eye(2))
+        f.initialize(m) if not f.initialized else f.update(m)
+    t_seen = 59 / RATE
+    np.testing.assert_array_equal(f.peek_unseen(t_seen + 0.5).covariance,
+                                  f.peek(t_seen + 0.5).covariance)
+    f.hide()
+    hidden, unseen = f.peek(t_seen + 1.5), f.peek_unseen(t_seen + 1.5)
+    np.testing.assert_array_equal(unseen.position, hidden.position)
+    assert hidden.position_std_m < 0.5
+    assert unseen.position_std_m > 2.0 * hidden.position_std_m
+    assert unseen.position_std_m > 1.0
+    assert f.hidden  # peeking changes nothing

@@ -269,6 +269,21 @@ def _dusk(d: dict[str, Any]) -> None:
     d["world"]["light"] = {"intensity": 0.35, "ambient": 0.12, "elevation_deg": 25.0}
 
 
+def _canopies(d: dict[str, Any]) -> None:
+    """No tunnel and no twin: trees over the west and the east corners, the car at 2 m/s
+    (it turns under each canopy and comes out heading elsewhere)."""
+    _tree(d)
+    d["occluders"].append({"type": "tree", "name": "tree2", "position": [4.5, -1.8]})
+    d["targets"][0]["motion"].update(speed_mps=2.0, accel_mps2=2.0)
+
+
+def _drone_fast(d: dict[str, Any]) -> None:
+    """The held-out drone's loop at 3 m/s, already under way as following starts."""
+    _drone(d)
+    d["targets"][0]["motion"].update(speed_mps=3.0, accel_mps2=2.5)
+    d["servo"]["max_speed_mps"] = 4.5
+
+
 HARD_BRAKES = [[8.0, 0.0], [9.0, 3.0], [12.0, 3.0], [12.5, 0.0], [14.0, 0.0], [15.0, 3.0],
                [18.0, 3.0], [18.4, 0.0], [19.0, 0.0], [20.0, 2.5], [30.0, 2.5]]
 
@@ -322,6 +337,13 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("tree_over_path", "twin_crossing", _tree, 30.0, TUNNEL_BOUNDS)
     add("blue_car_decoys", "fast_car", _decoys, 30.0)
     add("distractors_dusk", "distractors", _dusk, 30.0, TUNNEL_BOUNDS)
+    # A fourth, from probing new classes once the third was met (a 3.5 m/s car on 4 m
+    # corners, a 12 m tunnel, a 6 m tunnel at 2.5 m/s, twins crossing at 2 m/s or
+    # overtaking, a twin driving away from the exit, stop-and-go through the tunnel,
+    # a speed-up to 3.5 m/s all passed): canopies over corners taken at 2 m/s, and the
+    # drone at 3 m/s.
+    add("canopies_2mps", "twin_crossing", _canopies, 30.0, TUNNEL_BOUNDS)
+    add("drone_3mps", "fast_drone", _drone_fast, 30.0)
     return f
 
 

@@ -30,6 +30,10 @@ NOT_YET: dict[str, str] = {
                      "the east end (fast_car's class, docs/tracking.md, Limits)",
     "square_linear_1p5mps": "tracking error 0.32 m (<= 0.3): each instant 90 degree turn "
                             "a 1.5 m/s step the vehicle's velocity loop lags",
+    "drone_3mps": "in view 0.726, tracking error 2.17 m: under way at 3 m/s as following "
+                  "starts, 3 m below the camera, lost and found at the image's edge for "
+                  "13 s (the tilt budget holds the vehicle behind it; the catch-up is off "
+                  "for a turning target) until the altitude band has climbed; then 0.06-0.3 m",
 }
 
 
@@ -191,3 +195,24 @@ def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile
     assert s["false_lock_frames"] == 0
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+
+
+@pytest.mark.slow
+def test_a_car_that_turned_under_a_canopy_is_found_again_under_the_realistic_profile(
+        tmp_path: Path) -> None:
+    """paper_dino seed 1, trees over two corners at 2 m/s: the car turned north under the
+    second canopy and came out 1-1.6 m off its straight-on prediction, outside the hidden
+    prediction's tight gate and prior, and was never found again (7.24 m, in view 0.419,
+    lost 16.4 s). Once the prediction has left the cover unseen, the gate and the prior
+    take the manoeuvre model's spread over the hidden time (`Follower._gate_estimate`):
+    every pass reacquired, 1.66 m, in view 0.879, lost 3.2 s (the follower still lags the
+    car at the image's edge between the trees: not issue #10's targets yet)."""
+    sc, full = FAMILY["canopies_2mps"]
+    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=1))
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
+                                              record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.85
+    assert s["lost_time_s"] <= 5.0
+    assert s["false_lock_frames"] == 0
+    hidden = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert len(hidden) >= 3 and all(o["reacquired_after_s"] is not None for o in hidden)
