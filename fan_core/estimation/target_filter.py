@@ -222,7 +222,9 @@ class TargetFilter:
 
     def update(self, m: GroundMeasurement) -> float:
         """Predict to the measurement's time and fuse it; returns its squared Mahalanobis
-        distance (before the update)."""
+        distance (before the update). The first report after `hide` that lies off the
+        straight-on prediction (beyond _EMERGED_OFF_D2) is fused with the spread the
+        model's own manoeuvres would have grown over the hidden time."""
         self._require()
         self.predict(m.timestamp)
         nu = m.position - self._x[:2]
@@ -241,8 +243,6 @@ class TargetFilter:
         self._hidden = False
         return d2
 
-    # -- internals ---------------------------------------------------------------------
-
     def peek_unseen(self, timestamp: float) -> TargetEstimate:
         """`peek`, with the covariance of a hidden target widened to what the model's own
         manoeuvres would have grown since it hid (where wider): where it can be if it did
@@ -251,6 +251,8 @@ class TargetFilter:
         if self._hidden:
             p = self._manoeuvred_unseen(max(timestamp, self._t), p)
         return _estimate(max(timestamp, self._t), x, p)
+
+    # -- internals ---------------------------------------------------------------------
 
     def _manoeuvred_unseen(self, timestamp: float, current: FloatArray) -> FloatArray:
         """The covariance at `timestamp` (the filter predicted there) had the target kept

@@ -277,6 +277,17 @@ def _canopies(d: dict[str, Any]) -> None:
     d["targets"][0]["motion"].update(speed_mps=2.0, accel_mps2=2.0)
 
 
+def _long_straight_tunnel(d: dict[str, Any]) -> None:
+    """A 12 m tunnel on the south straight of an 18 x 5 m loop: a 1.2 m/s car hidden 10 s."""
+    d["targets"][0]["motion"].update(waypoints=rounded_rectangle(9.0, 2.5, 1.5), speed_mps=1.2,
+                                     accel_mps2=1.0, start_s=8.0)
+    d["tunnels"] = [{"name": "tunnel", "position": [0.0, -2.5], "yaw_deg": 0.0,
+                     "length_m": 12.0, "inner_width_m": 0.6, "inner_height_m": 0.35}]
+    d["vehicle"]["start"] = [0.0, 1.0]
+    d["perception"]["queries"] = [q for q in d["perception"]["queries"]
+                                  if q.get("on") != "tunnel"]
+
+
 def _drone_fast(d: dict[str, Any]) -> None:
     """The held-out drone's loop at 3 m/s, already under way as following starts."""
     _drone(d)
@@ -340,8 +351,10 @@ def family() -> dict[str, tuple[Scenario, float]]:
     # A fourth, from probing new classes once the third was met (a 3.5 m/s car on 4 m
     # corners, a 12 m tunnel, a 6 m tunnel at 2.5 m/s, twins crossing at 2 m/s or
     # overtaking, a twin driving away from the exit, stop-and-go through the tunnel,
-    # a speed-up to 3.5 m/s all passed): canopies over corners taken at 2 m/s, and the
-    # drone at 3 m/s.
+    # a speed-up to 3.5 m/s all passed; the first two are kept): canopies over corners
+    # taken at 2 m/s, and the drone at 3 m/s.
+    add("car_3p5mps_r4", "fast_car", _car_loop(3.5, 4.0, half_x=7.0, half_y=5.0), 30.0)
+    add("tunnel_12m_straight", "long_tunnel", _long_straight_tunnel, 40.0, TUNNEL_BOUNDS)
     add("canopies_2mps", "twin_crossing", _canopies, 30.0, TUNNEL_BOUNDS)
     add("drone_3mps", "fast_drone", _drone_fast, 30.0)
     return f
