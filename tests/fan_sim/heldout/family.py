@@ -6,7 +6,9 @@ and not tuned on: they measure how the follower generalises. A second batch adds
 paths (a figure eight, a slalom, a square of straight legs, hard brakes at 3 m/s), other
 lenses (40 and 90 degrees), a brick thrown rather than pushed, a drone climbing and
 sinking or far below, a twin in convoy, head-on or alongside, a car that stops inside
-the tunnel, a tree's canopy, a blue car among a red car and a blue box.
+the tunnel, a tree's canopy, a blue car among a red car and a blue box. A third and a
+fourth (docs/tracking.md, *Held out*) add the look-alikes at dusk, a 3.5 m/s car on 4 m
+corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -84,6 +86,12 @@ def _stop_go(d: dict[str, Any]) -> None:
     d["vehicle"]["start"] = [0.0, 1.0]
 
 
+def _no_tunnel_query(d: dict[str, Any]) -> None:
+    """No query clicks on the tunnel (moved out of the first view, or gone)."""
+    d["perception"]["queries"] = [q for q in d["perception"]["queries"]
+                                  if q.get("on") != "tunnel"]
+
+
 def _tunnel_then_turn(length: float) -> Callable[[dict[str, Any]], None]:
     """A tunnel of `length` on the south straight of a 12 x 5 m loop, its exit close
     before the corner: the car turns as it comes out."""
@@ -96,9 +104,7 @@ def _tunnel_then_turn(length: float) -> Callable[[dict[str, Any]], None]:
                          "yaw_deg": 0.0, "length_m": length, "inner_width_m": 0.6,
                          "inner_height_m": 0.35}]
         d["vehicle"]["start"] = [0.0, 1.0]
-        # The tunnel is out of the first view: no query clicks on it.
-        d["perception"]["queries"] = [q for q in d["perception"]["queries"]
-                                      if q.get("on") != "tunnel"]
+        _no_tunnel_query(d)  # the tunnel is out of the first view
     return change
 
 
@@ -239,8 +245,7 @@ def _tree(d: dict[str, Any]) -> None:
     d["targets"] = d["targets"][:1]
     d["tunnels"] = []
     d["occluders"] = [{"type": "tree", "name": "tree", "position": [-4.5, 1.8]}]
-    d["perception"]["queries"] = [q for q in d["perception"]["queries"]
-                                  if q.get("on") != "tunnel"]
+    _no_tunnel_query(d)
 
 
 def _lens(fovy: float, altitude: float, speed: float, radius: float,
@@ -284,8 +289,7 @@ def _long_straight_tunnel(d: dict[str, Any]) -> None:
     d["tunnels"] = [{"name": "tunnel", "position": [0.0, -2.5], "yaw_deg": 0.0,
                      "length_m": 12.0, "inner_width_m": 0.6, "inner_height_m": 0.35}]
     d["vehicle"]["start"] = [0.0, 1.0]
-    d["perception"]["queries"] = [q for q in d["perception"]["queries"]
-                                  if q.get("on") != "tunnel"]
+    _no_tunnel_query(d)
 
 
 def _drone_fast(d: dict[str, Any]) -> None:
