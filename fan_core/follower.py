@@ -350,7 +350,7 @@ class Follower:
         # time (on the vehicle's clock), not at whatever time the telemetry read happens
         # to be.
         tv = self._clock.to_vehicle(t)
-        pose = self._camera_pose(self._state_at(tv) or vs, tv)
+        pose = self._camera_pose(vs, tv)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         vs, pose = self._after_perception(frame, vs, pose, tv)
@@ -390,7 +390,7 @@ class Follower:
         newer = self._read_state()
         if newer.timestamp == vs.timestamp:
             return vs, pose
-        return newer, self._camera_pose(self._state_at(tv) or newer, tv)
+        return newer, self._camera_pose(newer, tv)
 
     def _read_state(self) -> VehicleState:
         vs = self.vehicle.state()
@@ -419,10 +419,12 @@ class Follower:
         return self._history.at(t) if self._history is not None and \
             self.tracking.pose_at_capture else None
 
-    def _camera_pose(self, state: VehicleState, t: float) -> Pose:
-        """The camera's pose for the vehicle at `state` at time `t`: on a gimbal, with
-        the joints' angles modelled from the attitudes read (they lag the attitude);
-        without a model, where they settle."""
+    def _camera_pose(self, latest: VehicleState, t: float) -> Pose:
+        """The camera's pose at the capture time `t`: the vehicle's state then (`latest`,
+        the state read, where none is kept for `t`); on a gimbal, with the joints' angles
+        modelled from the attitudes read (they lag the attitude); without a model, where
+        they settle."""
+        state = self._state_at(t) or latest
         angles = self._gimbal.angles_at(t, self._attitude_at) \
             if self._gimbal is not None and self.tracking.pose_at_capture else None
         return self.mount.camera_pose(state.position, state.quaternion, angles)
