@@ -27,10 +27,10 @@ the meantime.
 While the target is lost (and on a frame where the tracker misses it), the follower flies
 along the predicted track (`FollowerStep.predicted`) for at most `[tracking] coast_s` and
 `coast_m` since the last sighting - for a hidden target, since its prediction last lay on
-what hid it (a long tunnel's roof: fan_core.estimation.cover); beyond that it hovers at
-the follow altitude - a zero-velocity setpoint, not a mode change, so PX4 stays in
-OFFBOARD - and re-detection searches the whole frame, still refusing the look-alikes it
-knows. A measurement that the motion gate refuses is counted (`FollowerStep.rejected`,
+what hid it (a long tunnel's roof, along whose axis it is held: fan_core.estimation.cover);
+beyond that it hovers at the follow altitude - a zero-velocity setpoint, not a mode
+change, so PX4 stays in OFFBOARD - and re-detection searches the whole frame, still
+refusing the look-alikes it knows. A measurement that the motion gate refuses is counted (`FollowerStep.rejected`,
 `Follower.rejected_jumps`) and not followed - unless it lies where the target was last
 seen, half a second ago at most: the target stopped harder than its prediction could
 (the prior's rest gate, `TargetPrior.rest_px`). docs/tracking.md describes all of it.
@@ -58,9 +58,10 @@ from fan_core.control.servo import (
     turn_feedforward,
 )
 from fan_core.control.view import ViewBudget
-from fan_core.estimation.cover import CoverWatch, patch_colour
+from fan_core.estimation.cover import CoverWatch, find_passage, patch_colour
 from fan_core.estimation.measurement import (
     ground_measurement,
+    ground_points,
     ground_scale,
     pixels_per_metre,
     project_covariance,
@@ -119,6 +120,7 @@ _CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the hel
 _MANOEUVRE_MPS2 = 1.0
 _OFF_COVER_S = 0.3  # a hidden prediction this long off its cover, unseen, is off the target
 _COVER_PATCH = 0.35  # the cover's patch (fan_core.estimation.cover): target sizes, half-width
+_PASSAGE_SPEED_STD = 0.01  # m/s: across a tunnel's axis, the car inside does not move
 
 
 class FollowerState(str, Enum):
@@ -880,6 +882,31 @@ class Follower:
         track.cover.watch(t, est.position, est.velocity, track.size_m,
                           self._colour_at(image, intrinsics, pose),
                           self.tracking.cover_tolerance)
+        if track.cover.cover is not None and not track.cover.shaped:
+            self._shape_cover(track, image, intrinsics, pose, est)
+
+    def _shape_cover(self, track: _Track, image: ImageU8, intrinsics: CameraIntrinsics,
+                     pose: Pose, est: TargetEstimate) -> None:
+        """Once, as the cover's colour is taken: is it a passage (`find_passage`: a
+        tunnel's roof)? Then the hidden target drives along its axis and lies across it
+        where the roof does: the prediction straight on no longer drifts off it by the
+        heading's error at the entry (under `paper_dino` 0.14 m/s across a 12 m tunnel:
+        off its roof within 3 s, the coast ended half-way, the car never found again)."""
+        cover = track.cover
+        cover.shaped = True
+        assert cover.cover is not None
+        h = self.servo_config.target_height_m
+        got = ground_scale(est.position, intrinsics, pose, h)
+        if got is None or not got[1]:
+            return
+        pixel, ppm = got
+        cover.passage = find_passage(
+            image, pixel, cover.cover, max(_COVER_PATCH * track.size_m * ppm, 1.0),
+            self.tracking.cover_tolerance,
+            lambda px: ground_points(px, intrinsics, pose, h), est.velocity, track.size_m)
+        if cover.passage is not None:
+            track.filter.constrain_across(cover.passage.centre, cover.passage.axis,
+                                          cover.passage.across_std_m, _PASSAGE_SPEED_STD)
 
     def _emerges(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                  m: GroundMeasurement, t: float) -> bool:

@@ -12,6 +12,11 @@ hue, or beyond what light alone does to its brightness).
 A prediction that leaves the cover (the tunnel's exit, the canopy's edge) looks like the
 ground again, and from there the usual bounds apply.
 
+A cover long and narrow along the target's motion (a tunnel's roof: `find_passage`) says
+which way the target can go under it: the follower holds the hidden prediction on its
+axis, which a heading a few degrees off at the entry would otherwise leave within
+seconds.
+
 The cover is an identity cue too: while the prediction lies on it, the target can only
 come out from under it (`CoverWatch.emerges`); a report in the open is refused and
 watched, taken when it moves on as the target would, kept as a look-alike when it stays
@@ -25,6 +30,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from fan_core.types import FloatArray, ImageU8
@@ -82,6 +88,73 @@ _MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
 _REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
 _LIGHT_RATIO = 1.6  # light alone changes the ground's brightness by less than this
 _DARK = 0.02  # mean RGB below this: too dark for a hue
+# A passage: a cover this many times longer than wide (a tunnel's roof, not a canopy),
+# no wider than this many target sizes (too narrow to turn under), its axis within this
+# angle of the target's motion (driven along, not across as under a bridge's deck).
+_PASSAGE_RATIO = 3.0
+_PASSAGE_SIZES = 4.0
+_PASSAGE_COS = math.cos(math.radians(30.0))
+_PASSAGE_SAMPLES = 2000  # the cover's pixels taken to the ground for its shape, at most
+_PASSAGE_MIN_PIXELS = 20
+
+
+PixelsToGround = Callable[[FloatArray], FloatArray]
+"""Pixels (N x 2, u v) -> their ground points (N x 2 world xy, NaN where none)."""
+
+
+@dataclass(frozen=True)
+class Passage:
+    """A cover the target can only drive along (a tunnel's roof seen from above): its
+    axis (world xy, unit, along the target's motion), a point on it, and the spread of
+    the cover across it (m, standard deviation: a uniform width w gives w / sqrt(12))."""
+
+    centre: FloatArray
+    axis: FloatArray
+    across_std_m: float
+
+
+def find_passage(image: ImageU8, seed_px: tuple[float, float], cover: FloatArray,
+                 radius_px: float, tolerance: float, to_ground: PixelsToGround,
+                 velocity: FloatArray, size_m: float) -> Passage | None:
+    """The cover about `seed_px` as a passage, or None where it is not one.
+
+    The cover is the connected region of pixels whose patch (`patch_colour` over
+    `radius_px`) is the cover's colour (`same_cover`), taken to the ground; its principal
+    axes give its length and width. A passage is long (_PASSAGE_RATIO), narrow against the
+    target (_PASSAGE_SIZES x `size_m`) and lies along its `velocity` (_PASSAGE_COS)."""
+    speed = float(np.linalg.norm(velocity))
+    h, w = image.shape[:2]
+    u, v = round(seed_px[0]), round(seed_px[1])
+    if speed < _MIN_SPEED_MPS or not (0 <= u < w and 0 <= v < h):
+        return None
+    side = 2 * math.floor(max(radius_px, 0.5)) + 1
+    mean = cv2.blur(image[..., :3], (side, side)).astype(np.float32) / 255.0
+    rms = np.sqrt(np.mean((mean - np.asarray(cover, dtype=np.float32)) ** 2, axis=2))
+    mask = (rms <= tolerance).astype(np.uint8)
+    if not mask[v, u]:
+        return None
+    # A patch astride the cover's edge is not its colour: the edge lies up to a patch
+    # beyond the mask, which the patch's own square gives back.
+    mask = cv2.dilate(mask, np.ones((side, side), np.uint8))
+    _, labels = cv2.connectedComponents(mask, connectivity=4)
+    rows, cols = np.nonzero(labels == labels[v, u])
+    if len(rows) < _PASSAGE_MIN_PIXELS:
+        return None
+    step = max(1, len(rows) // _PASSAGE_SAMPLES)
+    pixels = np.stack([cols[::step], rows[::step]], axis=1).astype(float)
+    points = to_ground(pixels)
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) < _PASSAGE_MIN_PIXELS:
+        return None
+    centre = points.mean(axis=0)
+    spread, axes = np.linalg.eigh(np.cov(points.T))  # ascending
+    across, along = math.sqrt(max(float(spread[0]), 0.0)), math.sqrt(max(float(spread[1]), 0.0))
+    axis = axes[:, 1]
+    cos = float(axis @ velocity) / speed
+    if along < _PASSAGE_RATIO * across or math.sqrt(12.0) * across > _PASSAGE_SIZES * size_m \
+            or abs(cos) < _PASSAGE_COS:
+        return None
+    return Passage(centre, axis * math.copysign(1.0, cos), across)
 
 
 @dataclass
@@ -105,6 +178,8 @@ class CoverWatch:
     cover: FloatArray | None = None
     covered: Seen | None = None
     refused: Seen | None = None
+    passage: Passage | None = None  # the cover's shape, where it is one (`find_passage`)
+    shaped: bool = False  # its shape was looked at (once, as its colour is taken)
     # The last complete view, kept until the target hides: its ground is only needed
     # then, and taking it costs a projection (~0.2 ms) on every frame otherwise.
     _view: tuple[FloatArray, FloatArray, float, ColourAt] | None = None
@@ -121,6 +196,7 @@ class CoverWatch:
             self.target = colour_at(position)
             self._view = None
         self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
+        self.passage, self.shaped = None, False
 
     def see_ground(self, position: FloatArray, velocity: FloatArray, size_m: float,
                    colour_at: ColourAt) -> None:

@@ -25,6 +25,23 @@ def ground_point(pixel: tuple[float, float], intrinsics: CameraIntrinsics, pose:
     return None if offset is None else offset + pose.position[:2]
 
 
+def ground_points(pixels: FloatArray, intrinsics: CameraIntrinsics, pose: Pose,
+                  plane_height: float = 0.0) -> FloatArray:
+    """`ground_point` of each row of `pixels` (N x 2, u v) at once: N x 2 world xy, NaN
+    where the ray does not meet the plane."""
+    px = np.atleast_2d(np.asarray(pixels, dtype=float))
+    rays = np.stack([(px[:, 0] - intrinsics.cx) / intrinsics.fx,
+                     (px[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(px))], axis=1)
+    world = rays @ pose.rotation().T
+    depth = plane_height - float(pose.position[2])
+    out = np.full((len(px), 2), np.nan)
+    if depth >= 0.0:
+        return out
+    down = world[:, 2] < -1e-6
+    out[down] = pose.position[:2] + world[down, :2] * (depth / world[down, 2:3])
+    return out
+
+
 def ground_measurement(pixel: tuple[float, float], timestamp: float,
                        intrinsics: CameraIntrinsics, pose: Pose, plane_height: float,
                        noise_px: float) -> GroundMeasurement | None:

@@ -243,6 +243,26 @@ class TargetFilter:
         self._hidden = False
         return d2
 
+    def constrain_across(self, centre: FloatArray, axis: FloatArray, position_std_m: float,
+                         velocity_std_mps: float) -> None:
+        """What is known of a target moving along a line (a hidden car in a tunnel, the
+        line its axis): across `axis` (world xy, unit) it lies where `centre` does, to
+        within `position_std_m`, and does not move, to within `velocity_std_mps`. Fused
+        as those two measurements at the filter's time (both hold at any time)."""
+        self._require()
+        a = np.asarray(axis, dtype=float)
+        n = np.array([-a[1], a[0]]) / float(np.linalg.norm(a))
+        h = np.zeros((2, 6))
+        h[0, :2] = n
+        h[1, 2:4] = n
+        r = np.diag([position_std_m ** 2, velocity_std_mps ** 2])
+        nu = np.array([float(n @ np.asarray(centre, dtype=float)), 0.0]) - h @ self._x
+        s = h @ self._p @ h.T + r
+        k = np.linalg.solve(s, h @ self._p).T  # P H^T S^-1 (S symmetric)
+        self._x = self._x + k @ nu
+        i_kh = np.eye(6) - k @ h
+        self._p = i_kh @ self._p @ i_kh.T + k @ r @ k.T
+
     def peek_unseen(self, timestamp: float) -> TargetEstimate:
         """`peek`, with the covariance of a hidden target widened to what the model's own
         manoeuvres would have grown since it hid (where wider): where it can be if it did

@@ -7,13 +7,18 @@ import math
 import numpy as np
 import pytest
 
+from fan_core.control.servo import CameraMount
 from fan_core.estimation.cover import (
     CoverWatch,
     Seen,
+    find_passage,
     patch_colour,
     same_cover,
     unlike_ground,
 )
+from fan_core.estimation.measurement import ground_points, project_ground
+from fan_core.geometry import yaw_to_quat
+from fan_core.types import CameraIntrinsics
 
 
 def _image() -> np.ndarray:
@@ -128,3 +133,66 @@ CAR = np.array([0.65, 0.17, 0.16])
 ])
 def test_the_cover_is_unlike_the_ground_behind_and_the_target(name, colour_of, cover):
     assert (_hidden_watch(colour_of).cover is not None) is cover, name
+
+
+# -- the cover's shape: a passage ------------------------------------------------------
+
+K = CameraIntrinsics.from_fovy(60.0, 320, 240)
+POSE = CameraMount.downward().camera_pose(np.array([0.3, -0.2, 4.0]), yaw_to_quat(0.4))
+
+
+def _roof_image(inside, noise: float = 0.0) -> np.ndarray:
+    """The ground seen from 4 m: ROOF where `inside(x, y)` (arrays of world xy), grass
+    elsewhere, with Gaussian pixel noise of `noise` (0-1) standard deviation."""
+    v, u = np.mgrid[0:K.height, 0:K.width]
+    xy = ground_points(np.stack([u.ravel(), v.ravel()], axis=1).astype(float), K, POSE)
+    on = inside(xy[:, 0], xy[:, 1]).reshape(K.height, K.width)
+    image = np.where(on[..., None], ROOF, GRASS) + \
+        np.random.default_rng(0).normal(0.0, noise, (K.height, K.width, 3))
+    return (np.clip(image, 0.0, 1.0) * 255.0).round().astype(np.uint8)
+
+
+def _rectangle(length: float, width: float, yaw_deg: float, centre=(0.5, 0.1)):
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+
+    def inside(x, y):
+        dx, dy = x - centre[0], y - centre[1]
+        return (np.abs(c * dx + s * dy) <= length / 2) & (np.abs(-s * dx + c * dy) <= width / 2)
+    return inside
+
+
+def _passage(inside, seed=(0.5, 0.1), heading_deg: float = 20.0, noise: float = 0.0):
+    a = math.radians(heading_deg)
+    pixel = project_ground(np.array(seed), K, POSE)
+    assert pixel is not None
+    return find_passage(_roof_image(inside, noise), pixel, ROOF, 2.0, 0.06,
+                        lambda px: ground_points(px, K, POSE), np.array([math.cos(a),
+                                                                         math.sin(a)]), 0.3)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.03])
+@pytest.mark.parametrize("heading_deg,sign", [(20.0, 1.0), (35.0, 1.0), (200.0, -1.0)])
+def test_a_tunnels_roof_driven_along_is_a_passage(heading_deg, sign, noise):
+    """A 6 x 0.72 m roof at 20 deg, partly out of the image: its axis, along the motion
+    (a car driving the other way gets it reversed), and its width's spread."""
+    got = _passage(_rectangle(6.0, 0.72, 20.0), heading_deg=heading_deg, noise=noise)
+    assert got is not None
+    axis = sign * np.array([math.cos(math.radians(20.0)), math.sin(math.radians(20.0))])
+    assert math.degrees(math.acos(min(float(got.axis @ axis), 1.0))) < 1.5
+    assert got.across_std_m == pytest.approx(0.72 / math.sqrt(12.0), rel=0.1)
+    normal = np.array([-axis[1], axis[0]])
+    assert abs(float(normal @ (got.centre - np.array([0.5, 0.1])))) < 0.03
+
+
+@pytest.mark.parametrize("name,inside,seed,heading_deg", [
+    # a bridge's deck, driven under across its span
+    ("across", _rectangle(6.0, 0.72, 20.0), (0.5, 0.1), 110.0),
+    # a canopy: round
+    ("round", lambda x, y: (x - 0.5) ** 2 + (y - 0.1) ** 2 <= 1.0, (0.5, 0.1), 20.0),
+    # a roof of 2 m: wide enough for a 0.3 m car to turn under
+    ("wide", _rectangle(6.0, 2.0, 20.0), (0.5, 0.1), 20.0),
+    # the prediction is not on it
+    ("off it", _rectangle(6.0, 0.72, 20.0), (0.5, 1.5), 20.0),
+])
+def test_what_is_no_passage(name, inside, seed, heading_deg):
+    assert _passage(inside, seed=seed, heading_deg=heading_deg) is None, name

@@ -10,6 +10,8 @@ import pytest
 from fan_core.control.servo import CameraMount
 from fan_core.estimation.measurement import (
     ground_measurement,
+    ground_point,
+    ground_points,
     pixels_per_metre,
     project_covariance,
     project_ground,
@@ -85,3 +87,23 @@ def test_rays_that_miss_the_plane_and_points_behind_the_camera():
             np.array([0.0, 1.0, 0.0, 0.0]))))
     assert project_ground(np.zeros(2), k, upside_down) is None
     assert pixels_per_metre(np.zeros(2), k, upside_down) is None
+
+
+@pytest.mark.parametrize("roll,pitch,yaw", [(0, 0, 0), (0.2, -0.1, 0.7), (-0.3, 0.25, -2.0)])
+def test_ground_points_are_ground_point_of_each_pixel(roll, pitch, yaw):
+    k = CameraIntrinsics.from_fovy(60.0, 320, 240)
+    pose = _pose([1.0, -2.0, 4.0], roll, pitch, yaw)
+    pixels = np.array([[0.0, 0.0], [160.0, 120.0], [319.0, 17.0], [42.5, 239.0]])
+    got = ground_points(pixels, k, pose, 0.3)
+    for row, pixel in zip(got, pixels, strict=True):
+        one = ground_point((float(pixel[0]), float(pixel[1])), k, pose, 0.3)
+        assert one is not None
+        np.testing.assert_allclose(row, one, atol=1e-9)
+
+
+def test_ground_points_that_miss_the_plane_are_nan():
+    k = CameraIntrinsics.from_fovy(60.0, 320, 240)
+    tilted = _pose([0.0, 0.0, 4.0], pitch=-1.2)  # the top of the image above the horizon
+    got = ground_points(np.array([[160.0, 0.0], [160.0, 239.0]]), k, tilted)
+    assert np.isnan(got[0]).all() and np.isfinite(got[1]).all()
+    assert np.isnan(ground_points(np.array([[160.0, 120.0]]), k, _pose([0, 0, 4.0]), 5.0)).all()

@@ -285,3 +285,28 @@ def test_peek_unseen_widens_a_hidden_prediction_to_the_models_own_manoeuvres():
     assert unseen.position_std_m > 2.0 * hidden.position_std_m
     assert unseen.position_std_m > 1.0
     assert f.hidden  # peeking changes nothing
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 37.0, -120.0])
+def test_constrained_across_a_tunnels_axis_the_hidden_prediction_stays_on_it(yaw_deg):
+    """Hidden at 1.2 m/s with its heading 6.5 deg off a tunnel's axis (0.14 m/s across),
+    seen last 0.15 m beside the roof's centre line: told the axis, 10 s on it lies where it
+    went in across the axis to within 3 cm (its report is better than the roof's spread),
+    where straight on it would be 1.4 m off; along the axis it keeps its speed."""
+    a = math.radians(yaw_deg)
+    axis, normal = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+    centre = np.array([2.0, -1.0])
+    f = TargetFilter()
+    f.initialize(GroundMeasurement(0.0, centre - 0.15 * normal, SIGMA ** 2 * np.eye(2)),
+                 velocity=1.23 * axis - 0.14 * normal, velocity_std_mps=0.1)
+    f.hide()
+    free = f.copy()
+    f.constrain_across(centre + 5.0 * axis, axis, 0.2, 0.01)
+    later, drifted = f.peek(10.0), free.peek(10.0)
+    went_in = centre - 0.15 * normal
+    assert abs(float(normal @ (drifted.position - went_in))) > 1.35
+    assert abs(float(normal @ (later.position - went_in))) < 0.03
+    assert abs(float(normal @ later.velocity)) < 0.005
+    assert float(axis @ later.velocity) == pytest.approx(1.23, abs=0.02)
+    assert np.all(np.linalg.eigvalsh(f.estimate().covariance) > -1e-12)
+    assert f.hidden

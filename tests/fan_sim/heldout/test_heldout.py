@@ -160,13 +160,17 @@ def test_held_out_scenario_meets_the_targets(tmp_path: Path, name: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["tunnel_6m_turn", "bridge_7m_turn", "tunnel_8m_turn"])
+@pytest.mark.parametrize("name", ["tunnel_6m_turn", "bridge_7m_turn", "tunnel_8m_turn",
+                                  "tunnel_12m_straight"])
 def test_a_long_occlusion_is_bridged_under_the_realistic_profile(tmp_path: Path,
                                                                  name: str) -> None:
     """paper_dino (seed 0): the estimate's velocity swings about the car's (0.5-1.8 m/s for
     1.2 m/s); caught at a low swing (0.04 m/s) as the car went under, the 6 m tunnel and the
     bridge were never reacquired (in view 0.588 / 0.561) until the hidden car was predicted
-    on at the complete views' mean velocity."""
+    on at the complete views' mean velocity. Its heading is off too: into the 12 m tunnel
+    at 0.14 m/s across the axis, the prediction left the roof within 3 s, the coast ended
+    half-way and the car was never found again (in view 0.535) until the roof's axis held
+    the prediction on it (`find_passage`)."""
     sc, full = FAMILY[name]
     sc = apply_options(sc, RunOptions(realism="paper_dino", seed=0))
     s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
