@@ -30,10 +30,11 @@ along the predicted track (`FollowerStep.predicted`) for at most `[tracking] coa
 what hid it (a long tunnel's roof, along whose axis it is held: fan_core.estimation.cover);
 beyond that it hovers at the follow altitude - a zero-velocity setpoint, not a mode
 change, so PX4 stays in OFFBOARD - and re-detection searches the whole frame, still
-refusing the look-alikes it knows. A measurement that the motion gate refuses is counted (`FollowerStep.rejected`,
-`Follower.rejected_jumps`) and not followed - unless it lies where the target was last
-seen, half a second ago at most: the target stopped harder than its prediction could
-(the prior's rest gate, `TargetPrior.rest_px`). docs/tracking.md describes all of it.
+refusing the look-alikes it knows. A measurement that the motion gate refuses is counted
+(`FollowerStep.rejected`, `Follower.rejected_jumps`) and not followed - unless it lies
+where the target was last seen, half a second ago at most: the target stopped harder than
+its prediction could (the prior's rest gate, `TargetPrior.rest_px`). docs/tracking.md
+describes all of it.
 """
 
 from __future__ import annotations
@@ -858,7 +859,7 @@ class Follower:
             steady = _steady_velocity(track)
         track.filter.hide(steady)
         track.new_motion()
-        track.cover.hide(track.filter.timestamp)
+        track.cover.hide(track.filter.timestamp, track.filter.estimate().velocity)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                       result: PerceptionStep) -> None:

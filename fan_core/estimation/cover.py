@@ -184,12 +184,15 @@ class CoverWatch:
     # then, and taking it costs a projection (~0.2 ms) on every frame otherwise.
     _view: tuple[FloatArray, FloatArray, float, ColourAt] | None = None
 
-    def hide(self, t: float) -> None:
+    def hide(self, t: float, velocity: FloatArray | None = None) -> None:
         """The target went under something at `t`: the ground behind it in its last
-        complete view, and the target itself there, are what the cover must differ from."""
+        complete view, and the target itself there, are what the cover must differ from.
+        "Behind" is against `velocity` where given (the direction the hidden prediction
+        goes: the view's own estimate may be one of its swings, under latency near rest)."""
         if self._view is not None:
-            position, velocity, size_m, colour_at = self._view
-            points = [behind(position, velocity, k * size_m) for k in (1.0, 2.0)]
+            position, seen, size_m, colour_at = self._view
+            heading = seen if velocity is None else np.asarray(velocity, dtype=float)
+            points = [behind(position, heading, k * size_m) for k in (1.0, 2.0)]
             colours = [None if p is None else colour_at(p) for p in points]
             if colours[0] is not None:
                 self.ground = tuple(c for c in colours if c is not None)

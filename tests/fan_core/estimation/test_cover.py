@@ -135,6 +135,25 @@ def test_the_cover_is_unlike_the_ground_behind_and_the_target(name, colour_of, c
     assert (_hidden_watch(colour_of).cover is not None) is cover, name
 
 
+
+@pytest.mark.parametrize("hidden_velocity,cover", [
+    (None, False),  # behind the view's own estimate: near rest, no direction, no ground
+    ((1.2, 0.0), True),  # behind the hidden prediction's heading: the grass, so a cover
+])
+def test_the_ground_is_taken_behind_the_direction_the_target_went_under(hidden_velocity,
+                                                                       cover):
+    """Under latency the last complete view's estimate may be one of its swings, near
+    rest (`paper_dino`: 0.14 m/s for a 1.2 m/s car going under a diagonal tunnel); the
+    prediction goes on at the steady velocity, and so is the ground taken behind it."""
+    def colour_of(xy):
+        return ROOF if xy[0] > 0.1 else GRASS
+    watch = CoverWatch()
+    watch.see_ground(np.zeros(2), np.array([0.1, 0.1]), 0.3, colour_of)
+    watch.hide(0.0, None if hidden_velocity is None else np.array(hidden_velocity))
+    for t in (0.1, 0.3):
+        watch.watch(t, np.array([1.2 * t, 0.0]), np.array([1.2, 0.0]), 0.3, colour_of, 0.06)
+    assert (watch.cover is not None) is cover
+
 # -- the cover's shape: a passage ------------------------------------------------------
 
 K = CameraIntrinsics.from_fovy(60.0, 320, 240)

@@ -8,7 +8,8 @@ lenses (40 and 90 degrees), a brick thrown rather than pushed, a drone climbing 
 sinking or far below, a twin in convoy, head-on or alongside, a car that stops inside
 the tunnel, a tree's canopy, a blue car among a red car and a blue box. A third and a
 fourth (docs/tracking.md, *Held out*) add the look-alikes at dusk, a 3.5 m/s car on 4 m
-corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone.
+corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fifth the
+12 m tunnel turned 45 degrees.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -292,6 +293,29 @@ def _long_straight_tunnel(d: dict[str, Any]) -> None:
     _no_tunnel_query(d)
 
 
+
+def _rotated(change: Callable[[dict[str, Any]], None],
+             degrees: float) -> Callable[[dict[str, Any]], None]:
+    """`change`, then the whole layout turned by `degrees` about the origin (the target's
+    path, tunnels, occluders, the vehicle's start; the camera keeps its heading)."""
+    a = math.radians(degrees)
+
+    def turn(p: list[float]) -> list[float]:
+        c, s = math.cos(a), math.sin(a)
+        return [c * p[0] - s * p[1], s * p[0] + c * p[1], *p[2:]]
+
+    def change_turned(d: dict[str, Any]) -> None:
+        change(d)
+        for t in d["targets"]:
+            m = t["motion"]
+            if "waypoints" in m:
+                m["waypoints"] = [turn(w) for w in m["waypoints"]]
+        for o in [*d.get("tunnels", []), *d.get("occluders", [])]:
+            o["position"] = turn(o["position"])
+            o["yaw_deg"] = o.get("yaw_deg", 0.0) + degrees
+        d["vehicle"]["start"] = turn(d["vehicle"]["start"])
+    return change_turned
+
 def _drone_fast(d: dict[str, Any]) -> None:
     """The held-out drone's loop at 3 m/s, already under way as following starts."""
     _drone(d)
@@ -361,6 +385,9 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("tunnel_12m_straight", "long_tunnel", _long_straight_tunnel, 40.0, TUNNEL_BOUNDS)
     add("canopies_2mps", "twin_crossing", _canopies, 30.0, TUNNEL_BOUNDS)
     add("drone_3mps", "fast_drone", _drone_fast, 30.0)
+    # A fifth: the tunnels at other headings than the world's axes.
+    add("tunnel_12m_yaw45", "long_tunnel", _rotated(_long_straight_tunnel, 45.0), 40.0,
+        TUNNEL_BOUNDS)
     return f
 
 

@@ -182,6 +182,25 @@ def test_a_long_occlusion_is_bridged_under_the_realistic_profile(tmp_path: Path,
                           o["reacquired_after_s"] <= 1.0 for o in hidden)
 
 
+
+@pytest.mark.slow
+def test_a_diagonal_tunnel_is_bridged_under_the_realistic_profile(tmp_path: Path) -> None:
+    """paper_dino seed 0, the 12 m tunnel turned 45 degrees: the car's last complete view
+    had its estimate at 0.14 m/s (a swing), the ground behind it had no direction, no cover
+    was taken and the coast ended 3 s into the 10 s hidden: never found again (in view
+    0.546). The ground is taken behind the hidden prediction's heading (`CoverWatch.hide`):
+    reacquired at once, in view 0.950 (the prediction's speed, 0.97 m/s for 1.2, still
+    leaves the car 2.3 m ahead at the exit: not issue #10's targets yet)."""
+    sc, full = FAMILY["tunnel_12m_yaw45"]
+    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=0))
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
+                                              record=False)).summary
+    assert s["target_in_view_fraction"] >= 0.9
+    assert s["lost_time_s"] <= 3.0
+    assert s["false_lock_frames"] == 0
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+
 @pytest.mark.slow
 def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile(
         tmp_path: Path) -> None:
