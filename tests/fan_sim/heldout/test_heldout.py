@@ -55,6 +55,14 @@ def _short(name: str, tmp: Path, realism: RealismSection | None = None) -> dict[
                                             record=False)).summary
 
 
+
+def _realistic(name: str, seed: int, tmp: Path) -> dict[str, Any]:
+    """The summary of a family scenario's whole run under `paper_dino` with `seed`."""
+    sc, full = FAMILY[name]
+    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=seed))
+    return run_scenario(sc, tmp, RunOptions(duration_s=full, progress=False,
+                                            record=False)).summary
+
 def test_a_short_held_out_run_meets_the_targets(tmp_path: Path) -> None:
     """15 s of following: a 2 m/s car's first corners (1.2 m radius)."""
     assert _failed("car_2mps_r1p2", 15.0, tmp_path) == []
@@ -171,16 +179,12 @@ def test_a_long_occlusion_is_bridged_under_the_realistic_profile(tmp_path: Path,
     at 0.14 m/s across the axis, the prediction left the roof within 3 s, the coast ended
     half-way and the car was never found again (in view 0.535) until the roof's axis held
     the prediction on it (`find_passage`)."""
-    sc, full = FAMILY[name]
-    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=0))
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
-                                              record=False)).summary
+    s = _realistic(name, 0, tmp_path)
     assert s["target_in_view_fraction"] >= 0.95
     assert s["false_lock_frames"] == 0
     hidden = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert hidden and all(o["reacquired_after_s"] is not None and
                           o["reacquired_after_s"] <= 1.0 for o in hidden)
-
 
 
 @pytest.mark.slow
@@ -191,15 +195,13 @@ def test_a_diagonal_tunnel_is_bridged_under_the_realistic_profile(tmp_path: Path
     0.546). The ground is taken behind the hidden prediction's heading (`CoverWatch.hide`):
     reacquired at once, in view 0.950 (the prediction's speed, 0.97 m/s for 1.2, still
     leaves the car 2.3 m ahead at the exit: not issue #10's targets yet)."""
-    sc, full = FAMILY["tunnel_12m_yaw45"]
-    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=0))
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
-                                              record=False)).summary
+    s = _realistic("tunnel_12m_yaw45", 0, tmp_path)
     assert s["target_in_view_fraction"] >= 0.9
     assert s["lost_time_s"] <= 3.0
     assert s["false_lock_frames"] == 0
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+
 
 @pytest.mark.slow
 def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile(
@@ -210,10 +212,7 @@ def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile
     car can do in that time (`Follower._manoeuvrable`): 24 frames of perception's reports
     on the twin, refused, the car reacquired 0.13 s after it came out; with the frames
     cast once their result exists (the telemetry interpolated, not extrapolated) none."""
-    sc, full = FAMILY["twin_parked_entrance"]
-    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=1))
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
-                                              record=False)).summary
+    s = _realistic("twin_parked_entrance", 1, tmp_path)
     assert s["target_in_view_fraction"] >= 0.95
     assert s["false_lock_frames"] == 0
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
@@ -230,10 +229,7 @@ def test_a_car_that_turned_under_a_canopy_is_found_again_under_the_realistic_pro
     take the manoeuvre model's spread over the hidden time (`Follower._gate_estimate`):
     every pass reacquired, 1.66 m, in view 0.879, lost 3.2 s (the follower still lags the
     car at the image's edge between the trees: not issue #10's targets yet)."""
-    sc, full = FAMILY["canopies_2mps"]
-    sc = apply_options(sc, RunOptions(realism="paper_dino", seed=1))
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=full, progress=False,
-                                              record=False)).summary
+    s = _realistic("canopies_2mps", 1, tmp_path)
     assert s["target_in_view_fraction"] >= 0.85
     assert s["lost_time_s"] <= 5.0
     assert s["false_lock_frames"] == 0
