@@ -95,7 +95,7 @@ _PASSAGE_RATIO = 3.0
 _PASSAGE_SIZES = 4.0
 _PASSAGE_COS = math.cos(math.radians(30.0))
 _PASSAGE_SAMPLES = 2000  # the cover's pixels taken to the ground for its shape, at most
-_PASSAGE_MIN_PIXELS = 20
+_PASSAGE_MIN_PIXELS = 20  # fewer of the cover in view: too little of it to have a shape
 
 
 PixelsToGround = Callable[[FloatArray], FloatArray]
