@@ -880,10 +880,9 @@ class Follower:
         if track is None or not track.filter.hidden or self.tracking.coast_cover_s <= 0.0:
             return
         est = track.filter.peek(t)
-        track.cover.watch(t, est.position, est.velocity, track.size_m,
-                          self._colour_at(image, intrinsics, pose),
-                          self.tracking.cover_tolerance)
-        if track.cover.cover is not None and not track.cover.shaped:
+        if track.cover.watch(t, est.position, est.velocity, track.size_m,
+                             self._colour_at(image, intrinsics, pose),
+                             self.tracking.cover_tolerance):
             self._shape_cover(track, image, intrinsics, pose, est)
 
     def _shape_cover(self, track: _Track, image: ImageU8, intrinsics: CameraIntrinsics,
@@ -893,21 +892,19 @@ class Follower:
         where the roof does: the prediction straight on no longer drifts off it by the
         heading's error at the entry (under `paper_dino` 0.14 m/s across a 12 m tunnel:
         off its roof within 3 s, the coast ended half-way, the car never found again)."""
-        cover = track.cover
-        cover.shaped = True
-        assert cover.cover is not None
+        assert track.cover.cover is not None
         h = self.servo_config.target_height_m
         got = ground_scale(est.position, intrinsics, pose, h)
         if got is None or not got[1]:
             return
         pixel, ppm = got
-        cover.passage = find_passage(
-            image, pixel, cover.cover, max(_COVER_PATCH * track.size_m * ppm, 1.0),
+        passage = find_passage(
+            image, pixel, track.cover.cover, _patch_radius_px(track.size_m, ppm),
             self.tracking.cover_tolerance,
             lambda px: ground_points(px, intrinsics, pose, h), est.velocity, track.size_m)
-        if cover.passage is not None:
-            track.filter.constrain_across(cover.passage.centre, cover.passage.axis,
-                                          cover.passage.across_std_m, _PASSAGE_SPEED_STD)
+        if passage is not None:
+            track.filter.constrain_across(passage.centre, passage.axis,
+                                          passage.across_std_m, _PASSAGE_SPEED_STD)
 
     def _emerges(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                  m: GroundMeasurement, t: float) -> bool:
@@ -935,7 +932,7 @@ class Follower:
             if got is None or not got[1]:
                 return None
             pixel, ppm = got
-            return patch_colour(image, pixel, max(_COVER_PATCH * size_m * ppm, 1.0))
+            return patch_colour(image, pixel, _patch_radius_px(size_m, ppm))
         return colour
 
     def _refuse_off_cover(self, m: GroundMeasurement, result: PerceptionStep,
@@ -1254,6 +1251,12 @@ def _steady_velocity(track: _Track) -> FloatArray | None:
     if last_speed > 0.0 and abs(last_speed - speed) > _STEADY_SPEED_OFF * max(speed, 1.0):
         return last * (speed / last_speed)
     return None
+
+
+def _patch_radius_px(size_m: float, ppm: float) -> float:
+    """The cover's patch (fan_core.estimation.cover): _COVER_PATCH target sizes in
+    half-width, a pixel at least."""
+    return max(_COVER_PATCH * size_m * ppm, 1.0)
 
 
 def _centroid(result: PerceptionStep) -> tuple[float, float] | None:

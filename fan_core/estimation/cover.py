@@ -178,8 +178,6 @@ class CoverWatch:
     cover: FloatArray | None = None
     covered: Seen | None = None
     refused: Seen | None = None
-    passage: Passage | None = None  # the cover's shape, where it is one (`find_passage`)
-    shaped: bool = False  # its shape was looked at (once, as its colour is taken)
     # The last complete view, kept until the target hides: its ground is only needed
     # then, and taking it costs a projection (~0.2 ms) on every frame otherwise.
     _view: tuple[FloatArray, FloatArray, float, ColourAt] | None = None
@@ -199,7 +197,6 @@ class CoverWatch:
             self.target = colour_at(position)
             self._view = None
         self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
-        self.passage, self.shaped = None, False
 
     def see_ground(self, position: FloatArray, velocity: FloatArray, size_m: float,
                    colour_at: ColourAt) -> None:
@@ -209,13 +206,14 @@ class CoverWatch:
                       np.asarray(velocity, dtype=float).copy(), size_m, colour_at)
 
     def watch(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
-              colour_at: ColourAt, tolerance: float) -> None:
+              colour_at: ColourAt, tolerance: float) -> bool:
         """A frame while hidden, the prediction at `position`: the cover's colour once it is
         well under, then whether the prediction still lies on it - or beside it, up to a
         target size across its motion (a prediction straight on drifts across a tunnel's
-        roof by the heading's error, the car inside does not)."""
+        roof by the heading's error, the car inside does not). True on the frame the
+        cover's colour is taken."""
         if self.hid_at is None:
-            return
+            return False
         if self.cover is None:
             colour = colour_at(position)
             # A cover that looks like the ground it hides (or like it in other light)
@@ -225,10 +223,12 @@ class CoverWatch:
                     all(unlike_ground(g, colour, tolerance) for g in self.ground) and \
                     (self.target is None or unlike_ground(self.target, colour, tolerance)):
                 self.cover = colour
-            return
+                return True
+            return False
         if any(self._on_cover(colour_at(p), tolerance)
                for p in across(position, velocity, size_m)):
             self.covered = Seen(t, np.asarray(position, dtype=float).copy())
+        return False
 
     def emerges(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
                 colour_at: ColourAt, tolerance: float) -> bool:
