@@ -880,10 +880,20 @@ class Follower:
         if track is None or not track.filter.hidden or self.tracking.coast_cover_s <= 0.0:
             return
         est = track.filter.peek(t)
-        if track.cover.watch(t, est.position, est.velocity, track.size_m,
-                             self._colour_at(image, intrinsics, pose),
+        colour_at = self._colour_at(image, intrinsics, pose)
+        if track.cover.watch(t, est.position, est.velocity, track.size_m, colour_at,
                              self.tracking.cover_tolerance):
             self._shape_cover(track, image, intrinsics, pose, est)
+            return
+        end = track.cover.overran(t, est.position, track.size_m, colour_at,
+                                  self.tracking.cover_tolerance)
+        if end is not None and track.cover.axis is not None:
+            # Not seen coming out where the prediction did, in view: it is still inside,
+            # short of the end (a car that slowed in a tunnel and came out 4 s late was
+            # searched for 5 m beyond the exit, out of sight of it, for good).
+            track.filter.predict(t)
+            speed = abs(float(est.velocity @ track.cover.axis))
+            track.filter.hold(end, track.cover.axis, track.size_m, 0.5 * speed)
 
     def _shape_cover(self, track: _Track, image: ImageU8, intrinsics: CameraIntrinsics,
                      pose: Pose, est: TargetEstimate) -> None:
@@ -903,6 +913,7 @@ class Follower:
             self.tracking.cover_tolerance,
             lambda px: ground_points(px, intrinsics, pose, h), est.velocity, track.size_m)
         if passage is not None:
+            track.cover.axis = passage.axis
             track.filter.constrain_across(passage.centre, passage.axis,
                                           passage.across_std_m, _PASSAGE_SPEED_STD)
 

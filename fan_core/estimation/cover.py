@@ -17,6 +17,10 @@ which way the target can go under it: the follower holds the hidden prediction o
 axis, which a heading a few degrees off at the entry would otherwise leave within
 seconds.
 
+A prediction that runs out of a passage's end in view, the target not seen there, ran
+ahead of it (a car that slowed or stopped inside): `CoverWatch.overran` says where it
+left the cover, and the follower holds the hidden prediction there, still inside.
+
 The cover is an identity cue too: while the prediction lies on it, the target can only
 come out from under it (`CoverWatch.emerges`); a report in the open is refused and
 watched, taken when it moves on as the target would, kept as a look-alike when it stays
@@ -90,12 +94,17 @@ _LIGHT_RATIO = 1.6  # light alone changes the ground's brightness by less than t
 _DARK = 0.02  # mean RGB below this: too dark for a hue
 # A passage: a cover this many times longer than wide (a tunnel's roof, not a canopy),
 # no wider than this many target sizes (too narrow to turn under), its axis within this
-# angle of the target's motion (driven along, not across as under a bridge's deck).
+# angle of the target's motion (driven along, not across as under a bridge's deck; a car
+# at 2 m/s going in 0.7 m after a corner was estimated 30 degrees off the tunnel's axis).
 _PASSAGE_RATIO = 3.0
 _PASSAGE_SIZES = 4.0
-_PASSAGE_COS = math.cos(math.radians(30.0))
+_PASSAGE_COS = math.cos(math.radians(45.0))
 _PASSAGE_SAMPLES = 2000  # the cover's pixels taken to the ground for its shape, at most
 _PASSAGE_MIN_PIXELS = 20  # fewer of the cover in view: too little of it to have a shape
+# A prediction this many target sizes beyond the last point it lay on a passage, that point
+# in view and the target not seen: it ran ahead of the target (a target coming out is
+# seen within a size or so of the cover's end).
+_OVERRUN_SIZES = 2.0
 
 
 PixelsToGround = Callable[[FloatArray], FloatArray]
@@ -178,6 +187,11 @@ class CoverWatch:
     cover: FloatArray | None = None
     covered: Seen | None = None
     refused: Seen | None = None
+    # The cover's axis where it is a passage (world xy, unit, along the hidden motion: set
+    # by whoever shapes it, `find_passage`), and whether the prediction was held back at
+    # its end (`overran`): at rest there, the prediction's own motion has no direction.
+    axis: FloatArray | None = None
+    held: bool = False
     # The last complete view, kept until the target hides: its ground is only needed
     # then, and taking it costs a projection (~0.2 ms) on every frame otherwise.
     _view: tuple[FloatArray, FloatArray, float, ColourAt] | None = None
@@ -197,6 +211,7 @@ class CoverWatch:
             self.target = colour_at(position)
             self._view = None
         self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
+        self.axis, self.held = None, False
 
     def see_ground(self, position: FloatArray, velocity: FloatArray, size_m: float,
                    colour_at: ColourAt) -> None:
@@ -214,6 +229,7 @@ class CoverWatch:
         cover's colour is taken."""
         if self.hid_at is None:
             return False
+        velocity = self._heading(velocity)
         if self.cover is None:
             colour = colour_at(position)
             # A cover that looks like the ground it hides (or like it in other light)
@@ -230,6 +246,34 @@ class CoverWatch:
             self.covered = Seen(t, np.asarray(position, dtype=float).copy())
         return False
 
+    def overran(self, t: float, position: FloatArray, size_m: float, colour_at: ColourAt,
+                tolerance: float) -> FloatArray | None:
+        """A frame while hidden under a passage, the target not seen, after `watch`: has
+        the prediction (at `position`) run out of the passage's end onto the ground (the
+        colour of the ground the target went under from, in some light: `unlike_ground`;
+        up to a target size to either side, as `watch` looks for the cover), _OVERRUN_SIZES
+        target sizes along the axis beyond the last point it lay on the cover, that point
+        in view too? Then the target did not come out there: it is still inside, slower
+        than predicted or stopped. Returns that point (where the prediction lies on the
+        cover again, now), else None. A cover that is no passage can be left by any side
+        (a car that turned under a canopy), so no side says the target is still under it."""
+        last, axis = self.covered, self.axis
+        if self.cover is None or axis is None or last is None or last.timestamp >= t:
+            return None
+        ahead = float((np.asarray(position, dtype=float) - last.position) @ axis)
+        if ahead < _OVERRUN_SIZES * size_m or colour_at(last.position) is None:
+            return None
+        # Not merely off the cover's colour: a roof in shade (under `paper_dino` 0.13 off
+        # the colour taken, grey against green grass) is still the roof, and so is its
+        # edge, where an estimated pose casts the prediction a target size aside.
+        for point in across(position, axis, size_m):
+            here = colour_at(point)
+            if here is None or all(unlike_ground(g, here, tolerance) for g in self.ground):
+                return None
+        self.covered = Seen(t, last.position.copy())
+        self.held = True
+        return last.position
+
     def emerges(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
                 colour_at: ColourAt, tolerance: float) -> bool:
         """May a report at `position` be the target? While the prediction lies on the
@@ -240,7 +284,7 @@ class CoverWatch:
         if self.cover is None or self.covered is None or \
                 t - self.covered.timestamp > _RECENT_S:
             return True
-        point = behind(position, velocity, size_m)
+        point = behind(position, self._heading(velocity), size_m)
         colour = None if point is None else colour_at(point)
         return colour is None or self._on_cover(colour, tolerance) or \
             self.moves_as_predicted(t, position, velocity, size_m) is True
@@ -275,6 +319,14 @@ class CoverWatch:
         if dt < _MOVING_AFTER_S:
             return None
         return float(moved @ velocity) / (speed * dt) >= 0.5 * speed
+
+    def _heading(self, velocity: FloatArray) -> FloatArray:
+        """The hidden motion: `velocity`, or, held at rest at the passage's end, its axis
+        (at _MIN_SPEED_MPS)."""
+        if not self.held or self.axis is None or \
+                float(np.linalg.norm(velocity)) >= _MIN_SPEED_MPS:
+            return velocity
+        return self.axis * _MIN_SPEED_MPS
 
     def _on_cover(self, colour: FloatArray | None, tolerance: float) -> bool:
         return colour is not None and self.cover is not None and \

@@ -252,11 +252,38 @@ class TargetFilter:
         self._require()
         a = np.asarray(axis, dtype=float)
         n = np.array([-a[1], a[0]]) / float(np.linalg.norm(a))
+        self._fuse_along(n, centre, position_std_m, velocity_std_mps)
+
+    def hold(self, point: FloatArray, direction: FloatArray, position_std_m: float,
+             velocity_std_mps: float) -> None:
+        """The hidden target did not get past `point` along `direction` (world xy): what
+        was believed of its motion along that direction is replaced by "at `point`, to
+        within `position_std_m`, at rest, to within `velocity_std_mps`" (a car that
+        slowed in a tunnel is somewhere short of its exit, at some lower speed), its
+        acceleration along it by the hidden manoeuvres'. Across it, the estimate is kept."""
+        self._require()
+        d = np.asarray(direction, dtype=float)
+        n = d / float(np.linalg.norm(d))
+        rotation = np.array([n, [-n[1], n[0]]])  # world xy -> (along, across)
+        t = np.kron(np.eye(3), rotation)  # the state's three xy pairs at once
+        y, q = t @ self._x, t @ self._p @ t.T
+        along = [0, 2, 4]  # position, velocity, acceleration along n
+        y[along] = [float(n @ np.asarray(point, dtype=float)), 0.0, 0.0]
+        q[along, :] = 0.0
+        q[:, along] = 0.0
+        q[along, along] = [position_std_m ** 2, velocity_std_mps ** 2,
+                           self.params.hidden_accel_std_mps2 ** 2]
+        self._x, self._p = t.T @ y, t.T @ q @ t
+
+    def _fuse_along(self, n: FloatArray, point: FloatArray, position_std_m: float,
+                    velocity_std_mps: float) -> None:
+        """Fuse "along the unit `n`, the position is `point`'s and the velocity zero" (two
+        measurements of those spreads) at the filter's time."""
         h = np.zeros((2, 6))
         h[0, :2] = n
         h[1, 2:4] = n
         r = np.diag([position_std_m ** 2, velocity_std_mps ** 2])
-        nu = np.array([float(n @ np.asarray(centre, dtype=float)), 0.0]) - h @ self._x
+        nu = np.array([float(n @ np.asarray(point, dtype=float)), 0.0]) - h @ self._x
         s = h @ self._p @ h.T + r
         k = np.linalg.solve(s, h @ self._p).T  # P H^T S^-1 (S symmetric)
         self._x = self._x + k @ nu

@@ -190,10 +190,12 @@ def _passage(inside, seed=(0.5, 0.1), heading_deg: float = 20.0, noise: float = 
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.03])
-@pytest.mark.parametrize("heading_deg,sign", [(20.0, 1.0), (35.0, 1.0), (200.0, -1.0)])
+@pytest.mark.parametrize("heading_deg,sign", [(20.0, 1.0), (35.0, 1.0), (58.0, 1.0),
+                                              (200.0, -1.0)])
 def test_a_tunnels_roof_driven_along_is_a_passage(heading_deg, sign, noise):
     """A 6 x 0.72 m roof at 20 deg, partly out of the image: its axis, along the motion
-    (a car driving the other way gets it reversed), and its width's spread."""
+    (a car driving the other way gets it reversed; one whose estimate lags a corner
+    just before, 38 deg off), and its width's spread."""
     got = _passage(_rectangle(6.0, 0.72, 20.0), heading_deg=heading_deg, noise=noise)
     assert got is not None
     axis = sign * np.array([math.cos(math.radians(20.0)), math.sin(math.radians(20.0))])
@@ -204,8 +206,9 @@ def test_a_tunnels_roof_driven_along_is_a_passage(heading_deg, sign, noise):
 
 
 @pytest.mark.parametrize("name,inside,seed,heading_deg", [
-    # a bridge's deck, driven under across its span
+    # a bridge's deck, driven under across its span, or nearly so
     ("across", _rectangle(6.0, 0.72, 20.0), (0.5, 0.1), 110.0),
+    ("diagonally", _rectangle(6.0, 0.72, 20.0), (0.5, 0.1), 70.0),
     # a canopy: round
     ("round", lambda x, y: (x - 0.5) ** 2 + (y - 0.1) ** 2 <= 1.0, (0.5, 0.1), 20.0),
     # a roof of 2 m: wide enough for a 0.3 m car to turn under
@@ -215,3 +218,76 @@ def test_a_tunnels_roof_driven_along_is_a_passage(heading_deg, sign, noise):
 ])
 def test_what_is_no_passage(name, inside, seed, heading_deg):
     assert _passage(inside, seed=seed, heading_deg=heading_deg) is None, name
+
+
+# -- a prediction that ran out from under the cover ------------------------------------
+
+def _watched_through(exit_x: float = 2.0, speed: float = 1.7, in_view=lambda xy: True,
+                     passage: bool = True):
+    """A CoverWatch over a 0.72 m wide roof from x = 0.1 to `exit_x` (grass elsewhere),
+    hidden at t = 0 and watched every 1/30 s at a prediction going on at `speed` along x,
+    held at rest where `overran` says; `in_view(xy)`: whether a point's colour can be taken. Returns
+    the watch and what `overran` said on each frame (t, point or None). `passage`: the
+    roof is known as one (its axis x), else a cover of unknown shape."""
+    def colour_of(xy):
+        if not in_view(xy):
+            return None
+        return ROOF if 0.1 < xy[0] < exit_x and abs(xy[1]) < 0.36 else GRASS
+    watch = CoverWatch()
+    p, v = np.zeros(2), np.array([speed, 0.0])
+    watch.see_ground(p, v, 0.3, colour_of)
+    watch.hide(0.0)
+    watch.axis = np.array([1.0, 0.0]) if passage else None
+    said = []
+    for k in range(1, 90):
+        t = k / 30.0
+        p = p + v / 30.0
+        watch.watch(t, p, v, 0.3, colour_of, 0.06)
+        point = watch.overran(t, p, 0.3, colour_of, 0.06)
+        said.append((t, point))
+        if point is not None:  # held there, at rest (TargetFilter.hold)
+            p, v = point.copy(), np.zeros(2)
+    return watch, said
+
+
+def test_a_prediction_run_out_from_under_the_cover_in_view_is_held_at_its_edge():
+    """The prediction leaves the roof at its exit (x = 2 m) and the target is not seen
+    there: 2 target sizes beyond the last point on the roof (0.6 m, 0.35 s at 1.7 m/s),
+    that point is given back, once, and the prediction held there lies on the roof from
+then on (the coast goes on); a report at the exit
+    with the roof behind it then comes out from under it though the held prediction is
+    at rest, one in the open beside it does not."""
+    watch, said = _watched_through()
+    held = [(t, p) for t, p in said if p is not None]
+    assert len(held) == 1
+    t, point = held[0]
+    assert 1.95 <= point[0] < 2.0 + 0.3 and point[1] == 0.0
+    assert 2.0 + 0.6 <= 1.7 * t <= 2.0 + 0.3 + 0.6 + 1.7 / 30.0
+    # Held at the roof's edge, the prediction lies on it from then on: the coast goes on.
+    assert watch.covered is not None and watch.covered.timestamp == said[-1][0]
+    assert watch.covered.position[0] == point[0]
+    def colour_of(xy):
+        return ROOF if 0.1 < xy[0] < 2.0 and abs(xy[1]) < 0.36 else GRASS
+    at_rest = np.zeros(2)
+    assert watch.emerges(t + 0.1, np.array([2.2, 0.0]), at_rest, 0.3, colour_of, 0.06)
+    assert not watch.emerges(t + 0.1, np.array([2.2, 0.8]), at_rest, 0.3, colour_of, 0.06)
+
+
+def test_a_prediction_run_out_of_view_is_not_held():
+    """The prediction runs out of the image while on the roof: the target may be under
+    the roof's part out of view, or have come out there unseen; nothing is held."""
+    _, said = _watched_through(in_view=lambda xy: xy[0] < 1.5)
+    assert all(p is None for _, p in said)
+
+
+def test_a_prediction_still_on_the_cover_is_not_held():
+    _, said = _watched_through(exit_x=10.0)
+    assert all(p is None for _, p in said)
+
+
+def test_a_cover_that_is_no_passage_holds_nothing():
+    """A canopy or a bridge's deck can be left by any side: the prediction leaving it
+    says nothing of where the target is (measured: a prediction off a bridge's side,
+    held there, while the car came out at the deck's end 1.7 m away)."""
+    _, said = _watched_through(passage=False)
+    assert all(p is None for _, p in said)

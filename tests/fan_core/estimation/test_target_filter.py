@@ -310,3 +310,34 @@ def test_constrained_across_a_tunnels_axis_the_hidden_prediction_stays_on_it(yaw
     assert float(axis @ later.velocity) == pytest.approx(1.23, abs=0.02)
     assert np.all(np.linalg.eigvalsh(f.estimate().covariance) > -1e-12)
     assert f.hidden
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 37.0, -120.0])
+def test_held_at_a_covers_edge_the_hidden_prediction_waits_there(yaw_deg):
+    """Hidden at 1.7 m/s and predicted 0.7 m past the point it was not seen beyond (a
+    tunnel's exit): held there, its position along the motion is that point's and it is
+    at rest along it, with the spreads given, the acceleration along it zero; across the
+    motion the estimate is kept. 4 s on it still waits at the point (within 1 cm)."""
+    a = math.radians(yaw_deg)
+    axis, normal = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+    f = TargetFilter()
+    f.initialize(GroundMeasurement(0.0, np.zeros(2), SIGMA ** 2 * np.eye(2)),
+                 velocity=1.7 * axis, velocity_std_mps=0.1)
+    f.hide()
+    before = f.predict(2.0)
+    edge = before.position - 0.7 * axis + 0.2 * normal  # across, the point is ignored
+    f.hold(edge, before.velocity, 0.3, 0.85)
+    held = f.estimate()
+    assert float(axis @ held.position) == pytest.approx(float(axis @ edge), abs=1e-6)
+    assert float(normal @ held.position) == pytest.approx(float(normal @ before.position),
+                                                          abs=1e-9)
+    assert abs(float(axis @ held.velocity)) < 1e-6
+    assert abs(float(axis @ held.acceleration)) < 1e-6
+    along = held.covariance[np.ix_([0, 1], [0, 1])]
+    assert math.sqrt(float(axis @ along @ axis)) == pytest.approx(0.3, rel=1e-3)
+    velocity = held.covariance[np.ix_([2, 3], [2, 3])]
+    assert math.sqrt(float(axis @ velocity @ axis)) == pytest.approx(0.85, rel=1e-3)
+    assert np.all(np.linalg.eigvalsh(held.covariance) > -1e-12)
+    later = f.peek(6.0)
+    assert abs(float(axis @ (later.position - edge))) < 0.01
+    assert f.hidden

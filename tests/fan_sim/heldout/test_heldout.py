@@ -127,6 +127,22 @@ def test_a_slow_car_is_coasted_through_a_long_tunnel(tmp_path: Path,
     assert s["false_lock_frames"] == 0
 
 
+def test_a_car_that_slowed_in_a_tunnel_is_waited_for_at_the_exit(tmp_path: Path) -> None:
+    """A car at 2 m/s slows to 0.8 m/s inside an 8 m tunnel and comes out 4.4 s after its
+    straight-on prediction: not seen coming out where the prediction did, the follower
+    holds it at the exit (fan_core.estimation.cover, `overran`) and is over the car as it
+    comes out. Before, it coasted on 5 m beyond the exit, hovered there out of sight of
+    it and never found the car again (in view 0.38)."""
+    sc, _ = FAMILY["tunnel_8m_slowdown"]
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=22.0, progress=False,
+                                              record=False)).summary
+    (occlusion,) = [o for o in s["occlusions"] if o["end_s"]]
+    assert occlusion["reacquired_after_s"] is not None
+    assert occlusion["reacquired_after_s"] <= 0.5
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["false_lock_frames"] == 0
+
+
 def test_a_car_half_in_shadow_is_not_its_own_lookalike(tmp_path: Path) -> None:
     """At dusk (a low, weak sun) perception tracked the car's lit part (70 px of 330)
     and the look-alike check then found the whole car, 3-4 times that, around it: taken
