@@ -9,7 +9,8 @@ sinking or far below, a twin in convoy, head-on or alongside, a car that stops i
 the tunnel, a tree's canopy, a blue car among a red car and a blue box. A third and a
 fourth (docs/tracking.md, *Held out*) add the look-alikes at dusk, a 3.5 m/s car on 4 m
 corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fifth the
-12 m tunnel turned 45 degrees; a sixth a car that slows down inside a tunnel.
+12 m tunnel turned 45 degrees; a sixth a car that slows down inside a tunnel and twins
+parked either side of a tunnel's exit.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -324,6 +325,18 @@ def _slows_inside(d: dict[str, Any]) -> None:
         [8.0, 0.0], [10.0, 2.0], [15.5, 2.0], [16.5, 0.8], [40.0, 0.8]]
 
 
+def _twins_by_the_exit(d: dict[str, Any]) -> None:
+    """`_tunnel_then_turn(6.0)` without the moving twin: twins parked 0.75 m either side
+    of the car's path just past the exit."""
+    _tunnel_then_turn(6.0)(d)
+    d["targets"] = d["targets"][:1]
+    d["distractors"] = [
+        {"name": "twinA", "shape": "rc_car", "position": [4.8, -3.25], "yaw_deg": 0.0,
+         "size": [0.3, 0.3, 0.3]},
+        {"name": "twinB", "shape": "rc_car", "position": [3.2, -1.75], "yaw_deg": 0.0,
+         "size": [0.3, 0.3, 0.3]}]
+
+
 def _drone_fast(d: dict[str, Any]) -> None:
     """The held-out drone's loop at 3 m/s, already under way as following starts."""
     _drone(d)
@@ -396,10 +409,12 @@ def family() -> dict[str, tuple[Scenario, float]]:
     # A fifth: the tunnels at other headings than the world's axes.
     add("tunnel_12m_yaw45", "long_tunnel", _rotated(_long_straight_tunnel, 45.0), 40.0,
         TUNNEL_BOUNDS)
-    # A sixth, probing new classes: a car slowing inside the tunnel (a 12 m tunnel at
-    # 0.6 m/s, hidden 20 s, a twin driving ahead through the tunnel, a 3 m/s car through a
-    # 640x480 camera, 9 m altitude met the targets at once).
+    # A sixth, probing new classes: a car slowing inside the tunnel, twins parked either
+    # side of the exit (a 12 m tunnel at 0.6 m/s, hidden 20 s, a twin driving ahead
+    # through the tunnel, a 3 m/s car through a 640x480 camera, 9 m altitude met the
+    # targets at once).
     add("tunnel_8m_slowdown", "long_tunnel", _slows_inside, 32.0, TUNNEL_BOUNDS)
+    add("twins_flank_exit", "long_tunnel", _twins_by_the_exit, 30.0, TUNNEL_BOUNDS)
     return f
 
 

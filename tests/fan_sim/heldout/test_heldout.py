@@ -34,6 +34,8 @@ NOT_YET: dict[str, str] = {
                   "starts, 3 m below the camera, lost and found at the image's edge for "
                   "13 s (the tilt budget holds the vehicle behind it; the catch-up is off "
                   "for a turning target) until the altitude band has climbed; then 0.06-0.3 m",
+    "twins_flank_exit": "9 false-lock frames (0): perception's reports on the twin past "
+                        "the exit, which the follower refused while the car was inside",
 }
 
 
