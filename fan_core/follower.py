@@ -120,6 +120,8 @@ _CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the hel
 # what it will do (the straight-on roll-out of a car entering a 1 m corner flew past it).
 _MANOEUVRE_MPS2 = 1.0
 _OFF_COVER_S = 0.3  # a hidden prediction this long off its cover, unseen, is off the target
+_MOVING_MPS = 0.5  # a target predicted faster than this moves
+_PARKED_SHARE = 0.5  # ... and a look-alike slower than this share of its speed is parked
 _COVER_PATCH = 0.35  # the cover's patch (fan_core.estimation.cover): target sizes, half-width
 _PASSAGE_SPEED_STD = 0.01  # m/s: across a tunnel's axis, the car inside does not move
 
@@ -470,6 +472,10 @@ class Follower:
             pred = self._gate_estimate(track, m.timestamp)
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
+            if self._on_parked_lookalike(track, m, pred):
+                if result.state is PerceptionState.TRACKING and self.perception is not None:
+                    self.perception.drop()
+                return False
             if pred.gate(padded) <= cfg.gate_sigma ** 2 and \
                     self._manoeuvrable(track, m, pred):
                 matched = self._matched(track, m, pred)
@@ -757,6 +763,29 @@ class Follower:
                 best, best_d2 = k, d2
         return best
 
+    def _on_parked_lookalike(self, track: _Track, m: GroundMeasurement,
+                             pred: TargetEstimate) -> bool:
+        """Is `m` a parked look-alike's place, the target moving and predicted elsewhere?
+        Then it is the look-alike, however wide the gate (measured: a car coming out of a
+        tunnel 0.8 m beside a twin parked past the exit, the tracker's mask slid onto the
+        twin, the gate, widened by the hidden time, took it, and the twin was followed
+        from then on while the car was recorded as the look-alike). `pred`: the track's
+        prediction at the report's time."""
+        k = self._nearest_lookalike(m)
+        if k is None:
+            return False
+        look = k.filter.peek(m.timestamp)
+        speed = float(np.linalg.norm(pred.velocity))
+        # "Parked" against the target's speed: under paper_dino a twin at rest is
+        # estimated at up to 0.45 m/s (the pose's noise, differentiated).
+        if speed < _MOVING_MPS or float(np.linalg.norm(look.velocity)) > _PARKED_SHARE * speed:
+            return False
+        size = max(track.size_m, k.size_m)
+        # On its very spot (its gate, 4 sigma of a noisy estimate, took the car 0.8 m off).
+        if float(np.linalg.norm(m.position - look.position)) > 0.5 * size:
+            return False
+        return float(np.linalg.norm(pred.position - look.position)) > size
+
     def _forget_lookalikes_at(self, position: FloatArray, size_m: float) -> None:
         """A look-alike where the target now is was the target after all."""
         keep = []
@@ -958,7 +987,13 @@ class Follower:
         if not track.cover.refuse(t, m.position, track.filter.peek(t).velocity,
                                   track.size_m):
             return
-        if self._nearest_lookalike(m) is None and len(self._lookalikes) < _MAX_LOOKALIKES:
+        known = self._nearest_lookalike(m)
+        if known is not None:
+            # Seen to stay put again: its estimate stays where it is (else its spread,
+            # grown unseen, soon matches reports anywhere).
+            known.filter.update(m)
+            known.last_seen = t
+        elif len(self._lookalikes) < _MAX_LOOKALIKES:
             size_px = result.size_px or _mask_size_px(result.target)
             f = self._new_filter()
             f.initialize(m, velocity_std_mps=0.5 * self.tracking.max_speed_mps)

@@ -64,6 +64,16 @@ def same_cover(cover: FloatArray, colour: FloatArray, tolerance: float) -> bool:
     return float(np.sqrt(np.mean((np.asarray(colour) - np.asarray(cover)) ** 2))) <= tolerance
 
 
+def same_cover_in_other_light(cover: FloatArray, colour: FloatArray, tolerance: float) -> bool:
+    """Is `colour` the cover's as the light or the exposure changes it: its hue (as
+    `unlike_ground` takes it) within `tolerance`, its brightness within _COVER_LIGHT_RATIO?"""
+    c, k = np.asarray(cover, dtype=float), np.asarray(colour, dtype=float)
+    bc, bk = float(c.mean()), float(k.mean())
+    if bc <= _DARK or bk <= _DARK or max(bc, bk) > _COVER_LIGHT_RATIO * min(bc, bk):
+        return False
+    return float(np.sqrt(np.mean((k / bk - c / bc) ** 2))) <= tolerance
+
+
 def unlike_ground(ground: FloatArray, colour: FloatArray, tolerance: float) -> bool:
     """Can `colour` be a cover over the `ground` (both mean RGB, 0-1), not the same ground
     in other light? Shade, a cloud's shadow or the exposure scale all channels alike, so
@@ -91,6 +101,9 @@ _RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
 _MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
 _REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
 _LIGHT_RATIO = 1.6  # light alone changes the ground's brightness by less than this
+# ... and a passage's by less than this, as its roof is judged (short of _LIGHT_RATIO: a
+# cover of the ground's hue differs from it in brightness by more than _LIGHT_RATIO).
+_COVER_LIGHT_RATIO = 1.3
 _DARK = 0.02  # mean RGB below this: too dark for a hue
 # A passage: a cover this many times longer than wide (a tunnel's roof, not a canopy),
 # no wider than this many target sizes (too narrow to turn under), its axis within this
@@ -329,8 +342,14 @@ class CoverWatch:
         return self.axis * _MIN_SPEED_MPS
 
     def _on_cover(self, colour: FloatArray | None, tolerance: float) -> bool:
-        return colour is not None and self.cover is not None and \
-            same_cover(self.cover, colour, tolerance)
+        """Is `colour` the cover's? A passage's also in other light: flown along, a
+        tunnel's roof drifted 13-26 % brighter and darker under `paper_dino` (0.085-0.13
+        off the colour taken), the prediction no longer lay on the cover, and a twin by
+        the exit was taken while the car was still inside."""
+        if colour is None or self.cover is None:
+            return False
+        return same_cover(self.cover, colour, tolerance) or \
+            (self.axis is not None and same_cover_in_other_light(self.cover, colour, tolerance))
 
 
 def behind(position: FloatArray, velocity: FloatArray, size_m: float) -> FloatArray | None:

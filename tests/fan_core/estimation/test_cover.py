@@ -14,6 +14,7 @@ from fan_core.estimation.cover import (
     find_passage,
     patch_colour,
     same_cover,
+    same_cover_in_other_light,
     unlike_ground,
 )
 from fan_core.estimation.measurement import ground_points, project_ground
@@ -98,6 +99,43 @@ def test_a_cover_differs_from_the_ground_in_hue_or_beyond_what_light_does(
 def test_black_has_no_hue_only_brightness(ground: np.ndarray, colour: np.ndarray,
                                           unlike: bool) -> None:
     assert unlike_ground(ground, colour, 0.06) is unlike
+
+
+@pytest.mark.parametrize("colour,same", [
+    ((0.743, 0.734, 0.761), True),  # a tunnel's roof 13 % brighter further on (paper_dino)
+    ((0.516, 0.548, 0.549), True),  # ... and 20 % darker
+    ((0.347, 0.43, 0.318), False),  # the grass
+    ((0.95, 0.97, 1.0), False),  # 1.45x brighter: beyond what light does to the cover
+    ((0.01, 0.01, 0.01), False),  # black has no hue
+])
+def test_the_cover_in_other_light_keeps_its_hue(colour, same):
+    roof = np.array([0.641, 0.658, 0.689])
+    assert not same_cover(roof, np.array(colour), 0.06)  # by RMS alone none is the roof
+    assert same_cover_in_other_light(roof, np.array(colour), 0.06) is same
+
+
+@pytest.mark.parametrize("passage", [True, False])
+def test_only_a_passages_roof_is_seen_in_other_light(passage):
+    """Flown along, a tunnel's roof drifts brighter: still the cover where it is a passage;
+    a cover of unknown shape (a canopy, whose edge a turning car comes out by) keeps the
+    plain tolerance."""
+    roof, brighter = np.array([0.641, 0.658, 0.689]), np.array([0.743, 0.734, 0.761])
+
+    def colour_of(xy):
+        if 0.1 < xy[0] < 1.0:
+            return roof
+        return brighter if xy[0] >= 1.0 else GRASS
+    watch = CoverWatch()
+    v = np.array([1.0, 0.0])
+    watch.see_ground(np.zeros(2), v, 0.3, colour_of)
+    watch.hide(0.0)
+    watch.watch(0.3, 0.3 * v, v, 0.3, colour_of, 0.06)  # the cover's colour taken
+    assert watch.cover is not None
+    watch.axis = v if passage else None
+    watch.watch(0.5, 0.5 * v, v, 0.3, colour_of, 0.06)  # on the roof as it was
+    watch.watch(1.5, 1.5 * v, v, 0.3, colour_of, 0.06)
+    assert watch.covered is not None
+    assert (watch.covered.timestamp == 1.5) is passage
 
 
 def _hidden_watch(colour_of, position=(0.0, 0.0), velocity=(1.0, 0.0), size_m=0.3):

@@ -222,6 +222,24 @@ def test_a_diagonal_tunnel_is_bridged_under_the_realistic_profile(tmp_path: Path
 
 
 @pytest.mark.slow
+def test_twins_by_the_exit_are_not_taken_under_the_realistic_profile(tmp_path: Path) -> None:
+    """paper_dino seed 0, twins parked 0.75 m either side of the path past a 6 m tunnel's
+    exit: the roof's grey drifted 13 % brighter along it, the prediction no longer lay on
+    the cover, and the twin past the exit was taken while the car was inside (204
+    false-lock frames, never reacquired, in view 0.68). With the passage's roof also in
+    other light the twin is refused while the car is inside; as the car comes out 0.8 m
+    from it, the tracker's mask slides onto the twin, which a report on a parked
+    look-alike's spot, the moving target predicted elsewhere, no longer takes
+    (`Follower._on_parked_lookalike`): 5 frames, reacquired at once, in view 0.992."""
+    s = _realistic("twins_flank_exit", 0, tmp_path)
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["false_lock_frames"] <= 5
+    assert s["tracking_error_mean_m"] <= 0.5
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
+
+
+@pytest.mark.slow
 def test_a_twin_by_the_tunnels_entrance_is_not_taken_under_the_realistic_profile(
         tmp_path: Path) -> None:
     """paper_dino seed 1: two frames after the car went under, its twin parked 0.9 m behind
