@@ -700,8 +700,10 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
     is in view while the target is still inside (5 s hidden, coast_s 1.5 s) and within
     the gate that the hiding has widened: nothing of the roof lies behind it, so it does
     not come out from under the cover, and staying put it is kept as a look-alike; the
-    target is followed out. Without the cover the follower hovers short of the exit and
-    takes the twin."""
+    target is followed out. Without the cover the follower hovers short of the exit, and
+    the twin, seen parked while the target was tracked, is still not taken: a report on a
+    parked look-alike's spot, the target moving and predicted elsewhere, is the look-alike
+    (`Follower._on_parked_lookalike`; before it, the twin was followed for 50+ frames)."""
     vehicle = KinematicVehicle()
     perception = TwinAtTheExit(vehicle, np.array([4.5, 0.5, 0.0]))
     servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
@@ -719,11 +721,9 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
             est = follower.estimate
             on_twin += est is not None and \
                 float(np.linalg.norm(est.position - perception.twin[:2])) < 0.2
+    assert on_twin == 0
     if cover_s > 0:
-        assert on_twin == 0
         assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
-    else:
-        assert on_twin > 50  # frames (10 a second)
 
 
 def _swinging_track(last: tuple[float, float]) -> _Track:
