@@ -473,8 +473,7 @@ class Follower:
             padded = GroundMeasurement(m.timestamp, m.position,
                                        m.covariance + self._gate_floor(track))
             if self._on_parked_lookalike(track, m, pred):
-                if result.state is PerceptionState.TRACKING and self.perception is not None:
-                    self.perception.drop()
+                self._drop(result)
                 return False
             if pred.gate(padded) <= cfg.gate_sigma ** 2 and \
                     self._manoeuvrable(track, m, pred):
@@ -485,8 +484,7 @@ class Follower:
             elif self._stopped(track, m):
                 self._restart(track, m)
             else:
-                if result.state is PerceptionState.TRACKING and self.perception is not None:
-                    self.perception.drop()  # that track is not the target: search again
+                self._drop(result)
                 return False
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm is not None and size_px > 0:
@@ -602,6 +600,12 @@ class Follower:
             self.tracking.gate_sigma * noise_m + \
             (_VELOCITY_SLACK_MPS + 0.5 * _MAX_ACCEL_MPS2 * dt) * dt
         return float(np.linalg.norm(m.position - pred.position)) <= reach
+
+    def _drop(self, result: PerceptionStep) -> None:
+        """A refused report: perception's track, if it has one, is not the target (search
+        again)."""
+        if result.state is PerceptionState.TRACKING and self.perception is not None:
+            self.perception.drop()
 
     def _reachable(self, track: _Track, m: GroundMeasurement) -> bool:
         assert track.last_seen is not None
@@ -904,7 +908,8 @@ class Follower:
 
     def _watch_cover(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                      t: float) -> None:
-        """While the target is hidden: does its prediction still lie on what hid it?"""
+        """While the target is hidden: does its prediction still lie on what hid it, and
+        has it run out of a passage's end unseen (then it is held there)?"""
         track = self._track
         if track is None or not track.filter.hidden or self.tracking.coast_cover_s <= 0.0:
             return
@@ -980,8 +985,7 @@ class Follower:
         """Not the target (`_emerges`): search on. Watched, one that stays put is kept as
         a look-alike, so it is avoided when the target does come out beside it; one that
         moves on as the target would is taken for it then (`CoverWatch.refuse`)."""
-        if result.state is PerceptionState.TRACKING and self.perception is not None:
-            self.perception.drop()
+        self._drop(result)
         track = self._track
         assert track is not None
         if not track.cover.refuse(t, m.position, track.filter.peek(t).velocity,
