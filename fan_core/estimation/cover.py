@@ -71,7 +71,7 @@ def same_cover_in_other_light(cover: FloatArray, colour: FloatArray, tolerance: 
     bc, bk = float(c.mean()), float(k.mean())
     if bc <= _DARK or bk <= _DARK or max(bc, bk) > _COVER_LIGHT_RATIO * min(bc, bk):
         return False
-    return float(np.sqrt(np.mean((k / bk - c / bc) ** 2))) <= tolerance
+    return _hue_off(c, bc, k, bk) <= tolerance
 
 
 def unlike_ground(ground: FloatArray, colour: FloatArray, tolerance: float) -> bool:
@@ -88,7 +88,13 @@ def unlike_ground(ground: FloatArray, colour: FloatArray, tolerance: float) -> b
         return max(bg, bc) > _LIGHT_RATIO * max(min(bg, bc), _DARK)
     if max(bg, bc) > _LIGHT_RATIO * min(bg, bc):
         return True
-    return float(np.sqrt(np.mean((c / bc - g / bg) ** 2))) > tolerance
+    return _hue_off(c, bc, g, bg) > tolerance
+
+
+def _hue_off(a: FloatArray, brightness_a: float, b: FloatArray, brightness_b: float) -> float:
+    """How far apart two colours' hues are: the RMS over the channels of each channel over
+    the colour's mean brightness (chromaticity)."""
+    return float(np.sqrt(np.mean((a / brightness_a - b / brightness_b) ** 2)))
 
 
 ColourAt = Callable[[FloatArray], FloatArray | None]
