@@ -337,8 +337,9 @@ class ServoConfig(StrictModel):
         0.9, ge=0.0, le=5.0, description="catch-up: the tilt budget is released when holding "
         "the target in view would keep the follower behind and a roll-out without it closes "
         "the gap with the target without a fix for at most this (s): out of the image, then "
-        "a re-detection (its cost as measured), back in view by catch_up_horizon_s (0: never "
-        "released)")
+        "a re-detection (its cost as measured), back in view by catch_up_horizon_s; where "
+        "neither roll-out has it back by then, when the free one ends a fifth nearer (a chase, "
+        "kept for catch_up_horizon_s through the coast after the loss) (0: never released)")
     catch_up_horizon_s: StrictFloat = Field(
         2.0, gt=0.0, le=5.0, description="catch-up: how far ahead (s) the two roll-outs, with "
         "and without the tilt budget, are compared")

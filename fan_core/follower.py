@@ -289,6 +289,7 @@ class Follower:
         # The last command sent with a plan, and when (vehicle clock) it takes effect.
         self._planned: tuple[float, VelocityCommand] | None = None
         self._release_until = -math.inf  # the tilt budget is released for a catch-up
+        self._chase_until = -math.inf  # ... for a target escaping either way, coasts included
 
     @property
     def tracking(self) -> TrackingConfig:
@@ -1168,7 +1169,11 @@ class Follower:
                     ) -> Callable[[FloatArray], FloatArray] | None:
         """The tilt budget on this frame's command; released for a catch-up
         (fan_core.control.catch_up) while the target is in sight (`track`, None while
-        coasting) and holding it in view would keep the follower behind."""
+        coasting) and holding it in view would keep the follower behind: until
+        `_release_until` while in sight. A release for a target that escapes either way
+        (no roll-out has it back in view) lasts until `_chase_until`, through the coast
+        that follows: the chase is what brings it back, and the budget on the lagging
+        prediction's pixel held the vehicle near rest while the target was gone."""
         cfg = self.servo_config
         budget = self._view_budget(intrinsics)
         if budget is None:
@@ -1178,6 +1183,8 @@ class Follower:
 
         def limit(command: FloatArray) -> FloatArray:
             held = budget.limit(command, velocity, target, position, yaw)
+            if t < self._chase_until:
+                return command
             if track is None or cfg.catch_up_out_s <= 0.0 or \
                     float(np.linalg.norm(held - command)) <= _HELD_MPS:
                 return held
@@ -1210,8 +1217,10 @@ class Follower:
                        _PLAN_STEP_S, height, None)
         if not worth_release(kept, free, _CATCH_UP_GAIN, max_out_s):
             return False
-        assert free.back_in_s is not None
-        self._release_until = start + free.back_in_s
+        if free.back_in_s is None:
+            self._chase_until = start + cfg.catch_up_horizon_s
+        else:
+            self._release_until = start + free.back_in_s
         return True
 
     def _plan_limit(self, intrinsics: CameraIntrinsics, vs: VehicleState) -> PlanLimit | None:

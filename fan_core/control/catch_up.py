@@ -16,12 +16,17 @@ causes (`ViewBudget.violation`), and how far the vehicle is from it. The followe
 budget when the free roll-out closes the gap (its mean distance a `gain` less), has the
 target back inside the margin by the horizon's end, and keeps it out of the image for at
 most `max_out_s` (what the prediction bridges: the tracker's re-detection looks where
-the prediction says). A release is kept for the free roll-out's whole excursion (until the
-target is predicted back in view), so noise on the pixel cannot flip the decision back and
-forth frame by frame. The follower's bound is `[servo] catch_up_out_s` less what a
-re-detection costs (measured: the interval after each frame the detector ran on): the
-time without a fix is the time out of the image and then a re-detection, so a slow
-detector (SAM, 1.7 s) never trades its target for a catch-up.
+the prediction says). Where neither roll-out has the target back in view by the
+horizon's end (a target pulling away faster than the budget lets the vehicle follow, and
+faster than a catch-up closes within the horizon), it is lost either way: the free one is
+taken where it ends nearer the target by the same fraction. A release is kept for the
+free roll-out's whole excursion (until the target is predicted back in view), so noise on
+the pixel cannot flip the decision back and forth frame by frame; a release for a target
+lost either way is kept for the whole horizon, through the coast after the loss, so the
+loss of the fix does not stop the chase. The follower's bound is `[servo] catch_up_out_s`
+less what a re-detection costs (measured: the interval after each frame the detector ran
+on): the time without a fix is the time out of the image and then a re-detection, so a
+slow detector (SAM, 1.7 s) never trades its target for a catch-up.
 """
 
 from __future__ import annotations
@@ -87,11 +92,15 @@ def worth_release(held: Outlook, free: Outlook, gain: float, max_out_s: float) -
     the gap by `gain`, a fraction, over the horizon with the target back in view, is left
     to it) and the free one does better by that fraction of the held one's mean distance,
     ends with the target inside the margin, and loses the view for at most `max_out_s`,
-    or no longer than the held roll-out would anyway."""
+    or no longer than the held roll-out would anyway. Where neither ends with the target
+    inside, the free one is taken if it ends nearer by the fraction (and is nearer on
+    the mean): the target is lost either way, and chased it is lost closer."""
     if max_out_s <= 0.0:
         return False
     if held.back_in_s is not None and held.last_m < (1.0 - gain) * held.first_m:
         return False
+    if held.back_in_s is None and free.back_in_s is None:
+        return free.last_m <= (1.0 - gain) * held.last_m and free.error_m < held.error_m
     if free.back_in_s is None or free.out_s > max(max_out_s, held.out_s):
         return False
     return free.error_m <= (1.0 - gain) * held.error_m

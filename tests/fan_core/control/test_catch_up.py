@@ -47,6 +47,17 @@ def test_a_target_pulling_away_at_the_edge_is_lost_held_and_caught_up_free():
     assert worth_release(held, free, gain=0.2, max_out_s=0.3)
 
 
+def test_a_target_escaping_either_way_is_chased_free():
+    """3.8 m/s, 1.8 m ahead, the vehicle at rest and clamped at 4 m/s: no roll-out has
+    the target back inside within the 2 s. Held, the vehicle is kept near rest while the
+    target leaves (the gap 1.8 -> 4 m); free, it ends under 2 m behind. Both lose it:
+    the free one loses it nearer, and is taken."""
+    held, free = _rollouts(1.8, 3.8, 0.0)
+    assert held.back_in_s is None and free.back_in_s is None
+    assert held.last_m > 3.9 and free.last_m < 2.0 and free.error_m < 0.6 * held.error_m
+    assert worth_release(held, free, gain=0.2, max_out_s=0.8)
+
+
 def test_an_approach_the_budget_only_slows_is_left_to_it():
     """A target at rest 1.8 m ahead: the budget's approach keeps it in view and closes
     the gap (1.8 -> 0.2 m in 2 s); the free one is faster but loses the view."""
@@ -82,6 +93,13 @@ def test_the_roll_outs_do_not_depend_on_the_resolution(width, height):
     (Outlook(1.5, 1.5, 1.5, 0.0, 0.0), Outlook(0.8, 1.5, 0.1, 1.2, 1.3), False),
     # ... unless held loses it for longer anyway
     (Outlook(2.0, 1.5, 1.8, 1.5, None), Outlook(0.8, 1.5, 0.1, 1.2, 1.3), True),
+    # held loses it, free brings it back nearer at the end, but the mean only 12 % less:
+    # left to the budget (taken, a car's releases before its 1 m corners lost it)
+    (Outlook(4.04, 3.47, 4.59, 0.7, None), Outlook(3.56, 3.46, 3.43, 0.8, 0.9), False),
+    # both lose it: free ends nearer by the gain
+    (Outlook(3.0, 2.5, 4.0, 1.0, None), Outlook(2.5, 2.5, 2.8, 1.0, None), True),
+    # ... or not
+    (Outlook(3.0, 2.5, 3.2, 1.0, None), Outlook(2.5, 2.5, 2.8, 1.0, None), False),
     # free not better by the gain
     (Outlook(1.5, 1.5, 1.5, 0.0, 0.0), Outlook(1.3, 1.5, 0.9, 0.3, 0.4), False),
 ])

@@ -344,6 +344,21 @@ def _drone_fast(d: dict[str, Any]) -> None:
     d["servo"]["max_speed_mps"] = 4.5
 
 
+def _drone_at(speed: float, height: float, altitude: float,
+              shipped_loop: bool = False) -> Callable[[dict[str, Any]], None]:
+    """The held-out drone's loop (or the shipped one's, `shipped_loop`) at `speed`,
+    `height` up, the follower at `altitude`: under way as following starts."""
+    def change(d: dict[str, Any]) -> None:
+        loop = d["targets"][0]["motion"]["waypoints"]
+        _drone_fast(d)
+        d["targets"][0]["motion"].update(speed_mps=speed, height_m=height)
+        if shipped_loop:
+            d["targets"][0]["motion"]["waypoints"] = loop
+        d["vehicle"]["altitude_m"] = altitude
+        d["servo"]["target_height_m"] = height
+    return change
+
+
 HARD_BRAKES = [[8.0, 0.0], [9.0, 3.0], [12.0, 3.0], [12.5, 0.0], [14.0, 0.0], [15.0, 3.0],
                [18.0, 3.0], [18.4, 0.0], [19.0, 0.0], [20.0, 2.5], [30.0, 2.5]]
 
@@ -415,6 +430,13 @@ def family() -> dict[str, tuple[Scenario, float]]:
     # targets at once).
     add("tunnel_8m_slowdown", "long_tunnel", _slows_inside, 32.0, TUNNEL_BOUNDS)
     add("twins_flank_exit", "long_tunnel", _twins_by_the_exit, 30.0, TUNNEL_BOUNDS)
+    # A seventh, the fast drone at other speeds, depths and loops (at 2.8 m/s starting
+    # 0.4 s later, 2.5 m/s on the shipped loop 3 m below and 3 m/s starting after
+    # following does met the targets; 3 m/s 4 m below on the held-out loop and 3.5 m/s 5 m
+    # below did not, as the two kept here).
+    add("drone_3p2mps_depth4", "fast_drone", _drone_at(3.2, 2.0, 6.0), 30.0)
+    add("drone_3mps_loop_depth3", "fast_drone", _drone_at(3.0, 1.5, 4.5, shipped_loop=True),
+        30.0)
     return f
 
 

@@ -24,16 +24,24 @@ FAMILY = family()
 NOT_YET: dict[str, str] = {
     "brick_thrown": "in view 0.877 (>= 0.95), tracking error 0.82 m (<= 0.3): throws out "
                     "of the image, and a gate miss mid-throw taken for an occlusion",
-    "drone_3mps_below": "in view 0.938, tracking error 0.95 m: the drone leaves the image "
-                        "as following starts, then 3 m/s against the 4 m/s clamp",
+    "drone_3mps_below": "in view 0.918, tracking error 0.85 m: the drone leaves the image "
+                        "as following starts, then 3 m/s against the 4 m/s clamp, lost "
+                        "again at the edge in its turns (no catch-up while it turns)",
     "slalom_2p5mps": "in view 0.898, tracking error 0.99 m: lost in the 1 m hairpin at "
                      "the east end (fast_car's class, docs/tracking.md, Limits)",
     "square_linear_1p5mps": "tracking error 0.32 m (<= 0.3): each instant 90 degree turn "
                             "a 1.5 m/s step the vehicle's velocity loop lags",
-    "drone_3mps": "in view 0.726, tracking error 2.17 m: under way at 3 m/s as following "
-                  "starts, 3 m below the camera, lost and found at the image's edge for "
-                  "13 s (the tilt budget holds the vehicle behind it; the catch-up is off "
-                  "for a turning target) until the altitude band has climbed; then 0.06-0.3 m",
+    "drone_3mps": "in view 0.847, tracking error 1.24 m: under way at 3 m/s as following "
+                  "starts, 3 m below the camera, chased, lost and found at the image's "
+                  "edge for 6 s (no catch-up while it turns), then held 2.5-3.8 m behind "
+                  "at the edge for 4 s (a catch-up's mean a fifth less is out of reach "
+                  "over that gap); then 0.05-0.3 m",
+    "drone_3p2mps_depth4": "in view 0.879, tracking error 0.91 m: 3.2 m/s, 4 m below, "
+                           "lost at the edge in its turns as drone_3mps (2.70 m, in view "
+                           "0.786 before the chase)",
+    "drone_3mps_loop_depth3": "in view 0.947, tracking error 0.63 m: the shipped loop's "
+                              "corners at 3 m/s, 3 m below (1.46 m, in view 0.859 before "
+                              "the chase)",
     "twins_flank_exit": "9 false-lock frames (0): perception's reports on the twin past "
                         "the exit, which the follower refused while the car was inside",
 }
@@ -102,6 +110,22 @@ def test_a_drone_pulling_away_is_caught_up(tmp_path: Path, catch_up_out_s: float
         assert s["target_in_view_fraction"] >= 0.95
     else:
         assert s["tracking_error_mean_m"] >= 1.2
+    assert s["false_lock_frames"] == 0
+
+
+def test_a_drone_escaping_either_way_is_chased(tmp_path: Path) -> None:
+    """A 3 m/s drone already under way, 3 m below the camera: at the image's edge no
+    roll-out, held or free, has it back in view within the catch-up's horizon, and the
+    budget held the vehicle near rest while it left, and again on the coast after each
+    loss (the lagging prediction's pixel still inside: 15 s, tracking error 4.0 m, in
+    view 0.45, lost 8.5 s). Chased free where that loses it nearer, through the coast
+    (fan_core.control.catch_up): 2.3 m, in view 0.69, lost 4.7 s."""
+    sc, _ = FAMILY["drone_3mps"]
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=15.0, progress=False,
+                                              record=False)).summary
+    assert s["tracking_error_mean_m"] <= 3.0
+    assert s["target_in_view_fraction"] >= 0.6
+    assert s["lost_time_s"] <= 6.5
     assert s["false_lock_frames"] == 0
 
 
