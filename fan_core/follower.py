@@ -197,6 +197,11 @@ class _Lookalike:
     last_seen: float
     sure: bool
 
+    def seen(self, m: GroundMeasurement) -> None:
+        """Seen again at `m`: its estimate follows it."""
+        self.filter.update(m)
+        self.last_seen = m.timestamp
+
 
 @dataclass
 class _Track:
@@ -747,8 +752,7 @@ class Follower:
             ppm = pixels_per_metre(m.position, intrinsics, pose, h)
             size_m = math.sqrt(look.area_px) / ppm if ppm else 0.0
             if known is not None:
-                known.filter.update(m)
-                known.last_seen = t
+                known.seen(m)
                 known.size_m = size_m or known.size_m
                 known.sure = known.sure or sure
             elif len(self._lookalikes) < _MAX_LOOKALIKES:
@@ -996,8 +1000,7 @@ class Follower:
         if known is not None:
             # Seen to stay put again: its estimate stays where it is (else its spread,
             # grown unseen, soon matches reports anywhere).
-            known.filter.update(m)
-            known.last_seen = t
+            known.seen(m)
         elif len(self._lookalikes) < _MAX_LOOKALIKES:
             size_px = result.size_px or _mask_size_px(result.target)
             f = self._new_filter()
@@ -1176,15 +1179,13 @@ class Follower:
         prediction's pixel held the vehicle near rest while the target was gone."""
         cfg = self.servo_config
         budget = self._view_budget(intrinsics)
-        if budget is None:
+        if budget is None or t < self._chase_until:
             return None
         target = np.array([est.position[0], est.position[1], cfg.target_height_m])
         velocity, position, yaw = vs.velocity[:2].copy(), vs.position.copy(), vs.yaw
 
         def limit(command: FloatArray) -> FloatArray:
             held = budget.limit(command, velocity, target, position, yaw)
-            if t < self._chase_until:
-                return command
             if track is None or cfg.catch_up_out_s <= 0.0 or \
                     float(np.linalg.norm(held - command)) <= _HELD_MPS:
                 return held

@@ -337,25 +337,20 @@ def _twins_by_the_exit(d: dict[str, Any]) -> None:
          "size": [0.3, 0.3, 0.3]}]
 
 
-def _drone_fast(d: dict[str, Any]) -> None:
-    """The held-out drone's loop at 3 m/s, already under way as following starts."""
-    _drone(d)
-    d["targets"][0]["motion"].update(speed_mps=3.0, accel_mps2=2.5)
-    d["servo"]["max_speed_mps"] = 4.5
-
-
 def _drone_at(speed: float, height: float, altitude: float,
               shipped_loop: bool = False) -> Callable[[dict[str, Any]], None]:
     """The held-out drone's loop (or the shipped one's, `shipped_loop`) at `speed`,
-    `height` up, the follower at `altitude`: under way as following starts."""
+    `height` up, the follower at `altitude` (clamped at 4.5 m/s): under way as following
+    starts."""
     def change(d: dict[str, Any]) -> None:
         loop = d["targets"][0]["motion"]["waypoints"]
-        _drone_fast(d)
-        d["targets"][0]["motion"].update(speed_mps=speed, height_m=height)
+        _drone(d)
+        d["targets"][0]["motion"].update(speed_mps=speed, height_m=height, accel_mps2=2.5)
         if shipped_loop:
             d["targets"][0]["motion"]["waypoints"] = loop
         d["vehicle"]["altitude_m"] = altitude
         d["servo"]["target_height_m"] = height
+        d["servo"]["max_speed_mps"] = 4.5
     return change
 
 
@@ -420,7 +415,7 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("car_3p5mps_r4", "fast_car", _car_loop(3.5, 4.0, half_x=7.0, half_y=5.0), 30.0)
     add("tunnel_12m_straight", "long_tunnel", _long_straight_tunnel, 40.0, TUNNEL_BOUNDS)
     add("canopies_2mps", "twin_crossing", _canopies, 30.0, TUNNEL_BOUNDS)
-    add("drone_3mps", "fast_drone", _drone_fast, 30.0)
+    add("drone_3mps", "fast_drone", _drone_at(3.0, 2.0, 5.0), 30.0)
     # A fifth: the tunnels at other headings than the world's axes.
     add("tunnel_12m_yaw45", "long_tunnel", _rotated(_long_straight_tunnel, 45.0), 40.0,
         TUNNEL_BOUNDS)

@@ -120,9 +120,7 @@ def test_a_drone_escaping_either_way_is_chased(tmp_path: Path) -> None:
     loss (the lagging prediction's pixel still inside: 15 s, tracking error 4.0 m, in
     view 0.45, lost 8.5 s). Chased free where that loses it nearer, through the coast
     (fan_core.control.catch_up): 2.3 m, in view 0.69, lost 4.7 s."""
-    sc, _ = FAMILY["drone_3mps"]
-    s = run_scenario(sc, tmp_path, RunOptions(duration_s=15.0, progress=False,
-                                              record=False)).summary
+    s = _short("drone_3mps", tmp_path)
     assert s["tracking_error_mean_m"] <= 3.0
     assert s["target_in_view_fraction"] >= 0.6
     assert s["lost_time_s"] <= 6.5
