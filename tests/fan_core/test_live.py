@@ -38,7 +38,10 @@ def _config(queries: tuple[QuerySpec, ...]) -> FollowerConfig:
     return FollowerConfig(
         perception=PerceptionConfig(target_label="target", queries=queries, alpha=0.6,
                                     min_area_px=20),
-        servo=ServoConfig(kp=1.0, filter_cutoff_hz=5.0),
+        # No feedforward: the video's square does not move as the vehicle flies, which
+        # reads as a target fleeing at the vehicle's speed; chasing it, the command would
+        # run away and turn with timing noise instead of showing the image-to-world signs.
+        servo=ServoConfig(kp=1.0, filter_cutoff_hz=5.0, feedforward=False),
     )
 
 
