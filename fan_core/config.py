@@ -236,7 +236,8 @@ class TrackingConfig(StrictModel):
     cover_tolerance: StrictFloat = Field(
         0.06, gt=0.0, le=1.0,
         description="... the prediction lies on the cover while the mean colour about it "
-        "differs from the cover's by at most this (RMS over R, G, B in 0-1); a cover "
+        "differs from the cover's by at most this (RMS over R, G, B in 0-1; in proportion "
+        "for a cover darker than daylit ground, mean 0.25); a cover "
         "differs from the ground in hue by more than this (RMS of each channel over the "
         "channels' mean) or in brightness by more than 1.6x")
     search_hover_s: StrictFloat = Field(

@@ -448,6 +448,12 @@ class Follower:
                                          hidden_accel_std_mps2=cfg.hidden_accel_std_mps2,
                                          max_speed_mps=cfg.max_speed_mps))
 
+    def _lookalike_filter(self, m: GroundMeasurement) -> TargetFilter:
+        """A look-alike's estimator, started at `m` (its velocity unknown)."""
+        f = self._new_filter()
+        f.initialize(m, velocity_std_mps=0.5 * self.tracking.max_speed_mps)
+        return f
+
     def _measure(self, result: PerceptionStep, pixel: tuple[float, float],
                  intrinsics: CameraIntrinsics, pose: Pose, t: float
                  ) -> GroundMeasurement | None:
@@ -756,9 +762,7 @@ class Follower:
                 known.size_m = size_m or known.size_m
                 known.sure = known.sure or sure
             elif len(self._lookalikes) < _MAX_LOOKALIKES:
-                f = self._new_filter()
-                f.initialize(m, velocity_std_mps=0.5 * cfg.max_speed_mps)
-                self._lookalikes.append(_Lookalike(f, size_m, t, sure))
+                self._lookalikes.append(_Lookalike(self._lookalike_filter(m), size_m, t, sure))
         self._lookalikes = [k for k in self._lookalikes
                             if t - k.last_seen <= cfg.lookalike_memory_s]
 
@@ -807,15 +811,18 @@ class Follower:
     def _avoid_zones(self, intrinsics: CameraIntrinsics, pose: Pose, t: float
                      ) -> tuple[tuple[float, float, float], ...]:
         """Known look-alikes projected into the frame: (u, v, radius), the radius half
-        their size plus their uncertainty, at most their size. Beyond the coast bounds
-        (the prediction no longer trusted) only the sure ones."""
+        their size plus their uncertainty, at most their size (`_zone_m`). Beyond the
+        coast bounds (the prediction no longer trusted) only the sure ones."""
         if not self._lookalikes:
             return ()  # the common case: no prediction to check
         h = self.servo_config.target_height_m
         # A target lost in plain view (pushed, or manoeuvring past its gate) is as
         # untrusted beyond the bounds as a hidden one: else the target itself, once
         # recorded as a look-alike outside a run-away prediction, is avoided for good.
-        trusted = self._track is None or self._may_coast(t)
+        track = self._track
+        trusted = track is None or self._may_coast(t)
+        target = track.filter.peek(t).position if track is not None and \
+            track.filter.initialized else None
         zones = []
         for k in self._lookalikes:
             if not (k.sure or trusted):
@@ -826,10 +833,29 @@ class Follower:
             if got is None or ppm is None:
                 continue
             (u, v), cov_px = got
-            spread = 2.0 * math.sqrt(max(float(np.linalg.eigvalsh(cov_px)[-1]), 0.0))
-            radius = min(math.hypot(0.5 * k.size_m * ppm, spread), k.size_m * ppm)
-            zones.append((u, v, radius))
+            spread_m = 2.0 * math.sqrt(max(float(np.linalg.eigvalsh(cov_px)[-1]), 0.0)) / ppm
+            zones.append((u, v, self._zone_m(k, est.position, spread_m, target) * ppm))
         return tuple(zones)
+
+    def _zone_m(self, k: _Lookalike, place: FloatArray, spread_m: float,
+                target: FloatArray | None) -> float:
+        """A look-alike's avoided radius (m) about its estimate `place`: half its size plus
+        its uncertainty (`spread_m`), at most its size; where the target is predicted
+        (`target`) clear of it, at least `gate_min_m` (a report that near is taken for the
+        look-alike, `_nearest_lookalike`), up to half the two's sizes together (nearer,
+        they would overlap).
+        Capped at its own size, a small brick's zone was 4 px, and its centroid, jumping 5 px
+        under an estimated pose at dusk, was reported as the car coming out of a tunnel;
+        grown where the target is predicted, a drone recorded as its own look-alike was
+        avoided (`drone_up_down` under `paper_dino` seed 2: 0.48 -> 1.44 m)."""
+        near = min(math.hypot(0.5 * k.size_m, spread_m), k.size_m)
+        track = self._track
+        if target is None or track is None:
+            return near
+        apart = 0.5 * (k.size_m + track.size_m)
+        if float(np.linalg.norm(place - target)) < apart + 0.5 * track.size_m:
+            return near
+        return max(near, min(self.tracking.gate_min_m, apart))
 
     # -- command -----------------------------------------------------------------------
     def _act(self, frame: Frame, vs: VehicleState, result: PerceptionStep,
@@ -996,16 +1022,22 @@ class Follower:
         if not track.cover.refuse(t, m.position, track.filter.peek(t).velocity,
                                   track.size_m):
             return
+        # As a look-alike's report, with its centroid's noise (as `_observe_lookalikes`
+        # takes it), not the target's allowance for a hidden part: a small object reads
+        # as a mostly hidden target, and updated with that noise a brick's estimate stayed
+        # where its velocity had carried it, off the brick.
+        size_px = result.size_px or _mask_size_px(result.target)
+        if ppm:
+            noise_m = max(self.tracking.centroid_noise * size_px, 0.5) / ppm
+            m = GroundMeasurement(m.timestamp, m.position, noise_m ** 2 * np.eye(2))
         known = self._nearest_lookalike(m)
         if known is not None:
             # Seen to stay put again: its estimate stays where it is (else its spread,
             # grown unseen, soon matches reports anywhere).
             known.seen(m)
         elif len(self._lookalikes) < _MAX_LOOKALIKES:
-            size_px = result.size_px or _mask_size_px(result.target)
-            f = self._new_filter()
-            f.initialize(m, velocity_std_mps=0.5 * self.tracking.max_speed_mps)
-            self._lookalikes.append(_Lookalike(f, size_px / ppm if ppm else 0.0, t, False))
+            self._lookalikes.append(_Lookalike(self._lookalike_filter(m),
+                                               size_px / ppm if ppm else 0.0, t, False))
 
     def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
         """Was the target lost at (or beyond) the image's border rather than hidden? Then

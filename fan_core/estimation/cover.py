@@ -60,8 +60,18 @@ def patch_colour(image: ImageU8, pixel: tuple[float, float],
 
 def same_cover(cover: FloatArray, colour: FloatArray, tolerance: float) -> bool:
     """Is `colour` the cover's (RMS difference over the channels, 0-1, within
-    `tolerance`)?"""
-    return float(np.sqrt(np.mean((np.asarray(colour) - np.asarray(cover)) ** 2))) <= tolerance
+    `cover_tolerance`)?"""
+    rms = float(np.sqrt(np.mean((np.asarray(colour) - np.asarray(cover)) ** 2)))
+    return rms <= cover_tolerance(cover, tolerance)
+
+
+def cover_tolerance(cover: FloatArray, tolerance: float) -> float:
+    """The RMS difference from the `cover`'s colour within which a colour is the cover's:
+    `tolerance` for a cover as bright as daylit ground (_LIT) or brighter, in proportion
+    below. Light scales every colour alike, so a fixed tolerance widens with the dark: at
+    dusk a tunnel's roof (mean 0.11) and the grass beside it (0.07) lay 0.04 apart, the
+    grass was taken for the roof, and a brick on it for the car coming out."""
+    return tolerance * min(1.0, float(np.mean(cover)) / _LIT)
 
 
 def same_cover_in_other_light(cover: FloatArray, colour: FloatArray, tolerance: float) -> bool:
@@ -111,6 +121,7 @@ _LIGHT_RATIO = 1.6  # light alone changes the ground's brightness by less than t
 # cover of the ground's hue differs from it in brightness by more than _LIGHT_RATIO).
 _COVER_LIGHT_RATIO = 1.3
 _DARK = 0.02  # mean RGB below this: too dark for a hue
+_LIT = 0.25  # mean RGB of a cover in daylight, at least (0.26-0.56 in the shipped scenes)
 # A passage: a cover this many times longer than wide (a tunnel's roof, not a canopy),
 # no wider than this many target sizes (too narrow to turn under), its axis within this
 # angle of the target's motion (driven along, not across as under a bridge's deck; a car
@@ -158,7 +169,7 @@ def find_passage(image: ImageU8, seed_px: tuple[float, float], cover: FloatArray
     side = 2 * math.floor(max(radius_px, 0.5)) + 1
     mean = cv2.blur(image[..., :3], (side, side)).astype(np.float32) / 255.0
     rms = np.sqrt(np.mean((mean - np.asarray(cover, dtype=np.float32)) ** 2, axis=2))
-    mask = (rms <= tolerance).astype(np.uint8)
+    mask = (rms <= cover_tolerance(cover, tolerance)).astype(np.uint8)
     if not mask[v, u]:
         return None
     # A patch astride the cover's edge is not its colour: the edge lies up to a patch

@@ -911,3 +911,65 @@ def test_the_feedforward_takes_the_measured_noise_estimate_only_on_clean_dense_r
         truth = 3.0 * np.array([-math.sin(a), math.cos(a)])
         assert np.linalg.norm(used.velocity - truth) < \
             0.5 * np.linalg.norm(calm.velocity - truth)
+
+
+class JitteringLookalike(ProjectingPerception):
+    """Reports one parked look-alike with its centroid off by `jitter_m` (uniform, seeded)
+    on every frame, as an estimated pose casts it."""
+
+    def __init__(self, vehicle: KinematicVehicle, jitter_m: float) -> None:
+        super().__init__(vehicle)
+        self.place = np.array([1.0, 0.6, 0.0])
+        self.jitter_m = jitter_m
+        self.rng = np.random.default_rng(0)
+
+    def process(self, frame: Frame, prior=None) -> FakeResult:
+        if self.lookalikes:
+            self.lookalikes = [self.place + np.append(
+                self.rng.uniform(-self.jitter_m, self.jitter_m, 2), 0.0)]
+        return super().process(frame, prior)
+
+
+def _zone_after(jitter_m: float) -> tuple[float, float, float, JitteringLookalike]:
+    """The look-alike's avoid zone (u, v, radius) after 1 s of its jittering reports."""
+    vehicle = KinematicVehicle()
+    perception = JitteringLookalike(vehicle, jitter_m)
+    follower = Follower(vehicle, perception, ServoConfig(kp=1.2, max_speed_mps=3.0),
+                        altitude_m=4.0)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    perception.lookalikes = [perception.place]
+    _run(follower, vehicle, perception, 1.0)
+    (u, v, r), = perception.priors[-1].avoid_px
+    return u, v, r, perception
+
+
+@pytest.mark.parametrize("jitter_m", [0.0, 0.08])
+def test_a_small_lookalikes_zone_covers_its_jittering_reports(jitter_m):
+    """A brick parked by a tunnel at dusk, its centroid jumping 5 px under an estimated
+    pose: its zone, capped at its own size, was 4 px across, and the brick was reported
+    for the car coming out beside it. The zone is at least the look-alike gate's floor
+    (gate_min_m, 0.3 m), as far as the two would not overlap (half their sizes together:
+    5 px squares here, 0.19 m each; the zone was 2.7 px)."""
+    u, v, r, perception = _zone_after(jitter_m)
+    pu, pv = perception._pixel(perception.place)
+    ppm = K.fy / 4.0  # pixels per metre on the ground 4 m below
+    assert math.hypot(u - pu, v - pv) <= 0.1 * ppm
+    assert r >= 0.18 * ppm
+    prior = perception.priors[-1]
+    assert prior.avoided((u + 0.15 * ppm, v)) and not prior.avoided(
+        perception._pixel(perception.target))
+
+
+@pytest.mark.parametrize("place,zone_m", [
+    ((1.0, 0.0), 0.28),  # clear of the target: gate_min_m, up to half the two's sizes
+    ((0.3, 0.0), 0.08),  # by the target's prediction: half its own size
+    ((0.0, 0.0), 0.08),
+])
+def test_a_lookalikes_zone_grows_only_clear_of_the_targets_prediction(place, zone_m):
+    """Grown where the target is predicted, a drone recorded as its own look-alike was
+    avoided (`drone_up_down` under paper_dino seed 2: 0.48 -> 1.44 m)."""
+    _, _, follower = _make()
+    follower._track = _Track(TargetFilter(), size_m=0.4)
+    brick = _Lookalike(TargetFilter(), size_m=0.16, last_seen=0.0, sure=True)
+    assert follower._zone_m(brick, np.array(place), 0.0, np.zeros(2)) == pytest.approx(zone_m)

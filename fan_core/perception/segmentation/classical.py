@@ -11,6 +11,8 @@ segment() returns two kinds of candidate masks, as SAM returns parts and wholes:
   pixels (closed by a pixel) are whole objects, a red car with its black wheels and
   windows in one mask.
 Masks of at least `min_area_px` are returned, objects first, then regions by area.
+Both see a dark frame (dusk) brought up to a daylit mean first, as a camera's
+auto-exposure would: the thresholds are colour distances, which the dark squeezes.
 
 segment_prompt(): a click returns the object under it (else the region); a box runs
 GrabCut on a crop around the box (falling back to the regions that lie inside the box).
@@ -29,6 +31,13 @@ from fan_core.types import BoolArray, FloatArray, ImageU8
 
 IntArray = npt.NDArray[np.int64]
 _SHIFTS = ((0, 1), (0, -1), (1, 0), (-1, 0))
+# A frame darker than this (mean RGB, 0-1; daylit scenes 0.34-0.35) is brightened to it
+# before the edges and colours are judged, by at most _MAX_GAIN: the thresholds are Lab
+# distances, which the dark squeezes (at dusk, mean 0.09, a red car's edge against the
+# grass fell under the edge threshold and its colour among the ground's, so a click on it
+# took the whole frame).
+_LIT_MEAN = 0.25
+_MAX_GAIN = 4.0
 
 
 class ClassicalSegmenter(Segmenter):
@@ -69,8 +78,9 @@ class ClassicalSegmenter(Segmenter):
         h, w = max(1, big_h // self.scale), max(1, big_w // self.scale)
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
         small = cv2.medianBlur(small, 3)  # removes speckle texture, keeps object edges
-        lab = np.asarray(cv2.cvtColor(small.astype(np.float32) * np.float32(1.0 / 255.0),
-                                      cv2.COLOR_RGB2Lab), dtype=np.float32)
+        rgb = small.astype(np.float32) * np.float32(1.0 / 255.0)
+        rgb = np.minimum(rgb * np.float32(_exposure_gain(rgb)), np.float32(1.0))
+        lab = np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2Lab), dtype=np.float32)
         lab[:, :, 0] *= np.float32(self.lightness_weight)
         return lab
 
@@ -264,6 +274,13 @@ def _component_at(mask: BoolArray, point: tuple[float, float]) -> BoolArray:
     if k == 0:
         k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     return comp == k
+
+
+def _exposure_gain(rgb: npt.NDArray[np.float32]) -> float:
+    """The gain that lifts a dark frame (`rgb` 0-1) to _LIT_MEAN, as a camera's
+    auto-exposure would; 1 for a frame that bright or brighter."""
+    mean = float(rgb.mean())
+    return float(np.clip(_LIT_MEAN / max(mean, 1e-6), 1.0, _MAX_GAIN))
 
 
 def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from fan_core.control.servo import CameraMount
 from fan_core.estimation.cover import (
     CoverWatch,
     Seen,
+    cover_tolerance,
     find_passage,
     patch_colour,
     same_cover,
@@ -52,6 +53,24 @@ def test_a_patch_not_wholly_in_the_image_has_no_colour(pixel):
 def test_same_cover_is_an_rms_difference_within_the_tolerance(delta, tolerance, same):
     cover = np.array([0.7, 0.7, 0.76])
     assert same_cover(cover, cover + delta, tolerance) is same
+
+
+@pytest.mark.parametrize("colour,same", [
+    ((0.106, 0.108, 0.111), True),  # the roof 5 % darker further on
+    ((0.075, 0.089, 0.059), False),  # the grass beside it: 0.042 off, within 0.06
+    ((0.150, 0.024, 0.022), False),  # the car
+])
+def test_a_dark_cover_has_a_tolerance_in_proportion(colour, same):
+    """At dusk a tunnel's roof is a fifth as bright as by day: a fixed RMS tolerance took
+    the grass beside it for the roof (a brick on it for the car coming out)."""
+    roof = np.array([0.112, 0.114, 0.117])
+    assert same_cover(roof, np.array(colour), 0.06) is same
+
+
+@pytest.mark.parametrize("cover,tolerance", [((0.7, 0.7, 0.76), 0.06), ((0.25, 0.25, 0.25), 0.06),
+                                             ((0.1, 0.1, 0.1), 0.024), ((0.0, 0.0, 0.0), 0.0)])
+def test_the_tolerance_holds_for_a_daylit_cover_and_shrinks_with_the_dark(cover, tolerance):
+    assert cover_tolerance(np.array(cover), 0.06) == pytest.approx(tolerance)
 
 
 @pytest.mark.parametrize("dt,moved,verdict", [

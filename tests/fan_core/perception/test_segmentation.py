@@ -84,3 +84,19 @@ def test_prompt_errors(scene) -> None:
         seg.segment_prompt(image, point=(500.0, 10.0))
     with pytest.raises(ValueError, match="scale"):
         ClassicalSegmenter(scale=0)
+
+
+@pytest.mark.parametrize("light", [1.0, 0.5, 0.22])  # 0.22: a frame's mean 0.09
+def test_a_click_takes_the_object_in_dim_light(scene, light: float) -> None:
+    """At dusk (a frame's mean 0.09 of 1, a daylit one's 0.34) colour differences shrink
+    with the light: without the frame brought up to a daylit mean first, a red car's
+    blurred edge against the grass fell under the edge threshold and its colour among the
+    ground's, and a click on it took the whole frame."""
+    import cv2
+
+    image, masks = scene(car_x=120.0, car_y=60.0)
+    dim = cv2.blur(image.astype(np.float32) * light, (3, 3))
+    noise = np.random.default_rng(0).normal(0.0, 1.5, dim.shape)
+    dim = np.clip(dim + noise, 0, 255).astype(np.uint8)
+    mask = ClassicalSegmenter().segment_prompt(dim, point=(120.0, 60.0))
+    assert mask_iou(mask, masks["car"]) >= 0.8

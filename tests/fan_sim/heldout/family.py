@@ -10,7 +10,8 @@ the tunnel, a tree's canopy, a blue car among a red car and a blue box. A third 
 fourth (docs/tracking.md, *Held out*) add the look-alikes at dusk, a 3.5 m/s car on 4 m
 corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fifth the
 12 m tunnel turned 45 degrees; a sixth a car that slows down inside a tunnel and twins
-parked either side of a tunnel's exit.
+parked either side of a tunnel's exit; a seventh the fast drone at other speeds and
+depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel).
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -270,10 +271,26 @@ def _decoys(d: dict[str, Any]) -> None:
          "color": [0.1, 0.3, 0.9]}]
 
 
-def _dusk(d: dict[str, Any]) -> None:
-    """The shipped look-alikes at dusk: a low, weak sun and little sky light, the car's
-    sides in shadow."""
-    d["world"]["light"] = {"intensity": 0.35, "ambient": 0.12, "elevation_deg": 25.0}
+def _light(**light: float) -> Callable[[dict[str, Any]], None]:
+    """`[world.light]` set to `light` (the sun's intensity and elevation, the ambient
+    light, clouds)."""
+    def change(d: dict[str, Any]) -> None:
+        d["world"]["light"] = dict(light)
+    return change
+
+
+def _ground(kind: str, lines: bool = False) -> Callable[[dict[str, Any]], None]:
+    """The ground a texture made by code (`grass`, `asphalt`, `gravel`), lane lines on it."""
+    def change(d: dict[str, Any]) -> None:
+        d["world"]["ground"] = {"type": kind, "lines": lines}
+    return change
+
+
+def _both(*changes: Callable[[dict[str, Any]], None]) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        for c in changes:
+            c(d)
+    return change
 
 
 def _canopies(d: dict[str, Any]) -> None:
@@ -406,7 +423,9 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("stop_in_tunnel", "twin_crossing", _stop_in_tunnel, 32.0, TUNNEL_BOUNDS)
     add("tree_over_path", "twin_crossing", _tree, 30.0, TUNNEL_BOUNDS)
     add("blue_car_decoys", "fast_car", _decoys, 30.0)
-    add("distractors_dusk", "distractors", _dusk, 30.0, TUNNEL_BOUNDS)
+    # At dusk: a low, weak sun and little sky light, the car's sides in shadow.
+    add("distractors_dusk", "distractors",
+        _light(intensity=0.35, ambient=0.12, elevation_deg=25.0), 30.0, TUNNEL_BOUNDS)
     # A fourth, from probing new classes once the third was met (a 3.5 m/s car on 4 m
     # corners, a 12 m tunnel, a 6 m tunnel at 2.5 m/s, twins crossing at 2 m/s or
     # overtaking, a twin driving away from the exit, stop-and-go through the tunnel,
@@ -431,6 +450,19 @@ def family() -> dict[str, tuple[Scenario, float]]:
     # below did not, as the two kept here).
     add("drone_3p2mps_depth4", "fast_drone", _drone_at(3.2, 2.0, 6.0), 30.0)
     add("drone_3mps_loop_depth3", "fast_drone", _drone_at(3.0, 1.5, 4.5, shipped_loop=True),
+        30.0)
+    # An eighth, other light and ground (grass under the shipped loop and a low sun's long
+    # shadows over the parked twin met the targets at once): the twin crossing at dusk,
+    # the shipped loop by night, clouds over the look-alikes, the twin on asphalt, a 2 m/s
+    # loop on gravel with lane lines.
+    add("dusk_twin_crossing", "twin_crossing",
+        _light(intensity=0.3, ambient=0.1, elevation_deg=20.0), 30.0, TUNNEL_BOUNDS)
+    add("night_rc_car", "rc_car", _light(intensity=0.15, ambient=0.06, elevation_deg=15.0),
+        30.0, TUNNEL_BOUNDS)
+    add("clouds_distractors", "distractors", _light(cloud_depth=0.8, cloud_period_s=8.0),
+        30.0, TUNNEL_BOUNDS)
+    add("asphalt_twin_crossing", "twin_crossing", _ground("asphalt"), 30.0, TUNNEL_BOUNDS)
+    add("gravel_lines_car2", "fast_car", _both(_car_loop(2.0, 2.0), _ground("gravel", True)),
         30.0)
     return f
 

@@ -44,6 +44,9 @@ NOT_YET: dict[str, str] = {
                               "the chase)",
     "twins_flank_exit": "9 false-lock frames (0): perception's reports on the twin past "
                         "the exit, which the follower refused while the car was inside",
+    "night_rc_car": "1 false-lock frame (0): the reported mask on the tunnel's roof as the "
+                    "car goes under (4.41 m, in view 0.329 before the segmenter's "
+                    "exposure gain: the click on the car took the whole frame)",
 }
 
 
@@ -293,3 +296,23 @@ def test_a_car_that_turned_under_a_canopy_is_found_again_under_the_realistic_pro
     assert s["false_lock_frames"] == 0
     hidden = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert len(hidden) >= 3 and all(o["reacquired_after_s"] is not None for o in hidden)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_look_alikes_at_dusk_are_not_taken_under_the_realistic_profile(tmp_path: Path,
+                                                                       seed: int) -> None:
+    """paper_dino, the shipped look-alikes at dusk (a frame's mean 0.09 of 1, by day 0.34).
+    Seed 2: the click on the car took the whole frame (the segmenter's Lab thresholds
+    squeezed by the dark), the ground was followed all run (5.39 m, in view 0.353).
+    Seeds 0 / 1: the tunnel's roof and the grass lay 0.04 apart, within the cover's fixed
+    tolerance, so a brick beside the tunnel was taken for the car coming out (144 / 159
+    false-lock frames, never reacquired, in view 0.775 / 0.777); the brick refused, its
+    avoided place drifted off it with the velocity its jittering centroid gave it and
+    perception reported it again on 3-11 frames. Now: 0.23-0.25 m, in view >= 0.991."""
+    s = _realistic("distractors_dusk", seed, tmp_path)
+    assert s["target_in_view_fraction"] >= 0.95
+    assert s["false_lock_frames"] == 0
+    assert s["tracking_error_mean_m"] <= 0.35
+    (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
+    assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
