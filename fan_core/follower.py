@@ -843,11 +843,11 @@ class Follower:
         its uncertainty (`spread_m`), at most its size; where the target is predicted
         (`target`) clear of it, at least `gate_min_m` (a report that near is taken for the
         look-alike, `_nearest_lookalike`), up to half the two's sizes together (nearer,
-        they would overlap).
-        Capped at its own size, a small brick's zone was 4 px, and its centroid, jumping 5 px
-        under an estimated pose at dusk, was reported as the car coming out of a tunnel;
-        grown where the target is predicted, a drone recorded as its own look-alike was
-        avoided (`drone_up_down` under `paper_dino` seed 2: 0.48 -> 1.44 m)."""
+        they would overlap). Capped at its own size, a small brick's zone was 4 px, and its
+        centroid, jumping 5 px under an estimated pose at dusk, was reported as the car
+        coming out of a tunnel; grown where the target is predicted, a drone recorded as
+        its own look-alike was avoided (`drone_up_down` under `paper_dino` seed 2: 0.48 ->
+        1.44 m)."""
         near = min(math.hypot(0.5 * k.size_m, spread_m), k.size_m)
         track = self._track
         if target is None or track is None:

@@ -79,7 +79,9 @@ class ClassicalSegmenter(Segmenter):
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
         small = cv2.medianBlur(small, 3)  # removes speckle texture, keeps object edges
         rgb = small.astype(np.float32) * np.float32(1.0 / 255.0)
-        rgb = np.minimum(rgb * np.float32(_exposure_gain(rgb)), np.float32(1.0))
+        gain = _exposure_gain(rgb)
+        if gain > 1.0:
+            rgb = np.minimum(rgb * np.float32(gain), np.float32(1.0))
         lab = np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2Lab), dtype=np.float32)
         lab[:, :, 0] *= np.float32(self.lightness_weight)
         return lab
