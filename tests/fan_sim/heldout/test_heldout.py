@@ -308,8 +308,9 @@ def test_look_alikes_at_dusk_are_not_taken_under_the_realistic_profile(tmp_path:
     Seeds 0 / 1: the tunnel's roof and the grass lay 0.04 apart, within the cover's fixed
     tolerance, so a brick beside the tunnel was taken for the car coming out (144 / 159
     false-lock frames, never reacquired, in view 0.775 / 0.777); the brick refused, its
-    avoided place drifted off it with the velocity its jittering centroid gave it and
-    perception reported it again on 3-11 frames. Now: 0.23-0.25 m, in view >= 0.991."""
+    avoided zone was 4 px across and its estimate, updated with a hidden car's noise,
+    stayed off it, and perception reported it again on 3-11 frames. Now: 0.23-0.26 m, in
+    view >= 0.991."""
     s = _realistic("distractors_dusk", seed, tmp_path)
     assert s["target_in_view_fraction"] >= 0.95
     assert s["false_lock_frames"] == 0
