@@ -454,6 +454,11 @@ class Follower:
         f.initialize(m, velocity_std_mps=0.5 * self.tracking.max_speed_mps)
         return f
 
+    def _lookalike_noise_px(self, size_px: float) -> float:
+        """A look-alike's centroid noise (px): `centroid_noise` of its size, at least half
+        a pixel."""
+        return max(self.tracking.centroid_noise * size_px, 0.5)
+
     def _measure(self, result: PerceptionStep, pixel: tuple[float, float],
                  intrinsics: CameraIntrinsics, pose: Pose, t: float
                  ) -> GroundMeasurement | None:
@@ -750,7 +755,7 @@ class Follower:
         h = self.servo_config.target_height_m
         sure = result.state is PerceptionState.TRACKING and len(result.target) > 0
         for look in result.lookalikes:
-            noise_px = max(cfg.centroid_noise * math.sqrt(look.area_px), 0.5)
+            noise_px = self._lookalike_noise_px(math.sqrt(look.area_px))
             m = ground_measurement(look.centroid, t, intrinsics, pose, h, noise_px)
             if m is None:
                 continue
@@ -823,6 +828,7 @@ class Follower:
         trusted = track is None or self._may_coast(t)
         target = track.filter.peek(t).position if track is not None and \
             track.filter.initialized else None
+        target_size_m = track.size_m if track is not None else 0.0
         zones = []
         for k in self._lookalikes:
             if not (k.sure or trusted):
@@ -834,26 +840,26 @@ class Follower:
                 continue
             (u, v), cov_px = got
             spread_m = 2.0 * math.sqrt(max(float(np.linalg.eigvalsh(cov_px)[-1]), 0.0)) / ppm
-            zones.append((u, v, self._zone_m(k, est.position, spread_m, target) * ppm))
+            radius_m = self._zone_m(k, est.position, spread_m, target, target_size_m)
+            zones.append((u, v, radius_m * ppm))
         return tuple(zones)
 
     def _zone_m(self, k: _Lookalike, place: FloatArray, spread_m: float,
-                target: FloatArray | None) -> float:
+                target: FloatArray | None, target_size_m: float) -> float:
         """A look-alike's avoided radius (m) about its estimate `place`: half its size plus
-        its uncertainty (`spread_m`), at most its size; where the target is predicted
-        (`target`) clear of it, at least `gate_min_m` (a report that near is taken for the
-        look-alike, `_nearest_lookalike`), up to half the two's sizes together (nearer,
-        they would overlap). Capped at its own size, a small brick's zone was 4 px, and its
-        centroid, jumping 5 px under an estimated pose at dusk, was reported as the car
-        coming out of a tunnel; grown where the target is predicted, a drone recorded as
-        its own look-alike was avoided (`drone_up_down` under `paper_dino` seed 2: 0.48 ->
-        1.44 m)."""
+        its uncertainty (`spread_m`), at most its size; where the target (`target_size_m`
+        across) is predicted at `target`, clear of it, at least `gate_min_m` (a report that
+        near is taken for the look-alike, `_nearest_lookalike`), up to half the two's sizes
+        together (nearer, they would overlap). Capped at its own size, a small brick's zone
+        was 4 px, and its centroid, jumping 5 px under an estimated pose at dusk, was
+        reported as the car coming out of a tunnel; grown where the target is predicted, a
+        drone recorded as its own look-alike was avoided (`drone_up_down` under
+        `paper_dino` seed 2: 0.48 -> 1.44 m)."""
         near = min(math.hypot(0.5 * k.size_m, spread_m), k.size_m)
-        track = self._track
-        if target is None or track is None:
+        if target is None:
             return near
-        apart = 0.5 * (k.size_m + track.size_m)
-        if float(np.linalg.norm(place - target)) < apart + 0.5 * track.size_m:
+        apart = 0.5 * (k.size_m + target_size_m)
+        if float(np.linalg.norm(place - target)) < apart + 0.5 * target_size_m:
             return near
         return max(near, min(self.tracking.gate_min_m, apart))
 
@@ -1022,13 +1028,13 @@ class Follower:
         if not track.cover.refuse(t, m.position, track.filter.peek(t).velocity,
                                   track.size_m):
             return
-        # As a look-alike's report, with its centroid's noise (as `_observe_lookalikes`
-        # takes it), not the target's allowance for a hidden part: a small object reads
-        # as a mostly hidden target, and updated with that noise a brick's estimate stayed
-        # where its velocity had carried it, off the brick.
+        # As a look-alike's report, with its centroid's noise, not the target's allowance
+        # for a hidden part: a small object reads as a mostly hidden target, and updated
+        # with that noise a brick's estimate stayed where its velocity had carried it,
+        # off the brick.
         size_px = result.size_px or _mask_size_px(result.target)
         if ppm:
-            noise_m = max(self.tracking.centroid_noise * size_px, 0.5) / ppm
+            noise_m = self._lookalike_noise_px(size_px) / ppm
             m = GroundMeasurement(m.timestamp, m.position, noise_m ** 2 * np.eye(2))
         known = self._nearest_lookalike(m)
         if known is not None:

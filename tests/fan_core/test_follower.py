@@ -970,6 +970,6 @@ def test_a_lookalikes_zone_grows_only_clear_of_the_targets_prediction(place, zon
     """Grown where the target is predicted, a drone recorded as its own look-alike was
     avoided (`drone_up_down` under paper_dino seed 2: 0.48 -> 1.44 m)."""
     _, _, follower = _make()
-    follower._track = _Track(TargetFilter(), size_m=0.4)
     brick = _Lookalike(TargetFilter(), size_m=0.16, last_seen=0.0, sure=True)
-    assert follower._zone_m(brick, np.array(place), 0.0, np.zeros(2)) == pytest.approx(zone_m)
+    assert follower._zone_m(brick, np.array(place), 0.0, np.zeros(2), 0.4) == \
+        pytest.approx(zone_m)

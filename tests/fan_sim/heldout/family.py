@@ -287,6 +287,7 @@ def _ground(kind: str, lines: bool = False) -> Callable[[dict[str, Any]], None]:
 
 
 def _both(*changes: Callable[[dict[str, Any]], None]) -> Callable[[dict[str, Any]], None]:
+    """`changes`, one after the other."""
     def change(d: dict[str, Any]) -> None:
         for c in changes:
             c(d)
