@@ -109,6 +109,13 @@ _MANOEUVRE_MIN_M = 0.15
 _STEADY_S = 1.0  # the complete views' velocities averaged for a hidden target's motion
 _STEADY_OFF = 0.3  # m/s, and this share of the average: the last estimate is off it
 _STEADY_SPEED_OFF = 0.08  # the last speed off the mean by this share (at least 1 m/s's)
+# A steady turn in those views: at least this many, at this mean speed (slower, the
+# headings are the estimate's noise), their headings this close (RMS, rad) to a line in
+# time, turning at least this fast (rad/s).
+_TURN_MIN_VIEWS = 8
+_TURN_MIN_SPEED_MPS = 0.3
+_TURN_MAX_RESIDUAL = math.radians(10.0)
+_TURN_MIN_RATE = math.radians(10.0)
 _LEAD_WINDOW = 15  # frames over which perception's period is averaged
 _MAX_LEAD_S = 2.0  # frames further apart are a pause, not perception's period
 _PLAN_STEP_S = 0.1  # between a plan's commands
@@ -1333,18 +1340,23 @@ def _steady_velocity(track: _Track) -> FloatArray | None:
     down instead as the target slides under (a view 0.8 visible is still complete): a
     1.2 m/s car went under a bridge at 0.99 m/s, and came out 1.4 m ahead of its
     prediction; the mean speed keeps the last direction, where the mean velocity would
-    turn a car that came out of a corner 1 s before back into it."""
+    turn a car that came out of a corner 1 s before back into it. Views in a steady turn
+    (`_turn_heading`) give the heading of the line through them at the last, at their
+    mean speed."""
     # `steady` ends with the last complete view's velocity (appended with `clean`) and
     # holds the _STEADY_S before it.
     recent = [v for _, v in track.steady]
     if len(recent) < 2:
         return None
+    speed = float(np.mean([np.linalg.norm(v) for v in recent]))
+    heading = _turn_heading(track) if speed >= _TURN_MIN_SPEED_MPS else None
+    if heading is not None:
+        return speed * np.array([math.cos(heading), math.sin(heading)])
     last = recent[-1]
     mean = np.mean(recent, axis=0)
     off = float(np.linalg.norm(last - mean))
     if off > max(_STEADY_OFF, _STEADY_OFF * float(np.linalg.norm(mean))):
         return mean
-    speed = float(np.mean([np.linalg.norm(v) for v in recent]))
     last_speed = float(np.linalg.norm(last))
     if last_speed > 0.0 and abs(last_speed - speed) > _STEADY_SPEED_OFF * max(speed, 1.0):
         return last * (speed / last_speed)
@@ -1379,3 +1391,23 @@ def _cut_by_border(target: Detections) -> bool:
 
 def _mask_size_px(target: Detections) -> float:
     return math.sqrt(float(target.masks[0].sum())) if len(target) else 0.0
+
+
+def _turn_heading(track: _Track) -> float | None:
+    """The heading (rad) at the last complete view where those of the last _STEADY_S
+    turn steadily (a line in time fits their headings, turning fast enough), else None.
+    In a steady turn their mean lags the last heading by half the turn: a 2 m/s drone
+    rounding a corner under a tree was predicted 16 degrees outside it (the line's heading
+    at the last view 81, the mean 64, the drone's own 80), and flown out of sight of
+    where it came out. The last view's own heading (78 there) follows a turn's end less
+    well (`drone_under_tree` 0.230 -> 0.328 m)."""
+    if len(track.steady) < _TURN_MIN_VIEWS:
+        return None
+    times = np.array([t for t, _ in track.steady]) - track.steady[-1][0]
+    headings = np.unwrap([math.atan2(float(v[1]), float(v[0])) for _, v in track.steady])
+    design = np.stack([np.ones_like(times), times], axis=1)
+    (at_last, rate), *_ = np.linalg.lstsq(design, headings, rcond=None)
+    residual = float(np.sqrt(np.mean((headings - design @ np.array([at_last, rate])) ** 2)))
+    if residual > _TURN_MAX_RESIDUAL or abs(float(rate)) < _TURN_MIN_RATE:
+        return None
+    return float(at_last)

@@ -771,6 +771,35 @@ def test_a_target_that_slowed_as_it_went_under_goes_on_at_its_mean_speed(last, e
         np.testing.assert_allclose(got, expected, atol=0.01)
 
 
+@pytest.mark.parametrize("rate_deg_s,last_speed", [
+    (20.0, 1.2),   # rounding a corner, slowed as it slid under the canopy
+    (-35.0, 2.0),  # the other way, faster, the last view at speed
+])
+def test_a_target_hidden_in_a_steady_turn_goes_on_at_its_last_heading(rate_deg_s, last_speed):
+    """Ideal views of a 2 m/s drone turning steadily over 1 s: it goes on at the heading
+    of the last view (the views' mean velocity lags it by half the turn) and their mean
+    speed."""
+    rate = math.radians(rate_deg_s)
+    track = _Track(filter=TargetFilter())
+    for k in range(16):
+        t = k / 15.0
+        speed = last_speed if k == 15 else 2.0
+        track.steady.append((t, speed * np.array([math.cos(rate * t), math.sin(rate * t)])))
+    got = _steady_velocity(track)
+    assert got is not None
+    heading = math.atan2(float(got[1]), float(got[0]))
+    assert abs(math.degrees(heading - rate)) < 1.0  # the mean's is half the turn back
+    mean_speed = (15 * 2.0 + last_speed) / 16
+    assert abs(float(np.linalg.norm(got)) - mean_speed) < 1e-6
+
+
+def test_a_swinging_estimate_is_no_turn():
+    """The swings of `_swinging_track` (headings +-10 degrees about a straight line) keep
+    the steady mean: the last heading of a fitted turn would be noise."""
+    got = _steady_velocity(_swinging_track((0.04, 0.25)))
+    assert got is not None and abs(float(got[1])) < 0.1
+
+
 @pytest.mark.parametrize("offset,taken", [
     ((-0.77, 0.44), False),  # a twin parked 0.9 m behind the car two frames on
     ((0.05, -0.03), True),   # the car where its motion takes it

@@ -11,7 +11,8 @@ fourth (docs/tracking.md, *Held out*) add the look-alikes at dusk, a 3.5 m/s car
 corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fifth the
 12 m tunnel turned 45 degrees; a sixth a car that slows down inside a tunnel and twins
 parked either side of a tunnel's exit; a seventh the fast drone at other speeds and
-depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel).
+depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel); a
+ninth a drone turning under a tree and a car turning back inside a tunnel.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -372,6 +373,29 @@ def _drone_at(speed: float, height: float, altitude: float,
     return change
 
 
+def _drone_under_tree(position: tuple[float, float], radius: float,
+                      height: float = 3.2) -> Callable[[dict[str, Any]], None]:
+    """A tree's canopy (`radius`, 1.2 m deep up to `height`) at `position` over the
+    2 m/s drone's loop (1.5 m up): hidden as it turns."""
+    def change(d: dict[str, Any]) -> None:
+        d["occluders"] = [{"type": "tree", "name": "tree", "position": list(position),
+                           "height_m": height, "canopy_radius_m": radius,
+                           "canopy_depth_m": 1.2}]
+    return change
+
+
+def _turns_back_inside(d: dict[str, Any]) -> None:
+    """The car drives 2 m into a 3 m tunnel, turns back and comes out where it went in."""
+    d["targets"][0]["motion"].update(
+        waypoints=[[-4.0, 2.0], [-4.0, -1.0], [-3.0, -1.8], [1.0, -1.8], [2.0, -1.8],
+                   [1.0, -1.8], [-3.0, -1.8], [-5.0, -1.0], [-5.0, 3.0]],
+        closed=False, interpolation="linear", speed_mps=1.0, accel_mps2=1.0, start_s=8.0)
+    d["tunnels"] = [{"name": "tunnel", "position": [1.5, -1.8], "yaw_deg": 0.0,
+                     "length_m": 3.0}]
+    d["vehicle"]["start"] = [-3.0, 1.0]
+    _no_tunnel_query(d)
+
+
 HARD_BRAKES = [[8.0, 0.0], [9.0, 3.0], [12.0, 3.0], [12.5, 0.0], [14.0, 0.0], [15.0, 3.0],
                [18.0, 3.0], [18.4, 0.0], [19.0, 0.0], [20.0, 2.5], [30.0, 2.5]]
 
@@ -465,6 +489,17 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("asphalt_twin_crossing", "twin_crossing", _ground("asphalt"), 30.0, TUNNEL_BOUNDS)
     add("gravel_lines_car2", "fast_car", _both(_car_loop(2.0, 2.0), _ground("gravel", True)),
         30.0)
+    # A ninth, probing new classes (two tunnels at a corner, two 2.5 m tunnels 2 m apart,
+    # three tunnels, a twin drone crossing, a parked look-alike drone, the parked twin
+    # through a 640x480 camera, stop-and-go by a parked twin and through a tunnel, a
+    # 3 m/s car through a tunnel and out into a turn, a twin crossing the exit as the
+    # car comes out, a twin alongside 0.6 m off, a 3 m/s car from 7 m through 640x480
+    # met the targets at once): a drone turning under a tree (three), a car turning
+    # back inside a tunnel.
+    add("drone_under_tree", "fast_drone", _drone_under_tree((4.0, 0.0), 1.2), 30.0)
+    add("drone_under_corner_tree", "fast_drone", _drone_under_tree((3.3, 2.6), 1.3), 30.0)
+    add("drone_under_wide_tree", "fast_drone", _drone_under_tree((4.0, 0.0), 1.8, 3.4), 30.0)
+    add("tunnel_turn_back", "long_tunnel", _turns_back_inside, 25.0, TUNNEL_BOUNDS)
     return f
 
 

@@ -44,6 +44,16 @@ NOT_YET: dict[str, str] = {
                               "the chase)",
     "twins_flank_exit": "9 false-lock frames (0): perception's reports on the twin past "
                         "the exit, which the follower refused while the car was inside",
+    "drone_under_corner_tree": "in view 0.941, tracking error 0.32 m: hidden 1.4 s in the "
+                               "loop's corner, it turns 60 degrees unseen while its "
+                               "prediction goes straight on (0.353 m, 0.936 before the "
+                               "turn's heading)",
+    "drone_under_wide_tree": "in view 0.947, tracking error 0.38 m: a 1.8 m canopy over "
+                             "the corner's end hides the drone as the turn ends (10.3 m, "
+                             "in view 0.137, never found again before the turn's heading)",
+    "tunnel_turn_back": "in view 0.936 (>= 0.95), tracking error 0.72 m: the follower flies "
+                        "on over the tunnel's far end with the prediction; the car comes out "
+                        "where it went in, 3.5 m behind, out of the image for 1.4 s",
     "night_rc_car": "1 false-lock frame (0): the reported mask on the tunnel's roof as the "
                     "car goes under (4.41 m, in view 0.329 before the segmenter's "
                     "exposure gain: the click on the car took the whole frame)",
