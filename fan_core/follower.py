@@ -1363,6 +1363,26 @@ def _steady_velocity(track: _Track) -> FloatArray | None:
     return None
 
 
+def _turn_heading(track: _Track) -> float | None:
+    """The heading (rad) at the last complete view where those of the last _STEADY_S
+    turn steadily (a line in time fits their headings, turning fast enough), else None.
+    In a steady turn their mean lags the last heading by half the turn: a 2 m/s drone
+    rounding a corner under a tree was predicted 16 degrees outside it (the line's heading
+    at the last view 81, the mean 64, the drone's own 80), and flown out of sight of
+    where it came out. The last view's own heading (78 there) follows a turn's end less
+    well (`drone_under_tree` 0.230 -> 0.328 m)."""
+    if len(track.steady) < _TURN_MIN_VIEWS:
+        return None
+    times = np.array([t for t, _ in track.steady]) - track.steady[-1][0]
+    headings = np.unwrap([math.atan2(float(v[1]), float(v[0])) for _, v in track.steady])
+    design = np.stack([np.ones_like(times), times], axis=1)
+    (at_last, rate), *_ = np.linalg.lstsq(design, headings, rcond=None)
+    residual = float(np.sqrt(np.mean((headings - design @ np.array([at_last, rate])) ** 2)))
+    if residual > _TURN_MAX_RESIDUAL or abs(float(rate)) < _TURN_MIN_RATE:
+        return None
+    return float(at_last)
+
+
 def _patch_radius_px(size_m: float, ppm: float) -> float:
     """The cover's patch (fan_core.estimation.cover): _COVER_PATCH target sizes in
     half-width, a pixel at least."""
@@ -1391,23 +1411,3 @@ def _cut_by_border(target: Detections) -> bool:
 
 def _mask_size_px(target: Detections) -> float:
     return math.sqrt(float(target.masks[0].sum())) if len(target) else 0.0
-
-
-def _turn_heading(track: _Track) -> float | None:
-    """The heading (rad) at the last complete view where those of the last _STEADY_S
-    turn steadily (a line in time fits their headings, turning fast enough), else None.
-    In a steady turn their mean lags the last heading by half the turn: a 2 m/s drone
-    rounding a corner under a tree was predicted 16 degrees outside it (the line's heading
-    at the last view 81, the mean 64, the drone's own 80), and flown out of sight of
-    where it came out. The last view's own heading (78 there) follows a turn's end less
-    well (`drone_under_tree` 0.230 -> 0.328 m)."""
-    if len(track.steady) < _TURN_MIN_VIEWS:
-        return None
-    times = np.array([t for t, _ in track.steady]) - track.steady[-1][0]
-    headings = np.unwrap([math.atan2(float(v[1]), float(v[0])) for _, v in track.steady])
-    design = np.stack([np.ones_like(times), times], axis=1)
-    (at_last, rate), *_ = np.linalg.lstsq(design, headings, rcond=None)
-    residual = float(np.sqrt(np.mean((headings - design @ np.array([at_last, rate])) ** 2)))
-    if residual > _TURN_MAX_RESIDUAL or abs(float(rate)) < _TURN_MIN_RATE:
-        return None
-    return float(at_last)
