@@ -12,7 +12,7 @@ corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fif
 12 m tunnel turned 45 degrees; a sixth a car that slows down inside a tunnel and twins
 parked either side of a tunnel's exit; a seventh the fast drone at other speeds and
 depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel); a
-ninth a drone turning under a tree and a car turning back inside a tunnel.
+ninth a drone or a car turning under a tree and a car turning back inside a tunnel.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
@@ -373,14 +373,22 @@ def _drone_at(speed: float, height: float, altitude: float,
     return change
 
 
-def _drone_under_tree(position: tuple[float, float], radius: float,
-                      height: float = 3.2) -> Callable[[dict[str, Any]], None]:
-    """A tree's canopy (`radius`, 1.2 m deep up to `height`) at `position` over the
-    2 m/s drone's loop (1.5 m up): hidden as it turns."""
+def _tree_at(position: tuple[float, float], radius: float,
+             height: float = 3.2) -> Callable[[dict[str, Any]], None]:
+    """A tree's canopy (`radius`, 1.2 m deep up to `height`) at `position`, the only
+    occluder: over the 2 m/s drone's loop (1.5 m up) or a car's corner, hidden as it
+    turns."""
     def change(d: dict[str, Any]) -> None:
         d["occluders"] = [{"type": "tree", "name": "tree", "position": list(position),
                            "height_m": height, "canopy_radius_m": radius,
                            "canopy_depth_m": 1.2}]
+    return change
+
+
+def _parked_drone(position: tuple[float, float]) -> Callable[[dict[str, Any]], None]:
+    """A look-alike drone parked on the ground at `position`."""
+    def change(d: dict[str, Any]) -> None:
+        d["distractors"] = [{"name": "twin", "shape": "drone", "position": list(position)}]
     return change
 
 
@@ -494,11 +502,16 @@ def family() -> dict[str, tuple[Scenario, float]]:
     # through a 640x480 camera, stop-and-go by a parked twin and through a tunnel, a
     # 3 m/s car through a tunnel and out into a turn, a twin crossing the exit as the
     # car comes out, a twin alongside 0.6 m off, a 3 m/s car from 7 m through 640x480
-    # met the targets at once): a drone turning under a tree (three), a car turning
-    # back inside a tunnel.
-    add("drone_under_tree", "fast_drone", _drone_under_tree((4.0, 0.0), 1.2), 30.0)
-    add("drone_under_corner_tree", "fast_drone", _drone_under_tree((3.3, 2.6), 1.3), 30.0)
-    add("drone_under_wide_tree", "fast_drone", _drone_under_tree((4.0, 0.0), 1.8, 3.4), 30.0)
+    # met the targets at once): a drone turning under a tree (three places; one with a
+    # look-alike drone parked past it), a car turning under a tree, a car turning back
+    # inside a tunnel.
+    add("drone_under_tree", "fast_drone", _tree_at((4.0, 0.0), 1.2), 30.0)
+    add("drone_under_corner_tree", "fast_drone", _tree_at((3.3, 2.6), 1.3), 30.0)
+    add("drone_under_wide_tree", "fast_drone", _tree_at((4.0, 0.0), 1.8, 3.4), 30.0)
+    add("drone_under_tree_twin", "fast_drone",
+        _both(_tree_at((4.0, 0.0), 1.2), _parked_drone((5.2, 1.6))), 30.0)
+    add("car_under_corner_tree", "fast_car",
+        _both(_car_loop(2.0, 2.0), _tree_at((-3.9, -1.6), 1.1, 3.0)), 30.0)
     add("tunnel_turn_back", "long_tunnel", _turns_back_inside, 25.0, TUNNEL_BOUNDS)
     return f
 
