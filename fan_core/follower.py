@@ -701,19 +701,20 @@ class Follower:
         """The estimate predicted to the frame and projected: where perception looks."""
         cfg = self.tracking
         h = self.servo_config.target_height_m
-        avoid = self._avoid_zones(intrinsics, pose, t)
         track = self._track
         if track is None or not track.filter.initialized:
             below = pose.position[:2]
-            return TargetPrior(gate_sigma=cfg.gate_sigma, avoid_px=avoid,
+            return TargetPrior(gate_sigma=cfg.gate_sigma,
+                               avoid_px=self._avoid_zones(intrinsics, pose, t, None),
                                px_per_m=pixels_per_metre(below, intrinsics, pose, h))
         searching = self._searching(t)
+        est = self._gate_estimate(track, t)  # its position is the prediction's either way
+        avoid = self._avoid_zones(intrinsics, pose, t, est.position)
         if searching:
             assert track.last_seen is not None
             centre_m = track.last_seen.position
             cov = (self._reach_m(track, t) / cfg.gate_sigma) ** 2 * np.eye(2)
         else:
-            est = self._gate_estimate(track, t)
             centre_m = est.position
             cov = est.position_covariance + track.noise + self._gate_floor(track)
         got = project_covariance(centre_m, cov, intrinsics, pose, h)
@@ -820,11 +821,12 @@ class Follower:
                 keep.append(k)
         self._lookalikes = keep
 
-    def _avoid_zones(self, intrinsics: CameraIntrinsics, pose: Pose, t: float
-                     ) -> tuple[tuple[float, float, float], ...]:
+    def _avoid_zones(self, intrinsics: CameraIntrinsics, pose: Pose, t: float,
+                     target: FloatArray | None) -> tuple[tuple[float, float, float], ...]:
         """Known look-alikes projected into the frame: (u, v, radius), the radius half
-        their size plus their uncertainty, at most their size (`_zone_m`). Beyond the
-        coast bounds (the prediction no longer trusted) only the sure ones."""
+        their size plus their uncertainty, at most their size (`_zone_m`; `target`: the
+        target's predicted position at `t`, None without a track). Beyond the coast
+        bounds (the prediction no longer trusted) only the sure ones."""
         if not self._lookalikes:
             return ()  # the common case: no prediction to check
         h = self.servo_config.target_height_m
@@ -833,8 +835,6 @@ class Follower:
         # recorded as a look-alike outside a run-away prediction, is avoided for good.
         track = self._track
         trusted = track is None or self._may_coast(t)
-        target = track.filter.peek(t).position if track is not None and \
-            track.filter.initialized else None
         target_size_m = track.size_m if track is not None else 0.0
         zones = []
         for k in self._lookalikes:

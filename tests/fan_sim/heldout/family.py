@@ -248,7 +248,7 @@ def _tree(d: dict[str, Any]) -> None:
     """No tunnel and no twin: a tree's canopy over the west corner."""
     d["targets"] = d["targets"][:1]
     d["tunnels"] = []
-    d["occluders"] = [{"type": "tree", "name": "tree", "position": [-4.5, 1.8]}]
+    _tree_at((-4.5, 1.8), 1.0, 3.0)(d)  # a tree's defaults
     _no_tunnel_query(d)
 
 
