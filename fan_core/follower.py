@@ -33,12 +33,15 @@ change, so PX4 stays in OFFBOARD - and re-detection searches the whole frame, st
 refusing the look-alikes it knows. A measurement that the motion gate refuses is counted
 (`FollowerStep.rejected`, `Follower.rejected_jumps`) and not followed - unless it lies
 where the target was last seen, half a second ago at most: the target stopped harder than
-its prediction could (the prior's rest gate, `TargetPrior.rest_px`). docs/tracking.md
-describes all of it.
+its prediction could (the prior's rest gate, `TargetPrior.rest_px`). A moving target
+taken again off its prediction after it hid is on probation: a report that stays put is
+a look-alike at rest, and the track goes back to what it was (`Follower._put_on_probation`).
+docs/tracking.md describes all of it.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from collections.abc import Callable
@@ -129,6 +132,13 @@ _MANOEUVRE_MPS2 = 1.0
 _OFF_COVER_S = 0.3  # a hidden prediction this long off its cover, unseen, is off the target
 _MOVING_MPS = 0.5  # a target predicted faster than this moves
 _PARKED_SHARE = 0.5  # ... and a look-alike slower than this share of its speed is parked
+# A moving hidden target taken again is on probation this long: a report that has moved
+# less than _PROBATION_SHARE of the predicted speed since is a look-alike at rest. Lower
+# than _PARKED_SHARE: a car sliding out of a tunnel shows a part whose centroid moves at
+# half its speed.
+_PROBATION_S = 0.3
+_PROBATION_SHARE = 0.25
+_PROBATION_SIZES = 2.0  # ... unless within this many target sizes of the prediction
 _COVER_PATCH = 0.35  # the cover's patch (fan_core.estimation.cover): target sizes, half-width
 _PASSAGE_SPEED_STD = 0.01  # m/s: across a tunnel's axis, the car inside does not move
 
@@ -192,6 +202,18 @@ class _Sighting:
 
 
 @dataclass
+class _Probation:
+    """A moving target taken again after it hid (`Follower._put_on_probation`): when, where,
+    its predicted speed then, and the track as it was before (restored if the report
+    turns out to be a look-alike at rest)."""
+
+    timestamp: float
+    floor: FloatArray  # the report's ray met with the ground (`_on_floor`)
+    speed_mps: float
+    before: _Track
+
+
+@dataclass
 class _Lookalike:
     """A tracked object like the target that is not it. sure: seen while the target was
     tracked elsewhere in the same frame. Otherwise it was seen outside the target's motion
@@ -203,6 +225,9 @@ class _Lookalike:
     size_m: float
     last_seen: float
     sure: bool
+    # At rest on the ground (found so by a probation): its report there (world xy), cast
+    # onto the target's plane anew from each camera pose (`Follower._cast_grounded`).
+    floor: GroundMeasurement | None = None
 
     def seen(self, m: GroundMeasurement) -> None:
         """Seen again at `m`: its estimate follows it."""
@@ -285,6 +310,7 @@ class Follower:
         self.rejected_jumps = 0
         self._tracking = tracking
         self._track: _Track | None = None
+        self._probation: _Probation | None = None
         self._lookalikes: list[_Lookalike] = []
         self._yaw: float | None = None
         self._hold_z = altitude_m
@@ -369,6 +395,7 @@ class Follower:
         # to be.
         tv = self._clock.to_vehicle(t)
         pose = self._camera_pose(vs, tv)
+        self._cast_grounded(pose, t)
         prior = self._prior(frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         vs, pose = self._after_perception(frame, vs, pose, tv)
@@ -382,7 +409,7 @@ class Follower:
                 ppm = pixels_per_metre(m.position, frame.intrinsics, pose,
                                        self.servo_config.target_height_m)
                 if self._emerges(frame.image, frame.intrinsics, pose, m, t):
-                    accepted = self._fuse(m, result, ppm)
+                    accepted = self._fuse(m, result, ppm, pose)
                 else:
                     self._refuse_off_cover(m, result, ppm, t)
                 rejected += int(not accepted)
@@ -479,8 +506,10 @@ class Follower:
         return ground_measurement(pixel, t, intrinsics, pose,
                                   self.servo_config.target_height_m, max(noise_px, 0.5))
 
-    def _fuse(self, m: GroundMeasurement, result: PerceptionStep, ppm: float | None) -> bool:
-        """Gate the measurement on the prediction and fuse it; False: refused."""
+    def _fuse(self, m: GroundMeasurement, result: PerceptionStep, ppm: float | None,
+              pose: Pose) -> bool:
+        """Gate the measurement on the prediction and fuse it; False: refused. `pose`:
+        the camera's when the frame was taken."""
         cfg = self.tracking
         track = self._track
         complete = result.visible_fraction >= cfg.min_visible_fraction
@@ -492,6 +521,8 @@ class Follower:
                 return False
             self._restart(track, m)  # its old motion ended
         else:
+            if self._at_rest_on_probation(m, result, ppm, pose):
+                return False
             # One prediction to the report's time for the gates and the noise matching.
             pred = self._gate_estimate(track, m.timestamp)
             padded = GroundMeasurement(m.timestamp, m.position,
@@ -501,6 +532,7 @@ class Follower:
                 return False
             if pred.gate(padded) <= cfg.gate_sigma ** 2 and \
                     self._manoeuvrable(track, m, pred):
+                self._put_on_probation(track, m, pred, pose)
                 matched = self._matched(track, m, pred)
                 track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
                 track.filter.update(matched)
@@ -524,6 +556,53 @@ class Follower:
             while track.steady and track.steady[0][0] < m.timestamp - _STEADY_S:
                 track.steady.popleft()
         self._forget_lookalikes_at(m.position, track.size_m)
+        return True
+
+    def _put_on_probation(self, track: _Track, m: GroundMeasurement, pred: TargetEstimate,
+                      pose: Pose) -> None:
+        """A hidden target predicted moving, taken again at `m`: on probation until its
+        reports show it moving (`_at_rest_on_probation`). What hid it may also hide a
+        look-alike's ground behind it: a drone parked 1.3 m past a tree's canopy, first
+        seen while the drone was still under it, had the canopy's image behind it (a
+        target coming out, `_emerges`) and lay within the hidden gate; it was followed
+        for the rest of the run. Not within _PROBATION_SIZES target sizes of the
+        prediction: there it is where the target would be, and may have stopped there
+        (under `paper_dino`, cars sliding out of a tunnel, one stopping as it came out,
+        were 0.19-0.43 m off it and moved 0.04-0.07 m in 0.3 s; the twins 0.9-3.2 m).
+        `pred`: the track's prediction at the report's time."""
+        speed = float(np.linalg.norm(pred.velocity))
+        floor = _on_floor(m.position, pose, self.servo_config.target_height_m)
+        if not track.filter.hidden or speed < _MOVING_MPS or floor is None or \
+                float(np.linalg.norm(m.position - pred.position)) <= \
+                _PROBATION_SIZES * track.size_m:
+            return
+        self._probation = _Probation(m.timestamp, floor, speed, copy.deepcopy(track))
+
+    def _at_rest_on_probation(self, m: GroundMeasurement, result: PerceptionStep,
+                              ppm: float | None, pose: Pose) -> bool:
+        """`_PROBATION_S` after a hidden target was taken again (the first report then, up
+        to twice that: later, what it did meanwhile is not known), has the report moved
+        by less than `_PROBATION_SHARE` of the speed predicted then? Then it was a
+        look-alike at rest: the track is as it was before, still hidden, the report is
+        kept as a look-alike and perception searches again. In any direction: a target
+        may come out turned. On the ground, not on the target's plane: a drone parked on
+        the ground, cast to the height the target flies at, moves with the camera (a
+        third of its speed, 4.6 m up for a drone at 1.5 m); on the ground it stays put."""
+        p = self._probation
+        if p is None:
+            return False
+        dt = m.timestamp - p.timestamp
+        floor = _on_floor(m.position, pose, self.servo_config.target_height_m)
+        if dt < _PROBATION_S or floor is None:
+            return False
+        self._probation = None
+        if dt > 2.0 * _PROBATION_S or \
+                float(np.linalg.norm(floor - p.floor)) >= _PROBATION_SHARE * p.speed_mps * dt:
+            return False  # moving (in any direction: it may have turned while hidden)
+        self._track = p.before
+        self.state = FollowerState.LOST  # still lost (its hiding is not news)
+        self._drop(result)
+        self._keep_lookalike(m, result, ppm, m.timestamp, floor)
         return True
 
     def _update_ff_filter(self, track: _Track, m: GroundMeasurement, complete: bool) -> None:
@@ -779,6 +858,20 @@ class Follower:
         self._lookalikes = [k for k in self._lookalikes
                             if t - k.last_seen <= cfg.lookalike_memory_s]
 
+    def _cast_grounded(self, pose: Pose, t: float) -> None:
+        """The look-alikes at rest on the ground, cast onto the target's plane from the
+        camera at `pose` (at `t`): where the target's reports of them lie from here. A
+        drone parked on the ground, seen as a drone flying 1.5 m up, lies a third of the
+        camera's travel further on each time it is seen; taken again on the next lap, it
+        was 0.2 m off its own record."""
+        h = self.servo_config.target_height_m
+        for k in self._lookalikes:
+            if k.floor is None:
+                continue
+            at = _from_floor(k.floor.position, pose, h)
+            if at is not None:
+                k.filter = self._lookalike_filter(GroundMeasurement(t, at, k.floor.covariance))
+
     def _nearest_lookalike(self, m: GroundMeasurement) -> _Lookalike | None:
         cfg = self.tracking
         best, best_d2 = None, math.inf
@@ -884,7 +977,18 @@ class Follower:
         elif track is not None and track.filter.initialized and self._may_coast(t):
             if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
                 self.state = FollowerState.LOST
+                self._probation = None  # no motion to judge
                 if not self._left_view(frame.intrinsics, prior):
+                    self._hide(track)
+            est, predicted = track.filter.peek(t), True
+        elif track is not None and track.filter.initialized and self._may_coast(t):
+            if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
+                self.state = FollowerState.LOST
+                if self._probation is not None:
+                    # Lost again on probation: hidden as before.
+                    track = self._track = self._probation.before
+                    self._probation = None
+                elif not self._left_view(frame.intrinsics, prior):
                     self._hide(track)
             est, predicted = track.filter.peek(t), True
         elif self.state is FollowerState.FOLLOW:
@@ -936,6 +1040,7 @@ class Follower:
             steady = _steady_velocity(track)
         track.filter.hide(steady)
         track.new_motion()
+        self._probation = None
         track.cover.hide(track.filter.timestamp, track.filter.estimate().velocity)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
@@ -1032,9 +1137,14 @@ class Follower:
         self._drop(result)
         track = self._track
         assert track is not None
-        if not track.cover.refuse(t, m.position, track.filter.peek(t).velocity,
-                                  track.size_m):
-            return
+        if track.cover.refuse(t, m.position, track.filter.peek(t).velocity, track.size_m):
+            self._keep_lookalike(m, result, ppm, t)
+
+    def _keep_lookalike(self, m: GroundMeasurement, result: PerceptionStep,
+                        ppm: float | None, t: float, floor: FloatArray | None = None) -> None:
+        """The target report `m` is a look-alike that stays put: known from now on (or
+        seen again, where it is known); `floor`: its ray met with the ground, where it
+        was found at rest there (`_Lookalike.floor`)."""
         # As a look-alike's report, with its centroid's noise, not the target's allowance
         # for a hidden part: a small object reads as a mostly hidden target, and updated
         # with that noise a brick's estimate stayed where its velocity had carried it,
@@ -1044,13 +1154,16 @@ class Follower:
             noise_m = self._lookalike_noise_px(size_px) / ppm
             m = GroundMeasurement(m.timestamp, m.position, noise_m ** 2 * np.eye(2))
         known = self._nearest_lookalike(m)
-        if known is not None:
+        if known is None and len(self._lookalikes) < _MAX_LOOKALIKES:
+            known = _Lookalike(self._lookalike_filter(m), size_px / ppm if ppm else 0.0, t,
+                               False)
+            self._lookalikes.append(known)
+        elif known is not None:
             # Seen to stay put again: its estimate stays where it is (else its spread,
             # grown unseen, soon matches reports anywhere).
             known.seen(m)
-        elif len(self._lookalikes) < _MAX_LOOKALIKES:
-            self._lookalikes.append(_Lookalike(self._lookalike_filter(m),
-                                               size_px / ppm if ppm else 0.0, t, False))
+        if known is not None and floor is not None:
+            known.floor = GroundMeasurement(t, floor, m.covariance)
 
     def _left_view(self, intrinsics: CameraIntrinsics, prior: TargetPrior) -> bool:
         """Was the target lost at (or beyond) the image's border rather than hidden? Then
@@ -1381,6 +1494,26 @@ def _turn_heading(track: _Track) -> float | None:
     if residual > _TURN_MAX_RESIDUAL or abs(float(rate)) < _TURN_MIN_RATE:
         return None
     return float(at_last)
+
+
+def _on_floor(position: FloatArray, pose: Pose, height_m: float) -> FloatArray | None:
+    """The ground point (world xy) on the camera's ray through `position`, a point at
+    `height_m` (None when the camera is not above that height)."""
+    camera = pose.position
+    if camera[2] <= height_m:
+        return None
+    return np.asarray(camera[:2] + (position - camera[:2]) * camera[2] / (camera[2] - height_m),
+                      dtype=float)
+
+
+def _from_floor(point: FloatArray, pose: Pose, height_m: float) -> FloatArray | None:
+    """Where the camera's ray to the ground point `point` (world xy) crosses `height_m`
+    (the inverse of `_on_floor`)."""
+    camera = pose.position
+    if camera[2] <= height_m:
+        return None
+    return np.asarray(camera[:2] + (point - camera[:2]) * (camera[2] - height_m) / camera[2],
+                      dtype=float)
 
 
 def _patch_radius_px(size_m: float, ppm: float) -> float:

@@ -726,6 +726,58 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
         assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
 
 
+class TwinWhileHidden(ProjectingPerception):
+    """A twin parked on the ground, out of sight until the hidden target has passed
+    `in_view_x` (the follower flew on): then it is what a re-detection finds (reported
+    as the target)."""
+
+    def __init__(self, vehicle: KinematicVehicle, twin: np.ndarray, in_view_x: float) -> None:
+        super().__init__(vehicle)
+        self.twin = twin
+        self.in_view_x = in_view_x
+
+    def process(self, frame: Frame, prior=None) -> FakeResult:
+        if not self.hidden or self.target[0] < self.in_view_x:
+            return super().process(frame, prior)
+        self.report_at, self.hidden = self.twin, False
+        try:
+            return super().process(frame, prior)
+        finally:
+            self.report_at, self.hidden = None, True
+
+
+@pytest.mark.parametrize("twin_xy", [(2.2, 0.4), (2.6, -0.3)])
+def test_a_lookalike_at_rest_taken_for_a_hidden_target_is_let_go(twin_xy):
+    """A drone flying 1.5 m up at 1.5 m/s hides for 1.7 s (nothing to see it hide under);
+    a twin parked on the ground beside its path, first seen then, lies within the hidden
+    gate and is taken. Cast to the drone's height it moves with the camera; on the ground
+    it stays put: on probation (0.3 s) it is let go, kept as a look-alike, and the drone
+    is followed when it comes out (0.27-0.28 m behind it at the end). Before the
+    probation the twin was followed to the end (2.2-2.7 m off the drone)."""
+    vehicle = KinematicVehicle()
+    twin = np.array([*twin_xy, 0.0])
+    perception = TwinWhileHidden(vehicle, twin, in_view_x=1.6)
+    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0,
+                        target_height_m=1.5)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.5,
+                        tracking=TrackingConfig(coast_s=3.0, coast_cover_s=0.0))
+    perception.target[2] = 1.5
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    off_target, speed, dt = 0, 1.5, 0.01
+    for i in range(int(5.5 / speed / dt)):  # 1 m in the open, 2.5 m hidden, 2 m out
+        vehicle.step(dt)
+        perception.target[0] += speed * dt
+        if i % 3 == 0:
+            perception.hidden = 1.0 <= perception.target[0] <= 3.5
+            step = follower.on_frame(Frame(np.zeros((K.height, K.width, 3), np.uint8),
+                                           vehicle.time, K, None, i))
+            off_target += step.state is FollowerState.FOLLOW and not step.predicted and \
+                float(np.linalg.norm(step.estimate.position - perception.target[:2])) > 0.5
+    assert off_target <= 12  # the probation's frames, at most
+    assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.5
+
+
 def _swinging_track(last: tuple[float, float]) -> _Track:
     """A 1.2 m/s car's complete views over 1 s, the estimate swinging about its velocity
     (as under latency and an estimated pose), the last estimate `last`."""

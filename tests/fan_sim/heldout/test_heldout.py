@@ -51,12 +51,13 @@ NOT_YET: dict[str, str] = {
     "drone_under_wide_tree": "in view 0.947, tracking error 0.38 m: a 1.8 m canopy over "
                              "the corner's end hides the drone as the turn ends (10.3 m, "
                              "in view 0.137, never found again before the turn's heading)",
-    "drone_under_tree_twin": "785 false-lock frames, tracking error 5.21 m: a look-alike "
+    "drone_under_tree_twin": "11 false-lock frames, tracking error 0.38 m: a look-alike "
                              "drone parked 1.3 m past the canopy's edge, out of view when the "
                              "drone went under, comes into view while it is hidden and is "
                              "taken for it (the canopy seen 1.4 m below the camera lies "
                              "behind it in the image, so it seems to come out from under); "
-                             "784 frames before the turn's heading too",
+                             "let go after its 0.3 s probation, at rest (785 frames, 5.21 m "
+                             "before it)",
     "car_under_corner_tree": "in view 0.932, tracking error 0.55 m: the 2 m/s car hidden "
                              "mid-corner under a tree (8.60 m, in view 0.207, never found "
                              "again before the turn's heading)",
