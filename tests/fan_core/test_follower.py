@@ -15,7 +15,9 @@ from fan_core.estimation.target_filter import GroundMeasurement, TargetFilter
 from fan_core.follower import (
     Follower,
     FollowerState,
+    _from_floor,
     _Lookalike,
+    _on_floor,
     _Sighting,
     _steady_velocity,
     _Track,
@@ -744,6 +746,22 @@ class TwinWhileHidden(ProjectingPerception):
             return super().process(frame, prior)
         finally:
             self.report_at, self.hidden = None, True
+
+
+@pytest.mark.parametrize("camera,height,point,floor", [
+    ((0.0, 0.0, 4.5), 1.5, (1.0, 0.5), (1.5, 0.75)),   # 1.5 m up: 1.5x as far on the ground
+    ((2.0, -1.0, 4.0), 0.0, (3.0, 1.0), (3.0, 1.0)),   # on the ground already
+    ((1.0, 1.0, 3.0), 2.0, (1.0, 2.0), (1.0, 4.0)),    # 1 m below the camera: 3x as far
+])
+def test_a_point_cast_to_the_ground_and_back(camera, height, point, floor):
+    pose = Pose(np.array(camera), np.array([1.0, 0.0, 0.0, 0.0]))
+    got = _on_floor(np.array(point), pose, height)
+    assert got is not None
+    np.testing.assert_allclose(got, floor, atol=1e-12)
+    back = _from_floor(got, pose, height)
+    assert back is not None
+    np.testing.assert_allclose(back, point, atol=1e-12)
+    assert _on_floor(np.array(point), pose, camera[2] + 0.5) is None  # above the camera
 
 
 @pytest.mark.parametrize("twin_xy", [(2.2, 0.4), (2.6, -0.3)])
