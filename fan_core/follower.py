@@ -600,7 +600,7 @@ class Follower:
                 float(np.linalg.norm(floor - p.floor)) >= _PROBATION_SHARE * p.speed_mps * dt:
             return False  # moving (in any direction: it may have turned while hidden)
         self._track = p.before
-        self.state = FollowerState.LOST  # still lost (its hiding is not news)
+        self.state = FollowerState.LOST  # as it was: lost, not newly (no second hide)
         self._drop(result)
         self._keep_lookalike(m, result, ppm, m.timestamp, floor)
         return True
@@ -981,16 +981,6 @@ class Follower:
                 if not self._left_view(frame.intrinsics, prior):
                     self._hide(track)
             est, predicted = track.filter.peek(t), True
-        elif track is not None and track.filter.initialized and self._may_coast(t):
-            if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
-                self.state = FollowerState.LOST
-                if self._probation is not None:
-                    # Lost again on probation: hidden as before.
-                    track = self._track = self._probation.before
-                    self._probation = None
-                elif not self._left_view(frame.intrinsics, prior):
-                    self._hide(track)
-            est, predicted = track.filter.peek(t), True
         elif self.state is FollowerState.FOLLOW:
             self.state = FollowerState.LOST
         error: FloatArray | None = None
@@ -1040,7 +1030,6 @@ class Follower:
             steady = _steady_velocity(track)
         track.filter.hide(steady)
         track.new_motion()
-        self._probation = None
         track.cover.hide(track.filter.timestamp, track.filter.estimate().velocity)
 
     def _watch_ground(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
