@@ -210,7 +210,16 @@ class _Probation:
     timestamp: float
     floor: FloatArray  # the report's ray met with the ground (`_on_floor`)
     speed_mps: float
+    behind: bool  # on the way from the last sighting to the prediction
     before: _Track
+
+
+class _Verdict(Enum):
+    """A probation's end (`Follower._end_probation`)."""
+
+    MOVING = "moving"  # the target
+    STOPPED = "stopped"  # the target, stopped while hidden
+    LOOKALIKE = "look-alike"  # a look-alike at rest: let go
 
 
 @dataclass
@@ -520,9 +529,12 @@ class Follower:
             if not self._reachable(track, m):
                 return False
             self._restart(track, m)  # its old motion ended
-        else:
-            if self._at_rest_on_probation(m, result, ppm, pose):
+        elif (verdict := self._end_probation(m, result, ppm, pose)) is not None and \
+                verdict is not _Verdict.MOVING:
+            if verdict is _Verdict.LOOKALIKE:
                 return False
+            self._restart(track, m)  # it stopped while hidden: a new motion, at rest
+        else:
             # One prediction to the report's time for the gates and the noise matching.
             pred = self._gate_estimate(track, m.timestamp)
             padded = GroundMeasurement(m.timestamp, m.position,
@@ -560,50 +572,59 @@ class Follower:
 
     def _put_on_probation(self, track: _Track, m: GroundMeasurement, pred: TargetEstimate,
                       pose: Pose) -> None:
-        """A hidden target predicted moving, taken again at `m`: on probation until its
-        reports show it moving (`_at_rest_on_probation`). What hid it may also hide a
-        look-alike's ground behind it: a drone parked 1.3 m past a tree's canopy, first
-        seen while the drone was still under it, had the canopy's image behind it (a
-        target coming out, `_emerges`) and lay within the hidden gate; it was followed
-        for the rest of the run. Not within _PROBATION_SIZES target sizes of the
-        prediction: there it is where the target would be, and may have stopped there
-        (under `paper_dino`, cars sliding out of a tunnel, one stopping as it came out,
-        were 0.19-0.43 m off it and moved 0.04-0.07 m in 0.3 s; the twins 0.9-3.2 m).
-        `pred`: the track's prediction at the report's time."""
+        """A hidden target predicted moving, taken again at `m` more than
+        _PROBATION_SIZES target sizes off its prediction: on probation until its reports
+        show it moving (`_end_probation`). What hid it may also hide a look-alike's
+        ground behind it: a drone parked 1.3 m past a tree's canopy, first seen while the
+        drone was still under it, had the canopy's image behind it (a target coming out,
+        `_emerges`) and lay within the hidden gate; it was followed for the rest of the
+        run. Nearer, it is where the target would be, and may have stopped there (under
+        `paper_dino`, cars sliding out of a tunnel, one stopping as it came out, were
+        0.19-0.43 m off the prediction and moved 0.04-0.07 m in 0.3 s; the twins 0.9-3.2
+        m). `pred`: the track's prediction at the report's time."""
         speed = float(np.linalg.norm(pred.velocity))
         floor = _on_floor(m.position, pose, self.servo_config.target_height_m)
+        reach = _PROBATION_SIZES * track.size_m
         if not track.filter.hidden or speed < _MOVING_MPS or floor is None or \
-                float(np.linalg.norm(m.position - pred.position)) <= \
-                _PROBATION_SIZES * track.size_m:
+                track.last_seen is None or \
+                float(np.linalg.norm(m.position - pred.position)) <= reach:
             return
-        self._probation = _Probation(m.timestamp, floor, speed, copy.deepcopy(track))
+        behind = _off_segment_m(m.position, track.last_seen.position, pred.position) <= reach
+        self._probation = _Probation(m.timestamp, floor, speed, behind, copy.deepcopy(track))
 
-    def _at_rest_on_probation(self, m: GroundMeasurement, result: PerceptionStep,
-                              ppm: float | None, pose: Pose) -> bool:
+    def _end_probation(self, m: GroundMeasurement, result: PerceptionStep,
+                       ppm: float | None, pose: Pose) -> _Verdict | None:
         """`_PROBATION_S` after a hidden target was taken again (the first report then, up
         to twice that: later, what it did meanwhile is not known), has the report moved
-        by less than `_PROBATION_SHARE` of the speed predicted then? Then it was a
-        look-alike at rest: the track is as it was before, still hidden, the report is
-        kept as a look-alike and perception searches again. In any direction: a target
-        may come out turned. On the ground, not on the target's plane: a drone parked on
-        the ground, cast to the height the target flies at, moves with the camera (a
-        third of its speed, 4.6 m up for a drone at 1.5 m); on the ground it stays put."""
+        by less than `_PROBATION_SHARE` of the speed predicted then? Then, where it lies
+        on the way from the last sighting to the prediction, the target stopped there
+        (`STOPPED`: a car that stopped under a tree, seen at rest from the follower
+        coasting on, 1.66 m behind the prediction); aside, it was a look-alike at rest
+        (`LOOKALIKE`): the track is as it was before, still hidden, the report is kept as
+        a look-alike and perception searches again. In any direction: a target may come
+        out turned. On the ground, not on the target's plane: a drone parked on the
+        ground, cast to the height the target flies at, moves with the camera (a third of
+        its speed, 4.6 m up for a drone at 1.5 m); on the ground it stays put. None: no
+        verdict on this report."""
         p = self._probation
         if p is None:
-            return False
+            return None
         dt = m.timestamp - p.timestamp
         floor = _on_floor(m.position, pose, self.servo_config.target_height_m)
         if dt < _PROBATION_S or floor is None:
-            return False
+            return None
         self._probation = None
-        if dt > 2.0 * _PROBATION_S or \
-                float(np.linalg.norm(floor - p.floor)) >= _PROBATION_SHARE * p.speed_mps * dt:
-            return False  # moving (in any direction: it may have turned while hidden)
+        if dt > 2.0 * _PROBATION_S:
+            return None
+        if float(np.linalg.norm(floor - p.floor)) >= _PROBATION_SHARE * p.speed_mps * dt:
+            return _Verdict.MOVING  # in any direction: it may have turned while hidden
+        if p.behind:
+            return _Verdict.STOPPED
         self._track = p.before
         self.state = FollowerState.LOST  # as it was: lost, not newly (no second hide)
         self._drop(result)
         self._keep_lookalike(m, result, ppm, m.timestamp, floor)
-        return True
+        return _Verdict.LOOKALIKE
 
     def _update_ff_filter(self, track: _Track, m: GroundMeasurement, complete: bool) -> None:
         """Fuse `m` into the feedforward's own estimate (started from the gates', after a
@@ -1483,6 +1504,14 @@ def _turn_heading(track: _Track) -> float | None:
     if residual > _TURN_MAX_RESIDUAL or abs(float(rate)) < _TURN_MIN_RATE:
         return None
     return float(at_last)
+
+
+def _off_segment_m(point: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    """The distance (m) from `point` to the segment from `a` to `b`."""
+    ab = b - a
+    length2 = float(ab @ ab)
+    k = 0.0 if length2 <= 0.0 else float(np.clip((point - a) @ ab / length2, 0.0, 1.0))
+    return float(np.linalg.norm(point - (a + k * ab)))
 
 
 def _on_floor(position: FloatArray, pose: Pose, height_m: float) -> FloatArray | None:

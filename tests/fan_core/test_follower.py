@@ -796,6 +796,35 @@ def test_a_lookalike_at_rest_taken_for_a_hidden_target_is_let_go(twin_xy):
     assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.5
 
 
+def test_a_target_that_stopped_while_hidden_is_followed_where_it_is_seen_at_rest():
+    """A car at 1 m/s goes under a tree at x = 1 m, stops under it at 1.8 m and is seen
+    again 1 s later, at rest (the follower, coasting on, sees it from elsewhere): 0.8+ m
+    behind the prediction, on the way it came. At rest after its probation, it is not a
+    look-alike but the target, stopped: followed there (a new motion, at rest; 0.03 m
+    over it 3.7 s after it stopped), not let go while the prediction runs on (as a
+    look-alike at rest aside from its way is: then the follower was lost at the end)."""
+    vehicle, perception, follower = _make(coast_s=3.0, coast_cover_s=0.0)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    t_stop, dt = None, 0.01
+    for i in range(int(5.5 / dt)):
+        vehicle.step(dt)
+        if perception.target[0] < 1.8:
+            perception.target[0] += 1.0 * dt
+        elif t_stop is None:
+            t_stop = vehicle.time
+        if i % 3 == 0:
+            perception.hidden = perception.target[0] >= 1.0 and \
+                (t_stop is None or vehicle.time < t_stop + 1.0)
+            follower.on_frame(Frame(np.zeros((K.height, K.width, 3), np.uint8),
+                                    vehicle.time, K, None, i))
+    assert t_stop is not None and vehicle.time - t_stop > 2.5
+    assert follower.state is FollowerState.FOLLOW
+    assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.15
+    assert follower.estimate is not None and \
+        np.linalg.norm(follower.estimate.velocity) < 0.1
+
+
 def _swinging_track(last: tuple[float, float]) -> _Track:
     """A 1.2 m/s car's complete views over 1 s, the estimate swinging about its velocity
     (as under latency and an estimated pose), the last estimate `last`."""

@@ -404,6 +404,33 @@ def _turns_back_inside(d: dict[str, Any]) -> None:
     _no_tunnel_query(d)
 
 
+def _stop_profile(start: float, speed: float, stop: float, hold: float, brake_s: float,
+                  go_s: float) -> list[list[float]]:
+    """Up to `speed` 1 s after `start`, braking at `stop` to rest within `brake_s`, at
+    rest for `hold`, back to `speed` within `go_s`."""
+    return [[start, 0.0], [start + 1.0, speed], [stop, speed], [stop + brake_s, 0.0],
+            [stop + brake_s + hold, 0.0], [stop + brake_s + hold + go_s, speed]]
+
+
+def _stops_under_tree(stop: float, hold: float) -> Callable[[dict[str, Any]], None]:
+    """`tree_over_path`'s car (hidden 13.5-15.6 s) brakes at `stop` under the canopy and
+    waits `hold` seconds there."""
+    def change(d: dict[str, Any]) -> None:
+        _tree(d)
+        d["targets"][0]["motion"]["speed_profile"] = _stop_profile(8.0, 1.0, stop, hold,
+                                                                   0.3, 0.8)
+    return change
+
+
+def _drone_stops_under_tree(stop: float) -> Callable[[dict[str, Any]], None]:
+    """`drone_under_tree`'s drone (hidden 9.3-10.5 s) brakes at `stop` and hovers 2 s."""
+    def change(d: dict[str, Any]) -> None:
+        _tree_at((4.0, 0.0), 1.2)(d)
+        d["targets"][0]["motion"]["speed_profile"] = _stop_profile(6.0, 2.0, stop, 2.0,
+                                                                   0.5, 1.0)
+    return change
+
+
 HARD_BRAKES = [[8.0, 0.0], [9.0, 3.0], [12.0, 3.0], [12.5, 0.0], [14.0, 0.0], [15.0, 3.0],
                [18.0, 3.0], [18.4, 0.0], [19.0, 0.0], [20.0, 2.5], [30.0, 2.5]]
 
@@ -513,6 +540,13 @@ def family() -> dict[str, tuple[Scenario, float]]:
     add("car_under_corner_tree", "fast_car",
         _both(_car_loop(2.0, 2.0), _tree_at((-3.9, -1.6), 1.1, 3.0)), 30.0)
     add("tunnel_turn_back", "long_tunnel", _turns_back_inside, 25.0, TUNNEL_BOUNDS)
+    # Tenth batch: targets that stop while hidden under a tree, seen again at rest.
+    add("car_stops_under_tree", "twin_crossing", _stops_under_tree(14.3, 3.0), 30.0,
+        TUNNEL_BOUNDS)
+    add("car_stops_under_tree_long", "twin_crossing", _stops_under_tree(14.3, 6.0), 30.0,
+        TUNNEL_BOUNDS)
+    add("drone_stops_under_tree", "fast_drone", _drone_stops_under_tree(9.6), 30.0)
+    add("drone_stops_at_tree_edge", "fast_drone", _drone_stops_under_tree(10.0), 30.0)
     return f
 
 

@@ -67,6 +67,17 @@ NOT_YET: dict[str, str] = {
     "night_rc_car": "1 false-lock frame (0): the reported mask on the tunnel's roof as the "
                     "car goes under (4.41 m, in view 0.329 before the segmenter's "
                     "exposure gain: the click on the car took the whole frame)",
+    "car_stops_under_tree": "1 false-lock frame (0), on the tree; 0.392 m (3.60 m, in view "
+                            "0.344 before a stop seen at rest on the target's way was taken "
+                            "for the target stopped)",
+    "car_stops_under_tree_long": "1 false-lock frame (0), on the tree; 0.419 m (2.65 m "
+                                 "before the stopped verdict)",
+    "drone_stops_under_tree": "tracking error 8.01 m, in view 0.109: the drone hovers 2 s "
+                              "under the canopy while the follower coasts on, and is never "
+                              "found again",
+    "drone_stops_at_tree_edge": "in view 0.896, tracking error 0.43 m: the drone brakes at "
+                                "the canopy's edge (0.38 m, in view 0.935 before the "
+                                "stopped verdict)",
 }
 
 
