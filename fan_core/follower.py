@@ -529,10 +529,9 @@ class Follower:
             if not self._reachable(track, m):
                 return False
             self._restart(track, m)  # its old motion ended
-        elif (verdict := self._end_probation(m, result, ppm, pose)) is not None and \
-                verdict is not _Verdict.MOVING:
-            if verdict is _Verdict.LOOKALIKE:
-                return False
+        elif (verdict := self._end_probation(m, result, ppm, pose)) is _Verdict.LOOKALIKE:
+            return False
+        elif verdict is _Verdict.STOPPED:
             self._restart(track, m)  # it stopped while hidden: a new motion, at rest
         else:
             # One prediction to the report's time for the gates and the noise matching.
