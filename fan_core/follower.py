@@ -208,7 +208,7 @@ class _Probation:
     turns out to be a look-alike at rest)."""
 
     timestamp: float
-    floor: FloatArray  # the report's ray met with the ground (`_on_floor`)
+    floor: FloatArray  # the report's ray met with the ground (`_recast`)
     speed_mps: float
     behind: bool  # on the way from the last sighting to the prediction
     before: _Track
@@ -581,11 +581,12 @@ class Follower:
         `paper_dino`, cars sliding out of a tunnel, one stopping as it came out, were
         0.19-0.43 m off the prediction and moved 0.04-0.07 m in 0.3 s; the twins 0.9-3.2
         m). `pred`: the track's prediction at the report's time."""
+        if not track.filter.hidden or track.last_seen is None:
+            return  # the common case: every accepted report comes here
         speed = float(np.linalg.norm(pred.velocity))
-        floor = _on_floor(m.position, pose, self.servo_config.target_height_m)
+        floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
         reach = _PROBATION_SIZES * track.size_m
-        if not track.filter.hidden or speed < _MOVING_MPS or floor is None or \
-                track.last_seen is None or \
+        if speed < _MOVING_MPS or floor is None or \
                 float(np.linalg.norm(m.position - pred.position)) <= reach:
             return
         behind = _off_segment_m(m.position, track.last_seen.position, pred.position) <= reach
@@ -609,8 +610,10 @@ class Follower:
         if p is None:
             return None
         dt = m.timestamp - p.timestamp
-        floor = _on_floor(m.position, pose, self.servo_config.target_height_m)
-        if dt < _PROBATION_S or floor is None:
+        if dt < _PROBATION_S:
+            return None
+        floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
+        if floor is None:
             return None
         self._probation = None
         if dt > 2.0 * _PROBATION_S:
@@ -888,7 +891,7 @@ class Follower:
         for k in self._lookalikes:
             if k.floor is None:
                 continue
-            at = _from_floor(k.floor.position, pose, h)
+            at = _recast(k.floor.position, pose, 0.0, h)
             if at is not None:
                 k.filter = self._lookalike_filter(GroundMeasurement(t, at, k.floor.covariance))
 
@@ -1513,24 +1516,15 @@ def _off_segment_m(point: FloatArray, a: FloatArray, b: FloatArray) -> float:
     return float(np.linalg.norm(point - (a + k * ab)))
 
 
-def _on_floor(position: FloatArray, pose: Pose, height_m: float) -> FloatArray | None:
-    """The ground point (world xy) on the camera's ray through `position`, a point at
-    `height_m` (None when the camera is not above that height)."""
+def _recast(point: FloatArray, pose: Pose, from_m: float, to_m: float) -> FloatArray | None:
+    """Where the camera's ray through `point` (world xy, at height `from_m`) crosses
+    height `to_m` (None when the camera is not above both): a report cast to the ground
+    (`to_m` 0) and back."""
     camera = pose.position
-    if camera[2] <= height_m:
+    if camera[2] <= max(from_m, to_m):
         return None
-    return np.asarray(camera[:2] + (position - camera[:2]) * camera[2] / (camera[2] - height_m),
-                      dtype=float)
-
-
-def _from_floor(point: FloatArray, pose: Pose, height_m: float) -> FloatArray | None:
-    """Where the camera's ray to the ground point `point` (world xy) crosses `height_m`
-    (the inverse of `_on_floor`)."""
-    camera = pose.position
-    if camera[2] <= height_m:
-        return None
-    return np.asarray(camera[:2] + (point - camera[:2]) * (camera[2] - height_m) / camera[2],
-                      dtype=float)
+    return np.asarray(camera[:2] + (point - camera[:2]) * (camera[2] - to_m) /
+                      (camera[2] - from_m), dtype=float)
 
 
 def _patch_radius_px(size_m: float, ppm: float) -> float:

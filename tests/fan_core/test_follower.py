@@ -15,9 +15,8 @@ from fan_core.estimation.target_filter import GroundMeasurement, TargetFilter
 from fan_core.follower import (
     Follower,
     FollowerState,
-    _from_floor,
     _Lookalike,
-    _on_floor,
+    _recast,
     _Sighting,
     _steady_velocity,
     _Track,
@@ -755,13 +754,13 @@ class TwinWhileHidden(ProjectingPerception):
 ])
 def test_a_point_cast_to_the_ground_and_back(camera, height, point, floor):
     pose = Pose(np.array(camera), np.array([1.0, 0.0, 0.0, 0.0]))
-    got = _on_floor(np.array(point), pose, height)
+    got = _recast(np.array(point), pose, height, 0.0)
     assert got is not None
     np.testing.assert_allclose(got, floor, atol=1e-12)
-    back = _from_floor(got, pose, height)
+    back = _recast(got, pose, 0.0, height)
     assert back is not None
     np.testing.assert_allclose(back, point, atol=1e-12)
-    assert _on_floor(np.array(point), pose, camera[2] + 0.5) is None  # above the camera
+    assert _recast(np.array(point), pose, camera[2] + 0.5, 0.0) is None  # above the camera
 
 
 @pytest.mark.parametrize("twin_xy", [(2.2, 0.4), (2.6, -0.3)])

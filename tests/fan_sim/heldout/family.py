@@ -12,7 +12,8 @@ corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fif
 12 m tunnel turned 45 degrees; a sixth a car that slows down inside a tunnel and twins
 parked either side of a tunnel's exit; a seventh the fast drone at other speeds and
 depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel); a
-ninth a drone or a car turning under a tree and a car turning back inside a tunnel.
+ninth a drone or a car turning under a tree and a car turning back inside a tunnel; a
+tenth a car or a drone that stops while hidden under a tree.
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
