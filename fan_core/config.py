@@ -59,8 +59,8 @@ class QuerySpec(StrictModel):
       the name of a scene object the simulated user clicks on (its projected centre).
     kind = "box": `box` (x0, y0, x1, y1) on the reference frame, or `on` as above.
     kind = "image": `image`, a path to an example RGB image, and `mask`, a path to a
-      binary mask of the object in it (non-zero = object); without a mask the whole
-      image is the object.
+      binary mask of the object in it (non-zero = object); without a mask, the object the
+      segmenter finds inside a uniform border of background, else the whole image.
     kind = "text": `text`, needs a descriptor backend with a text encoder (CLIP).
     """
 
@@ -78,7 +78,8 @@ class QuerySpec(StrictModel):
         None, description="image: an example RGB image (relative to the scenario file)")
     mask: Path | None = Field(
         None, description="image: a binary mask of the object in it (non-zero = object); "
-        "default: the whole image")
+        "default: the object inside the image's border where that is uniform background "
+        "(a crop with a margin), else the whole image")
     text: str | None = Field(None, description="text: needs the `clip` descriptor")
 
     @model_validator(mode="after")

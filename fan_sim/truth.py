@@ -96,6 +96,16 @@ class SimFrame:
                              "segmentation=True to get ground-truth masks")
         return self.segmentation == self.truth_of(name).label
 
+    def object_mask(self, name: str) -> BoolArray:
+        """Ground-truth (H, W) mask of any named object (target, tunnel, distractor,
+        occluder); needs segmentation."""
+        if name not in self.object_names:
+            raise KeyError(f"no object {name!r}; objects are {list(self.object_names)}")
+        if self.segmentation is None:
+            raise WorldError("this frame was rendered without segmentation; render with "
+                             "segmentation=True to get ground-truth masks")
+        return self.segmentation == self.object_names.index(name) + 1
+
 
 @dataclass(frozen=True)
 class _Object:

@@ -252,7 +252,7 @@ class TargetPipeline:
         out.rejected = int(bool(refused) and refused[0] == 0)
         if not keep:
             return
-        k = keep[0]
+        k = keep[0] if redetecting else _most_alike(det, keep, dmap, queries)
         mask, box, score = det.masks[k], det.boxes[k], float(det.scores[k])
         if k in parts:
             target = parts[k].target
@@ -474,6 +474,19 @@ class TargetPipeline:
         else:
             grid = comp == comp[row, col]
         return frame_mask(grid, dmap, image if self.refine_masks else None).mask
+
+
+def _most_alike(det: Detections, keep: list[int], dmap: DescriptorMap,
+                queries: QuerySet) -> int:
+    """The first detection of a target named by its appearance alone (an example image,
+    a text): the candidate whose mask, pooled, is most like the query. The detector ranks
+    by the mean cosine of its cells, which favours a plain patch of the target's main
+    colour (a red box) over the target itself, whose wheels and windows the pooled
+    descriptor counts as the example's did."""
+    if len(keep) == 1:
+        return keep[0]
+    query = queries.vectors[queries.target_index]
+    return max(keep, key=lambda i: float(dmap.pool(det.masks[i]) @ query))
 
 
 def _grown(mask: BoolArray, size_px: float) -> BoolArray:

@@ -137,7 +137,7 @@ def _encode_one(
             )
         return normalize(backend.describe_text(str(spec.text)))
     if spec.kind == "image":
-        return _encode_example(spec, backend, base_dir)
+        return _encode_example(spec, backend, segmenter, base_dir)
     if (spec.kind == "click" and spec.pixel is None) or (spec.kind == "box" and spec.box is None):
         raise ValueError(
             f"query {spec.label!r} ({spec.kind}) names the scene object {spec.on!r} ('on') but "
@@ -309,12 +309,15 @@ def load_rgb(path: Path, label: str) -> ImageU8:
     return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
-def _encode_example(spec: QuerySpec, backend: DescriptorBackend, base_dir: Path | None
-                    ) -> F32Array:
+def _encode_example(spec: QuerySpec, backend: DescriptorBackend, segmenter: Segmenter | None,
+                    base_dir: Path | None) -> F32Array:
     assert spec.image is not None
     image = load_rgb(_resolve(spec.image, base_dir), spec.label)
     dmap = backend.describe(image)
     if spec.mask is None:
+        found = example_object(image, dmap, segmenter) if segmenter is not None else None
+        if found is not None:
+            return dmap.pool(found)
         return normalize(dmap.features.reshape(-1, dmap.dim).mean(axis=0))
     mask_path = _resolve(spec.mask, base_dir)
     if not mask_path.is_file():
@@ -331,3 +334,35 @@ def _encode_example(spec: QuerySpec, backend: DescriptorBackend, base_dir: Path 
     if not mask.any():
         raise ValueError(f"query {spec.label!r}: mask {mask_path} is empty (all zero)")
     return dmap.pool(mask)
+
+
+def example_object(image: ImageU8, dmap: DescriptorMap, segmenter: Segmenter,
+                   same_cos: float = 0.8, uniform_share: float = 0.8) -> BoolArray | None:
+    """The object in an example image given without a mask, or None when the image is
+    all object (a tight crop).
+
+    A crop with a margin of background around the object: pooled whole, the query is
+    as much ground as object, and on a frame it matches a look-alike on the ground
+    better than the object. Where the image's border is uniform (`uniform_share` of its
+    cells within `same_cos` of their mean), that is the background: the image, its
+    border repeated around it, is segmented as a box drawn on the image's edges. The
+    mask counts where it is unlike that background (a tight crop of a plain object is
+    uniform at the border too, and its "object" is the same stuff)."""
+    feats = dmap.features
+    h, w = dmap.grid_size
+    if h < 3 or w < 3:
+        return None
+    ring = np.ones((h, w), dtype=bool)
+    ring[1:-1, 1:-1] = False
+    border = normalize(feats[ring].mean(axis=0))
+    if float(np.mean(feats[ring] @ border >= same_cos)) < uniform_share:
+        return None
+    big_h, big_w = image.shape[:2]
+    pad = max(8, int(0.25 * max(big_h, big_w)))
+    padded = np.asarray(cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE),
+                        dtype=np.uint8)
+    box = np.array([pad, pad, pad + big_w, pad + big_h], dtype=float)
+    mask = segmenter.segment_prompt(padded, box=box)[pad:pad + big_h, pad:pad + big_w]
+    if not mask.any() or mask.all() or float(dmap.pool(mask) @ border) >= same_cos:
+        return None
+    return mask

@@ -5,7 +5,9 @@ tunnel, re-detection of the car after a tunnel pass."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -14,12 +16,13 @@ from fan_core.perception.descriptors.color import ColorDescriptor
 from fan_core.perception.detection import MaskDetector, PixelDetector
 from fan_core.perception.factory import build_pipeline
 from fan_core.perception.pipeline import PerceptionState
-from fan_core.perception.query import QuerySet, encode_queries
+from fan_core.perception.query import QuerySet, encode_queries, example_object
 from fan_core.perception.segmentation.classical import ClassicalSegmenter
 from fan_core.types import mask_iou
 from fan_sim.builders import scenario_from_targets, still_target
 from fan_sim.scenario import Scenario, load_scenario
 from fan_sim.world import World
+from fan_testing.examples import write_example
 
 TARGETS = ("car", "drone", "brick")
 
@@ -153,3 +156,64 @@ def test_reacquired_after_the_tunnel(tunnel_pass, level: str) -> None:
     assert hidden_from is not None and hidden_to is not None
     assert PerceptionState.LOST in states
     assert reacquired is not None and reacquired - hidden_to <= 1.0
+
+
+@pytest.fixture(scope="module")
+def red_lookalike() -> World:
+    """The red car and a red box of its size beside it (distractors' `red_box`)."""
+    sc = scenario_from_targets(
+        [still_target("car", "rc_car", [1.2, -1.0], 90.0)],
+        distractors=[{"name": "red_box", "shape": "box", "position": [-0.5, 0.5],
+                      "size": [0.3, 0.3, 0.2], "color": [0.85, 0.08, 0.08]}])
+    w = World(sc)
+    yield w
+    w.close()
+
+
+def _example_of_the_car(world: World, path: Path, margin_px: int, with_mask: bool
+                        ) -> QuerySpec:
+    """A crop of the car, `margin_px` of ground around it, seen from another place (3 m,
+    turned 30 degrees) than the frames it is looked for in."""
+    world.place_vehicle((1.0, 0.6, 3.0), yaw=math.radians(30.0))
+    return write_example(world.render(segmentation=True), "car", path, margin_px, with_mask)
+
+
+@pytest.mark.parametrize("with_mask", [True, False])
+def test_a_target_named_by_an_example_image_is_told_from_a_plain_lookalike(
+        red_lookalike: World, tmp_path: Path, with_mask: bool) -> None:
+    """The first detection from an example image, the car and a plain red box in view:
+    per cell the box is redder than the car (its mean cell cosine 0.81 against the car's
+    0.76 in `distractors`), pooled the car is more like the example (its windows and
+    wheels count). Without a mask the crop's ground margin is left out of the example."""
+    spec = _example_of_the_car(red_lookalike, tmp_path / "car.png", 6, with_mask)
+    red_lookalike.place_vehicle((0.0, 0.0, 4.0), yaw=math.pi / 2)
+    sim = red_lookalike.render(segmentation=True)
+    box = sim.object_mask("red_box")
+    assert sim.mask("car").sum() > 100 and box.sum() > 100, "both should be in view"
+    ground = QuerySpec(label="ground", kind="click", pixel=(300.0, 230.0))
+    cfg = FollowerConfig(perception=PerceptionConfig(queries=(spec, ground),
+                                                     target_label="car"))
+    pipe = build_pipeline(cfg, sim.frame.image)
+    out = pipe.process(sim.frame)
+    assert out.state is PerceptionState.TRACKING
+    assert mask_iou(out.target.masks[0], sim.mask("car")) > 0.7
+    assert not (out.target.masks[0] & box).any()
+
+
+@pytest.mark.parametrize("margin_px", [4, 10])
+def test_an_example_without_a_mask_is_the_object_in_it(red_lookalike: World, tmp_path: Path,
+                                                       margin_px: int) -> None:
+    """A crop with a margin of ground: the object found in it is the car's mask (IoU), and
+    the query is what the car's own mask gives; a tight crop is the object whole."""
+    backend, seg = ColorDescriptor(), ClassicalSegmenter()
+    masked = _example_of_the_car(red_lookalike, tmp_path / "car.png", margin_px, True)
+    plain = masked.model_copy(update={"mask": None})
+    assert masked.mask is not None
+    image = cv2.cvtColor(cv2.imread(str(masked.image)), cv2.COLOR_BGR2RGB)
+    truth = cv2.imread(str(masked.mask), cv2.IMREAD_GRAYSCALE) > 0
+    found = example_object(image, backend.describe(image), seg)
+    assert found is not None and mask_iou(found, truth) > 0.9
+    with_mask = encode_queries([masked], None, backend).target_vector
+    assert float(encode_queries([plain], None, backend, seg).target_vector @ with_mask) > 0.98
+    inner = image[margin_px + 2:-margin_px - 2, margin_px + 2:-margin_px - 2]
+    assert example_object(inner, backend.describe(inner), seg) is None
