@@ -95,6 +95,7 @@ from fan_core.vehicle.base import MAX_PLAN_S, Vehicle
 
 _DEFAULT_TRACKING = TrackingConfig()
 _MAX_LOOKALIKES = 8
+_LOOKALIKE_UNSEEN_CHECKS = 2  # unseen this many looks' time, a look-alike is hidden
 _FF_MAX_NOISE_M = 0.01  # the feedforward's own estimate on reports cleaner than this (m)
 _FF_MAX_PERIOD_S = 0.05  # ... and coming at least this often
 _WHITE_SPAN_S = 0.2  # three reports within this span measure the white noise
@@ -237,11 +238,13 @@ class _Lookalike:
     # At rest on the ground (found so by a probation): its report there (world xy), cast
     # onto the target's plane anew from each camera pose (`Follower._cast_grounded`).
     floor: GroundMeasurement | None = None
+    held: bool = False  # unseen a while: held where it was predicted then
 
     def seen(self, m: GroundMeasurement) -> None:
         """Seen again at `m`: its estimate follows it."""
         self.filter.update(m)
         self.last_seen = m.timestamp
+        self.held = False
 
 
 @dataclass
@@ -880,6 +883,23 @@ class Follower:
                 self._lookalikes.append(_Lookalike(self._lookalike_filter(m), size_m, t, sure))
         self._lookalikes = [k for k in self._lookalikes
                             if t - k.last_seen <= cfg.lookalike_memory_s]
+        self._hide_unseen_lookalikes(t)
+
+    def _hide_unseen_lookalikes(self, t: float) -> None:
+        """A look-alike unseen for two whole-frame looks' time (`lookalike_check_s`) is
+        hidden or out of view, and its motion since is unknown: it is held where it was
+        predicted then, at rest, its uncertainty growing (`TargetFilter.hide`). Its last
+        manoeuvre, extrapolated, ran it away: a twin 3 m behind the car in a tunnel, last
+        seen at 1.5 m/s accelerating as it went under, was predicted onto the car 2 s
+        later, and the car's own reports were refused there. Predicted straight on
+        instead, a twin parked on the ground, seen from a moving camera as a flying drone
+        (its parallax read as motion), was predicted onto the target under `paper_dino`."""
+        unseen_s = _LOOKALIKE_UNSEEN_CHECKS * self.tracking.lookalike_check_s
+        for k in self._lookalikes:
+            if t - k.last_seen > unseen_s and not k.held and k.floor is None:
+                k.filter.predict(k.last_seen + unseen_s)
+                k.filter.hide(np.zeros(2))
+                k.held = True
 
     def _cast_grounded(self, pose: Pose, t: float) -> None:
         """The look-alikes at rest on the ground, cast onto the target's plane from the
@@ -942,7 +962,10 @@ class Follower:
         """Known look-alikes projected into the frame: (u, v, radius), the radius half
         their size plus their uncertainty, at most their size (`_zone_m`; `target`: the
         target's predicted position at `t`, None without a track). Beyond the coast
-        bounds (the prediction no longer trusted) only the sure ones."""
+        bounds (the prediction no longer trusted) only the sure ones; while the target is
+        followed, not those held unseen (`_hide_unseen_lookalikes`): the looks over the
+        whole frame did not find them in the open, and held on the target's way a zone
+        refused the target's own reports."""
         if not self._lookalikes:
             return ()  # the common case: no prediction to check
         h = self.servo_config.target_height_m
@@ -953,8 +976,9 @@ class Follower:
         trusted = track is None or self._may_coast(t)
         target_size_m = track.size_m if track is not None else 0.0
         zones = []
+        following = self.state is FollowerState.FOLLOW
         for k in self._lookalikes:
-            if not (k.sure or trusted):
+            if not (k.sure or trusted) or (k.held and following):
                 continue
             est = k.filter.peek(t)
             ppm = pixels_per_metre(est.position, intrinsics, pose, h)

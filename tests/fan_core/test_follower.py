@@ -1100,3 +1100,44 @@ def test_a_lookalikes_zone_grows_only_clear_of_the_targets_prediction(place, zon
     brick = _Lookalike(TargetFilter(), size_m=0.16, last_seen=0.0, sure=True)
     assert follower._zone_m(brick, np.array(place), 0.0, np.zeros(2), 0.4) == \
         pytest.approx(zone_m)
+
+
+class ConvoyTwin(ProjectingPerception):
+    """A twin `gap_m` behind the target at its speed, reported until `under_s` (it goes
+    under a tunnel); over its last 0.3 s its reports run ahead at 4 m/s^2, as the centroid
+    of a sliver does."""
+
+    def __init__(self, vehicle: KinematicVehicle, gap_m: float, under_s: float) -> None:
+        super().__init__(vehicle)
+        self.gap_m, self.under_s = gap_m, under_s
+        self.zones: list[tuple[float, bool]] = []  # (time, the target's pixel avoided)
+
+    def process(self, frame: Frame, prior=None) -> FakeResult:
+        t = frame.timestamp
+        ahead = 2.0 * max(t - (self.under_s - 0.3), 0.0) ** 2
+        twin = self.target + np.array([ahead - self.gap_m, 0.0, 0.0])
+        self.lookalikes = [twin] if t < self.under_s else []
+        if prior is not None and prior.avoid_px:
+            self.zones.append((t, prior.avoided(self._pixel(self.target))))
+        return super().process(frame, prior)
+
+
+def test_a_lookalike_unseen_is_held_not_run_away():
+    """A twin in convoy 3 m behind the car goes under a tunnel; its last reports ran
+    ahead (a sliver's centroid), and its estimate's acceleration, extrapolated, brought
+    its avoided zone onto the car 2 s later (`twin_convoy` with the car given as an
+    example image: the car's reports refused, the car lost, 55 false-lock frames). Unseen
+    for two whole-frame looks' time, it is held where it was predicted then."""
+    vehicle = KinematicVehicle()
+    perception = ConvoyTwin(vehicle, gap_m=3.0, under_s=9.0)
+    follower = Follower(vehicle, perception, ServoConfig(kp=1.2, max_speed_mps=3.0),
+                        altitude_m=4.0)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    _run(follower, vehicle, perception, 6.0, target_velocity=(1.0, 0.0))
+    later = [avoided for t, avoided in perception.zones if t > 9.0]
+    assert len(later) > 30 and not any(later)  # avoided while seen, never on the car
+    (twin,) = follower._lookalikes  # remembered, held 3.6 m behind the car, not on it
+    assert twin.held
+    gap = perception.target[:2] - twin.filter.peek(vehicle.time).position
+    assert np.linalg.norm(gap) > 2.0
