@@ -238,7 +238,7 @@ class _Lookalike:
     # At rest on the ground (found so by a probation): its report there (world xy), cast
     # onto the target's plane anew from each camera pose (`Follower._cast_grounded`).
     floor: GroundMeasurement | None = None
-    held: bool = False  # unseen a while: held where it was predicted then
+    held: bool = False  # unseen a while: held where it was last seen
 
     def seen(self, m: GroundMeasurement) -> None:
         """Seen again at `m`: its estimate follows it."""
@@ -888,16 +888,15 @@ class Follower:
     def _hide_unseen_lookalikes(self, t: float) -> None:
         """A look-alike unseen for two whole-frame looks' time (`lookalike_check_s`) is
         hidden or out of view, and its motion since is unknown: it is held where it was
-        predicted then, at rest, its uncertainty growing (`TargetFilter.hide`). Its last
+        last seen, at rest, its uncertainty growing (`TargetFilter.hide`). Its last
         manoeuvre, extrapolated, ran it away: a twin 3 m behind the car in a tunnel, last
         seen at 1.5 m/s accelerating as it went under, was predicted onto the car 2 s
-        later, and the car's own reports were refused there. Predicted straight on
-        instead, a twin parked on the ground, seen from a moving camera as a flying drone
-        (its parallax read as motion), was predicted onto the target under `paper_dino`."""
+        later, and the car's own reports were refused there. Held where it was predicted
+        a look's time after instead, a tunnel's roof at night, seen in pieces as
+        look-alikes, was followed after the car came out (under `paper_dino`)."""
         unseen_s = _LOOKALIKE_UNSEEN_CHECKS * self.tracking.lookalike_check_s
         for k in self._lookalikes:
             if t - k.last_seen > unseen_s and not k.held and k.floor is None:
-                k.filter.predict(k.last_seen + unseen_s)
                 k.filter.hide(np.zeros(2))
                 k.held = True
 

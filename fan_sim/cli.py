@@ -40,7 +40,7 @@ from fan_core.perception.errors import BackendError
 from fan_core.preflight import PreflightError
 from fan_core.stop import Interrupted, StopRequest, stop_on_signals
 from fan_core.vehicle.mavlink_settings import MavlinkSettingsError
-from fan_sim.expect import evaluate_expectations, format_expectations
+from fan_sim.expect import evaluate_expectations, format_expectations, never_acquired_hint
 from fan_sim.outdir import OutDirError, check_out_dir
 from fan_sim.realism.profiles import ProfileName
 from fan_sim.runner import (
@@ -323,6 +323,12 @@ def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,
             print("\nexpectations: fan's defaults (the scenario has no [expect] section; "
                   "docs/metrics.md)")
         print(format_expectations(checks, failed_only=args.quiet))
+    target = [q for q in scenario.perception.queries
+              if q.label == scenario.perception.target_label]
+    hint = never_acquired_hint(result.summary, target[0].kind if target else None,
+                               scenario.perception.alpha)
+    if hint:
+        print(hint, file=sys.stderr)
     return result.completed and all(c.passed for c in checks)
 
 

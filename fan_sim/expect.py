@@ -216,3 +216,23 @@ def format_expectations(results: list[ExpectResult], failed_only: bool = False) 
     lines.append(f"expectations: {'all passed' if not failed else f'{failed} failed'} "
                  f"({len(results)} checked)")
     return "\n".join(lines)
+
+
+def never_acquired_hint(summary: Mapping[str, Any], query_kind: str | None, alpha: float
+                        ) -> str | None:
+    """What to check when a run never acquired its target (not one frame followed while
+    it was in view), or None: the bounds say that the follow failed, not why.
+    `query_kind`: the target query's kind (None: no query, a human names the target)."""
+    states = summary.get("follower_states") or {}
+    in_view = float(summary.get("target_in_view_fraction") or 0.0)
+    if not summary.get("frames") or states.get("follow", 0) > 0 or in_view <= 0.0:
+        return None
+    fix = {"click": "a click on the target in the reference frame",
+           "box": "a box around the target in the reference frame",
+           "image": "an example image of the target in this scene's light",
+           "text": "a text naming the target as the descriptor knows it"}.get(
+               query_kind or "", "the click or box that names the target")
+    query = f"its {query_kind} query" if query_kind else "what named it"
+    return (f"fan: the target was never acquired (in view {in_view:.0%} of the visible "
+            f"time, not one frame followed): {query} matched nothing perception kept; "
+            f"check it ({fix}), or lower [perception] alpha (now {alpha})")

@@ -1127,7 +1127,7 @@ def test_a_lookalike_unseen_is_held_not_run_away():
     ahead (a sliver's centroid), and its estimate's acceleration, extrapolated, brought
     its avoided zone onto the car 2 s later (`twin_convoy` with the car given as an
     example image: the car's reports refused, the car lost, 55 false-lock frames). Unseen
-    for two whole-frame looks' time, it is held where it was predicted then."""
+    for two whole-frame looks' time, it is held where it was last seen."""
     vehicle = KinematicVehicle()
     perception = ConvoyTwin(vehicle, gap_m=3.0, under_s=9.0)
     follower = Follower(vehicle, perception, ServoConfig(kp=1.2, max_speed_mps=3.0),
@@ -1137,7 +1137,7 @@ def test_a_lookalike_unseen_is_held_not_run_away():
     _run(follower, vehicle, perception, 6.0, target_velocity=(1.0, 0.0))
     later = [avoided for t, avoided in perception.zones if t > 9.0]
     assert len(later) > 30 and not any(later)  # avoided while seen, never on the car
-    (twin,) = follower._lookalikes  # remembered, held 3.6 m behind the car, not on it
+    (twin,) = follower._lookalikes  # remembered, held where last seen, not on the car
     assert twin.held
     gap = perception.target[:2] - twin.filter.peek(vehicle.time).position
     assert np.linalg.norm(gap) > 2.0

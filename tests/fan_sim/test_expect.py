@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from fan_sim import cli
@@ -16,6 +18,7 @@ from fan_sim.expect import (
     expectation_summary,
     format_expectations,
     known_metrics,
+    never_acquired_hint,
     parse_expect,
 )
 from fan_sim.scenario import ScenarioError, load_scenario
@@ -185,3 +188,35 @@ def test_fan_run_fails_a_lost_follow_of_a_scenario_without_bounds(
     summary = json.loads((out / "summary.json").read_text())
     assert summary["expect_source"] == "defaults" and summary["passed"] is False
     assert summary["target_in_view_fraction"] < 0.9
+
+
+def test_fan_run_says_what_to_check_when_the_target_was_never_acquired(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The brick named by an example image of something else (a plain green patch): in
+    view all along, never followed; `fan run` exits 1 and names the query to check."""
+    cv2.imwrite(str(tmp_path / "green.png"), np.full((20, 20, 3), (40, 200, 40), np.uint8))
+    text = Path(load_scenario("brick").source).read_text()
+    head, _, _ = text.partition("[[perception.queries]]")
+    path = tmp_path / "wrong_example.toml"
+    path.write_text(head + '[[perception.queries]]\nlabel = "brick"\nkind = "image"\n'
+                    'image = "green.png"\n\n[[perception.queries]]\nlabel = "ground"\n'
+                    'kind = "click"\npixel = [40.0, 40.0]\n')
+    code = cli.main(["run", str(path), "--duration", "2", "--no-record", "--quiet",
+                     "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_FAILURE
+    assert "the target was never acquired (in view 100% of the visible time" in err
+    assert "its image query matched nothing" in err and "alpha (now 0.6)" in err
+
+
+@pytest.mark.parametrize("states,in_view,kind,hint", [
+    ({"acquire": 60}, 1.0, "click", "a click on the target"),
+    ({"acquire": 60}, 0.5, None, "the click or box that names the target"),
+    ({"acquire": 30, "follow": 30}, 1.0, "image", None),  # followed for a while
+    ({"acquire": 60}, 0.0, "image", None),  # never in view: nothing to acquire
+])
+def test_the_never_acquired_hint(states: dict, in_view: float, kind: str | None,
+                                 hint: str | None) -> None:
+    summary = {"frames": 60, "follower_states": states, "target_in_view_fraction": in_view}
+    got = never_acquired_hint(summary, kind, 0.6)
+    assert (got is None) if hint is None else (got is not None and hint in got)

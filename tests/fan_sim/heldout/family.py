@@ -13,7 +13,8 @@ corners, a 12 m tunnel, trees over two corners at 2 m/s and a 3 m/s drone; a fif
 parked either side of a tunnel's exit; a seventh the fast drone at other speeds and
 depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel); a
 ninth a drone or a car turning under a tree and a car turning back inside a tunnel; a
-tenth a car or a drone that stops while hidden under a tree.
+tenth a car or a drone that stops while hidden under a tree; an eleventh names the target
+by an example image instead of a click (test_heldout.py, `_named_by_example`).
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 
