@@ -323,10 +323,11 @@ def test_twins_by_the_exit_are_not_taken_under_the_realistic_profile(tmp_path: P
     other light the twin is refused while the car is inside; as the car comes out 0.8 m
     from it, the tracker's mask slides onto the twin, which a report on a parked
     look-alike's spot, the moving target predicted elsewhere, no longer takes
-    (`Follower._on_parked_lookalike`): 5 frames, reacquired at once, in view 0.992."""
+    (`Follower._on_parked_lookalike`): 5 frames, reacquired at once, in view 0.992; none
+    since look-alikes unseen are held where last seen."""
     s = _realistic("twins_flank_exit", 0, tmp_path)
     assert s["target_in_view_fraction"] >= 0.95
-    assert s["false_lock_frames"] <= 5
+    assert s["false_lock_frames"] == 0
     assert s["tracking_error_mean_m"] <= 0.5
     (tunnel,) = [o for o in s["occlusions"] if o["end_s"] is not None]
     assert tunnel["reacquired_after_s"] is not None and tunnel["reacquired_after_s"] <= 1.0
