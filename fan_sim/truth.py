@@ -91,10 +91,8 @@ class SimFrame:
 
     def mask(self, name: str) -> BoolArray:
         """Ground-truth (H, W) mask of one target; needs segmentation."""
-        if self.segmentation is None:
-            raise WorldError("this frame was rendered without segmentation; render with "
-                             "segmentation=True to get ground-truth masks")
-        return self.segmentation == self.truth_of(name).label
+        self.truth_of(name)  # a target's, or a KeyError naming the targets
+        return self.object_mask(name)
 
     def object_mask(self, name: str) -> BoolArray:
         """Ground-truth (H, W) mask of any named object (target, tunnel, distractor,

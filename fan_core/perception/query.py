@@ -346,8 +346,8 @@ def example_object(image: ImageU8, dmap: DescriptorMap, segmenter: Segmenter,
     better than the object. Where the image's border is uniform (`uniform_share` of its
     cells within `same_cos` of their mean), that is the background: the image, its
     border repeated around it, is segmented as a box drawn on the image's edges. The
-    mask counts where it is unlike that background (a tight crop of a plain object is
-    uniform at the border too, and its "object" is the same stuff)."""
+    mask found counts only where it is unlike that background (a tight crop of a plain
+    object is uniform at the border too, and what it finds is the same stuff)."""
     feats = dmap.features
     h, w = dmap.grid_size
     if h < 3 or w < 3:
