@@ -60,6 +60,7 @@ class RealismFrameSource(SimFrameSource):
         self.faults = faults
         self.meter = meter or CostMeter()
         self._taken: Take | None = None  # the frame perception took last
+        self._until = float("inf")  # the end of the run (the last next_frame's bound)
         self._plan: deque[Take] = deque()  # the takes after it, when known in advance
         self._rendered: dict[int, tuple[SimFrame, Pose]] = {}  # frames rendered ahead
         self._scheduled: set[int] = set()  # frames whose rendering ahead is scheduled
@@ -77,6 +78,7 @@ class RealismFrameSource(SimFrameSource):
         return _for_core(sim)
 
     def next_frame(self, until: float) -> Frame | None:
+        self._until = until
         with self.meter.measure("schedule"):
             take = self._plan.popleft() if self._plan else self._choose()
         if take.start >= until - 1e-9:
@@ -102,11 +104,13 @@ class RealismFrameSource(SimFrameSource):
         """Perception's result for the frame taken last exists: time goes on to then (the
         frames the camera takes meanwhile rendered at their capture), so the follower
         reads the vehicle's state, casts the target and commands when it would on the
-        drone, with the telemetry of the meantime."""
+        drone, with the telemetry of the meantime. A result due after the run's end is not
+        waited for past it (a 10 s latency kept a 2 s run going for 10 s): time stops at
+        the end, where the run ends."""
         take = self._taken
         if take is None or self.last is None or self.last.frame.index != frame.index:
             return
-        due = self.timer.busy_until()
+        due = min(self.timer.busy_until(), self._until)
         if due <= self.world.time + TIME_EPS:
             return
         with self.meter.measure("schedule"):

@@ -123,9 +123,10 @@ def test_frames_commands_and_times(rig: MakeRig, latency: float, transport: floa
 
 @pytest.mark.parametrize("latency,transport", [(0.1, 0.0), (0.05, 0.1), (0.3, 0.25)])
 def test_time_goes_on_to_the_result(rig: MakeRig, latency: float, transport: float) -> None:
-    """`result_ready`: the world stands at the frame's start plus its latency, and the
-    command sent then arrives then; the frames taken and their times are those of the
-    run that leaves the command to wait (commands cannot change which frame is next)."""
+    """`result_ready`: the world stands at the frame's start plus its latency (a result
+    due after the run's end: at the end), and the command sent then arrives then; the
+    frames taken and their times are those of the run that leaves the command to wait
+    (commands cannot change which frame is next)."""
     realism = {"latency": {"perception": latency}, "camera": {"transport_latency_s": transport}}
     world, _, made = rig(realism)
     waited = _fly(world, made, 2.0)
@@ -135,7 +136,7 @@ def test_time_goes_on_to_the_result(rig: MakeRig, latency: float, transport: flo
     assert frames == waited
     dt = world.physics_dt
     for (_, start), at in zip(frames, ready, strict=True):
-        assert at == pytest.approx(start + latency, abs=dt + 1e-9)
+        assert at == pytest.approx(min(start + latency, 2.0), abs=dt + 1e-9)
     # Sent then, on the physics step before the result's time: the command passes at
     # that step (the last one's after the run, when time would pass it).
     at_ready = {stamp: at for (stamp, _), at in zip(frames, ready, strict=True)}
@@ -160,7 +161,7 @@ def test_time_goes_on_to_a_measured_result(rig: MakeRig) -> None:
     frames = _fly(world, Rig(vehicle, source, TimelineClock(timeline)), 2.0, ready)
     dt = world.physics_dt
     for (_, start), at in zip(frames, ready, strict=True):
-        assert at == pytest.approx(start + 0.1, abs=dt + 1e-9)
+        assert at == pytest.approx(min(start + 0.1, 2.0), abs=dt + 1e-9)
     starts = np.array([h for _, h in frames])
     assert np.diff(starts) == pytest.approx(0.1, abs=dt + 1e-9)
     # Frames in transit at a result (50 ms: at most 2) and the reference frame.
@@ -241,3 +242,16 @@ def test_the_rig_composes_what_is_on(shared_world: World) -> None:
     px4 = build_rig(realistic, shared_world, vehicle, px4=True)
     assert isinstance(px4.vehicle, DelayedCommands) and px4.vehicle.inner is vehicle
     assert px4.summary is not None and px4.summary()["pose"] == "estimated (EKF2)"
+
+
+def test_a_result_due_after_the_run_is_not_waited_for(tmp_path: Path) -> None:
+    """A 10 s latency in a 2 s run (a fuzzed scenario at the bound): the first result is
+    due 8 s after the end; the run ends at its duration instead of waiting for it
+    (it followed for 10.05 s)."""
+    sc = load_scenario("twin_crossing")
+    sc = sc.model_copy(update={"realism": RealismSection.model_validate(
+        {"latency": {"tracking": 10.0}})})
+    result = runner.run_scenario(sc, tmp_path, runner.RunOptions(
+        duration_s=2.0, record=False, progress=False, land=False))
+    assert result.completed
+    assert 2.0 - 1.0 / sc.camera.rate_hz <= result.summary["follow_duration_s"] <= 2.0 + 1e-6
