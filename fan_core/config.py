@@ -137,6 +137,12 @@ class PerceptionConfig(StrictModel):
         # averaged into one query descriptor.
         return self
 
+    @property
+    def target_query(self) -> QuerySpec | None:
+        """The (first) query that names the target; None without queries (a human names
+        it live)."""
+        return next((q for q in self.queries if q.label == self.target_label), None)
+
 
 class TrackingConfig(StrictModel):
     """Tracking, re-detection, the world-frame target estimator, coasting and identity.

@@ -238,13 +238,11 @@ class _Lookalike:
     # At rest on the ground (found so by a probation): its report there (world xy), cast
     # onto the target's plane anew from each camera pose (`Follower._cast_grounded`).
     floor: GroundMeasurement | None = None
-    held: bool = False  # unseen a while: held where it was last seen
 
     def seen(self, m: GroundMeasurement) -> None:
         """Seen again at `m`: its estimate follows it."""
         self.filter.update(m)
         self.last_seen = m.timestamp
-        self.held = False
 
 
 @dataclass
@@ -896,9 +894,8 @@ class Follower:
         look-alikes, was followed after the car came out (under `paper_dino`)."""
         unseen_s = _LOOKALIKE_UNSEEN_CHECKS * self.tracking.lookalike_check_s
         for k in self._lookalikes:
-            if t - k.last_seen > unseen_s and not k.held and k.floor is None:
-                k.filter.hide(np.zeros(2))
-                k.held = True
+            if t - k.last_seen > unseen_s and not k.filter.hidden and k.floor is None:
+                k.filter.hide(np.zeros(2))  # hidden until seen again (its next update)
 
     def _cast_grounded(self, pose: Pose, t: float) -> None:
         """The look-alikes at rest on the ground, cast onto the target's plane from the
@@ -977,7 +974,7 @@ class Follower:
         zones = []
         following = self.state is FollowerState.FOLLOW
         for k in self._lookalikes:
-            if not (k.sure or trusted) or (k.held and following):
+            if not (k.sure or trusted) or (k.filter.hidden and following):
                 continue
             est = k.filter.peek(t)
             ppm = pixels_per_metre(est.position, intrinsics, pose, h)

@@ -323,9 +323,8 @@ def _fly_sim(args: argparse.Namespace, scenario: Scenario, out: Path,
             print("\nexpectations: fan's defaults (the scenario has no [expect] section; "
                   "docs/metrics.md)")
         print(format_expectations(checks, failed_only=args.quiet))
-    target = [q for q in scenario.perception.queries
-              if q.label == scenario.perception.target_label]
-    hint = never_acquired_hint(result.summary, target[0].kind if target else None,
+    target = scenario.perception.target_query
+    hint = never_acquired_hint(result.summary, target.kind if target else None,
                                scenario.perception.alpha)
     if hint:
         print(hint, file=sys.stderr)

@@ -564,8 +564,7 @@ class Scenario(StrictModel):
             if q.on == "ground":
                 raise ValueError(f"perception.queries[{i}]: the ground has no centre to click "
                                  f"on; give a ground pixel with pixel = [u, v]")
-        target_query = next((q for q in self.perception.queries
-                             if q.label == self.perception.target_label), None)
+        target_query = self.perception.target_query
         if target_query is not None and target_query.on is not None:
             if target_query.on != self.target_name:
                 raise ValueError(

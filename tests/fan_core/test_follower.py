@@ -1138,6 +1138,6 @@ def test_a_lookalike_unseen_is_held_not_run_away():
     later = [avoided for t, avoided in perception.zones if t > 9.0]
     assert len(later) > 30 and not any(later)  # avoided while seen, never on the car
     (twin,) = follower._lookalikes  # remembered, held where last seen, not on the car
-    assert twin.held
+    assert twin.filter.hidden
     gap = perception.target[:2] - twin.filter.peek(vehicle.time).position
     assert np.linalg.norm(gap) > 2.0

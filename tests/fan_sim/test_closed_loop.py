@@ -8,7 +8,6 @@ default scenario is shortened to include its first tunnel pass (the car is insid
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
@@ -17,8 +16,7 @@ import pytest
 from fan_sim.expect import evaluate_expectations
 from fan_sim.runner import RunOptions, RunResult, run_scenario
 from fan_sim.scenario import load_scenario
-from fan_sim.world import World
-from fan_testing.examples import write_example
+from fan_testing.examples import named_by_example
 
 # Follow long enough for the car to leave the tunnel and be reacquired.
 TUNNEL_PASS_S = 24.0
@@ -131,15 +129,7 @@ def test_a_car_named_by_an_example_image_among_lookalikes(tmp_path: Path,
     a red box and a blue car are in view as following starts. Taken by its cells'
     similarity the red box was followed (5.2 m, 1200 false-lock frames over the run); the
     crop pooled whole, ground and all, took the blue car."""
-    sc = load_scenario("distractors")
-    with World(sc) as world:
-        car = world.target_center("car")
-        world.place_vehicle((car[0] + 0.5, car[1] + 0.3, 3.0), yaw=math.radians(30.0))
-        example = write_example(world.render(segmentation=True), "car",
-                                tmp_path / "car.png", 6, with_mask)
-    queries = tuple(example if q.label == "car" else q for q in sc.perception.queries)
-    sc = sc.model_copy(update={"perception": sc.perception.model_copy(
-        update={"queries": queries})})
+    sc = named_by_example(load_scenario("distractors"), tmp_path, with_mask)
     s = run_scenario(sc, tmp_path / "run", RunOptions(duration_s=14.0, progress=False,
                                                       record=False)).summary
     assert s["false_lock_frames"] == 0

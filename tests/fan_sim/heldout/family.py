@@ -14,7 +14,7 @@ parked either side of a tunnel's exit; a seventh the fast drone at other speeds 
 depths; an eighth other light (dusk, night, clouds) and ground (asphalt, gravel); a
 ninth a drone or a car turning under a tree and a car turning back inside a tunnel; a
 tenth a car or a drone that stops while hidden under a tree; an eleventh names the target
-by an example image instead of a click (test_heldout.py, `_named_by_example`).
+by an example image instead of a click (test_heldout.py, `named_by_example`).
 
     python -m tests.fan_sim.heldout.family [--duration S] [NAME ...]
 

@@ -7,7 +7,6 @@ at the issue's targets), so a fix shows up as an XPASS.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +15,7 @@ import pytest
 from fan_sim.expect import evaluate_expectations
 from fan_sim.realism.config import RealismSection
 from fan_sim.runner import RunOptions, apply_options, run_scenario
-from fan_sim.scenario import Scenario
-from fan_sim.world import World
-from fan_testing.examples import write_example
+from fan_testing.examples import named_by_example
 
 from .family import family
 
@@ -245,23 +242,6 @@ def test_held_out_scenario_meets_the_targets(tmp_path: Path, name: str) -> None:
     assert _failed(name, None, tmp_path) == []
 
 
-def _named_by_example(name: str, tmp: Path) -> Scenario:
-    """A family scenario with its target given as an example image instead of a click: a
-    crop of it (6 px of its surroundings, no mask) seen at the start from elsewhere (0.6
-    m aside, 1.5-3 m above it, turned 30 degrees)."""
-    sc, _ = FAMILY[name]
-    with World(sc) as world:
-        at = world.target_center(sc.target_name)
-        world.place_vehicle((at[0] + 0.5, at[1] + 0.3, max(3.0, at[2] + 1.5)),
-                            yaw=math.radians(30.0))
-        example = write_example(world.render(segmentation=True), sc.target_name,
-                                tmp / "example.png", 6, with_mask=False,
-                                label=sc.perception.target_label)
-    queries = tuple(example if q.label == example.label else q for q in sc.perception.queries)
-    return sc.model_copy(update={"perception": sc.perception.model_copy(
-        update={"queries": queries})})
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["twin_convoy", "twin_parallel", "asphalt_twin_crossing",
                                   "tunnel_8m_turn", "car_2p5mps_r1p5", "drone_2p5mps",
@@ -272,7 +252,7 @@ def test_a_target_named_by_an_example_image_meets_the_targets(tmp_path: Path,
     the example, and following goes on as from a click (0.11-0.23 m, in view 0.99-1.00;
     `twin_convoy` lost the car for 5 s behind its twin's run-away prediction, 55 false-
     lock frames, before look-alikes unseen were held)."""
-    sc = _named_by_example(name, tmp_path)
+    sc = named_by_example(FAMILY[name][0], tmp_path)
     s = run_scenario(sc, tmp_path / "run", RunOptions(duration_s=FAMILY[name][1],
                                                       progress=False, record=False)).summary
     assert [r.metric for r in evaluate_expectations(sc.expectations, s) if not r.passed] == []
