@@ -227,7 +227,9 @@ class TrackingConfig(StrictModel):
     coast_s: StrictFloat = Field(
         3.0, ge=0.0, le=600.0,
         description="while lost, fly along the predicted track for at most this "
-        "long (s) after the last sighting; then hover and search the whole frame")
+        "long (s) after the last sighting; then hover and search the whole frame (a "
+        "hidden target whose prediction ran out from under what hid it in plain view, the "
+        "target not seen there: 0.5 s after, over the last point it lay on the cover)")
     coast_m: StrictFloat = Field(
         6.0, ge=0.0, le=1000.0, description="... and at most this far (m) from the last sighting")
     coast_std_m: StrictFloat = Field(

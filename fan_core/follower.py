@@ -131,6 +131,10 @@ _CATCH_UP_GAIN = 0.2  # a release must close the gap by this fraction of the hel
 # what it will do (the straight-on roll-out of a car entering a 1 m corner flew past it).
 _MANOEUVRE_MPS2 = 1.0
 _OFF_COVER_S = 0.3  # a hidden prediction this long off its cover, unseen, is off the target
+# ... and, off a cover that is no passage, in plain view this long (or this many
+# re-detections), it is not followed on: the target stopped or turned under the cover.
+_UNSEEN_S = 0.5
+_UNSEEN_DETECTS = 3
 _MOVING_MPS = 0.5  # a target predicted faster than this moves
 _PARKED_SHARE = 0.5  # ... and a look-alike slower than this share of its speed is parked
 # A moving hidden target taken again is on probation this long: a report that has moved
@@ -698,12 +702,30 @@ class Follower:
             not track.filter.hidden and self.state is FollowerState.LOST and \
             not self._may_coast(t)
 
-    def _search_moves(self, track: _Track, t: float) -> bool:
-        """The search first hovers where the coast ended for `search_hover_s` (a target
-        that moves on is usually seen again there), then moves over the last sighting."""
+    def _search_spot(self, track: _Track, t: float) -> FloatArray | None:
+        """Where to look for a target lost beyond the coast bounds (world xy; None: hover).
+        Hidden, where its prediction ran out from under what hid it in view and the
+        target was not seen there (`_coasts`): over the last point the prediction lay on
+        the cover, at once - it stopped or turned under it (a drone hovering 2 s under a
+        tree's canopy came out behind the follower, which hovered 4.6 m off its loop for
+        the rest of the run); else where the coast ended (a prediction drifted off a
+        tunnel's side says nothing of where the car inside is). Lost in plain view or at
+        the image's edge, first a hover where the coast ended, `search_hover_s` (a target
+        that moves on is usually seen again there), then over the last sighting, the
+        centre of the search disc (a target that stopped just out of the image is then in
+        it)."""
+        if track.last_seen is None or self.state is not FollowerState.LOST or \
+                self._coasts(t):
+            return None
+        covered = track.cover.covered
+        if track.filter.hidden:
+            return None if covered is None or track.cover.bare_for(t) <= 0.0 else \
+                covered.position
         if track.search_since is None:
             track.search_since = t
-        return t - track.search_since >= self.tracking.search_hover_s
+        if t - track.search_since < self.tracking.search_hover_s:
+            return None
+        return track.last_seen.position
 
     def _reach_m(self, track: _Track, t: float) -> float:
         """How far the target can be from its last sighting: the gate's floor plus its
@@ -1017,7 +1039,7 @@ class Follower:
         if accepted and track is not None:
             self.state = FollowerState.FOLLOW
             est = track.filter.estimate()
-        elif track is not None and track.filter.initialized and self._may_coast(t):
+        elif track is not None and track.filter.initialized and self._coasts(t):
             if self.state is FollowerState.FOLLOW and result.state is not PerceptionState.TRACKING:
                 self.state = FollowerState.LOST
                 self._probation = None  # no motion to judge
@@ -1044,12 +1066,8 @@ class Follower:
             plan = self._plan(track, t + lead, (vehicle_xy, vehicle_v), xy, predicted,
                               frame.intrinsics, vs)
             effect = self._clock.to_vehicle(t) + lead
-        elif track is not None and track.last_seen is not None and self._searching(t) and \
-                self._search_moves(track, t):
-            # Lost in plain view or at the image's edge, the prediction spent, and a hover
-            # of search_hover_s found nothing: fly over the last sighting, the centre of the
-            # search disc (a target that stopped just out of the image is then in it).
-            error = track.last_seen.position - vs.position[:2]
+        elif track is not None and (spot := self._search_spot(track, t)) is not None:
+            error = spot - vs.position[:2]
             xy = self.servo.update(error, t)
         else:
             self.servo.pause(t)
@@ -1226,6 +1244,25 @@ class Follower:
             return False  # it left the image manoeuvring: its prediction soon says little
         ahead = est.position - since_xy
         return float(np.linalg.norm(ahead)) <= cfg.coast_m
+
+    def _coasts(self, t: float) -> bool:
+        """Does the follower fly along the prediction? Within the coast bounds, but not
+        once a hidden target's prediction has lain in plain view off what hid it (no
+        passage: there `CoverWatch.overran` holds it back) for `_unseen_s`, the target not
+        seen there: it stopped or turned under the cover. The prediction still gates
+        re-detection and look-alikes as within the bounds."""
+        if not self._may_coast(t):
+            return False
+        track = self._track
+        assert track is not None
+        return not track.filter.hidden or track.cover.axis is not None or \
+            track.cover.bare_for(t) <= self._unseen_s()
+
+    def _unseen_s(self) -> float:
+        """How long a hidden target's prediction may lie in plain view off its cover, the
+        target not seen there, before the coast ends (s): _UNSEEN_S, or _UNSEEN_DETECTS
+        re-detections where they cost more (a target coming out is seen in one)."""
+        return max(_UNSEEN_S, _UNSEEN_DETECTS * self._redetect_s())
 
     def _coast_origin(self, track: _Track, t: float) -> tuple[float, FloatArray]:
         """Where the coast's bounds count from: the last sighting, or, while a hidden

@@ -114,6 +114,7 @@ over the cover's patch), None where it cannot be taken."""
 _AFTER_S = 0.2  # the cover's colour is taken this long after the target went under
 _MIN_SPEED_MPS = 0.2  # slower, "behind the target" is not a direction
 _RECENT_S = 0.2  # the prediction lay on the cover this recently: it still does
+_EXIT_S = 0.3  # ... and on the ground this soon after it last did: it ran out from under it
 _MOVING_AFTER_S = 0.25  # a refused report's motion is judged after this long
 _REACH_M = 0.3  # beyond its motion's reach (and this), a report is another object
 _LIGHT_RATIO = 1.6  # light alone changes the ground's brightness by less than this
@@ -222,6 +223,9 @@ class CoverWatch:
     # its end (`overran`): at rest there, the prediction's own motion has no direction.
     axis: FloatArray | None = None
     held: bool = False
+    # Since when the prediction, off the cover, has lain in view on ground like the one
+    # the target went under from (`bare_for`).
+    bare: float | None = None
     # The last complete view, kept until the target hides: its ground is only needed
     # then, and taking it costs a projection (~0.2 ms) on every frame otherwise.
     _view: tuple[FloatArray, FloatArray, float, ColourAt] | None = None
@@ -241,7 +245,7 @@ class CoverWatch:
             self.target = colour_at(position)
             self._view = None
         self.hid_at, self.cover, self.covered, self.refused = t, None, None, None
-        self.axis, self.held = None, False
+        self.axis, self.held, self.bare = None, False, None
 
     def see_ground(self, position: FloatArray, velocity: FloatArray, size_m: float,
                    colour_at: ColourAt) -> None:
@@ -271,10 +275,23 @@ class CoverWatch:
                 self.cover = colour
                 return True
             return False
-        if any(self._on_cover(colour_at(p), tolerance)
-               for p in across(position, velocity, size_m)):
+        colours = [colour_at(p) for p in across(position, velocity, size_m)]
+        if any(self._on_cover(c, tolerance) for c in colours):
             self.covered = Seen(t, np.asarray(position, dtype=float).copy())
+            self.bare = None
+        elif self.covered is not None and self.bare is None and \
+                t - self.covered.timestamp <= _EXIT_S and \
+                all(c is not None and self._like_ground(c, tolerance) for c in colours):
+            self.bare = t
         return False
+
+    def bare_for(self, t: float) -> float:
+        """How long since the prediction ran out from under the cover in view, straight
+        onto ground like the one the target went under from, up to a target size to
+        either side (s; 0 while it lies on the cover, or did not leave it so): a target
+        that came out there would be in plain view. Not where the prediction drifted off
+        the cover onto something else first (a tunnel's side, out of the image)."""
+        return 0.0 if self.bare is None else max(t - self.bare, 0.0)
 
     def overran(self, t: float, position: FloatArray, size_m: float, colour_at: ColourAt,
                 tolerance: float) -> FloatArray | None:
@@ -298,7 +315,7 @@ class CoverWatch:
         # edge, where an estimated pose casts the prediction a target size aside.
         for point in across(position, axis, size_m):
             here = colour_at(point)
-            if here is None or all(unlike_ground(g, here, tolerance) for g in self.ground):
+            if here is None or not self._like_ground(here, tolerance):
                 return None
         self.covered = Seen(t, last.position.copy())
         self.held = True
@@ -357,6 +374,10 @@ class CoverWatch:
                 float(np.linalg.norm(velocity)) >= _MIN_SPEED_MPS:
             return velocity
         return self.axis * _MIN_SPEED_MPS
+
+    def _like_ground(self, colour: FloatArray, tolerance: float) -> bool:
+        """Is `colour` the ground's the target went under from, in some light?"""
+        return not all(unlike_ground(g, colour, tolerance) for g in self.ground)
 
     def _on_cover(self, colour: FloatArray | None, tolerance: float) -> bool:
         """Is `colour` the cover's? A passage's also in other light: flown along, a

@@ -348,3 +348,49 @@ def test_a_cover_that_is_no_passage_holds_nothing():
     held there, while the car came out at the deck's end 1.7 m away)."""
     _, said = _watched_through(passage=False)
     assert all(p is None for _, p in said)
+
+
+@pytest.mark.parametrize("passage", [False, True])
+def test_a_prediction_run_out_from_under_the_cover_in_view_lies_bare(passage):
+    """Off the roof's end (x = 2 m, 1.7 m/s: 1.18 s) on the grass in view, the prediction
+    lies bare from the first frame that has it (and a target size to either side) off the
+    roof; on a passage `overran` holds it back on the roof instead, so it never does."""
+    watch, said = _watched_through(passage=passage)
+    t_end = said[-1][0]
+    if passage:
+        assert watch.bare_for(t_end) == 0.0
+        return
+    bare_since = t_end - watch.bare_for(t_end)
+    assert 2.0 / 1.7 <= bare_since <= 2.0 / 1.7 + 1.0 / 30.0
+    assert watch.covered is not None and watch.covered.position[0] < 2.0
+
+
+@pytest.mark.parametrize("name,kwargs", [
+    ("still on the roof", {"exit_x": 10.0}),
+    ("off the roof out of view", {"in_view": lambda xy: xy[0] < 1.9, "passage": False}),
+])
+def test_a_prediction_not_seen_off_the_cover_does_not_lie_bare(name, kwargs):
+    watch, said = _watched_through(**kwargs)
+    assert watch.bare_for(said[-1][0]) == 0.0, name
+
+
+@pytest.mark.parametrize("band_m,bare", [(0.0, True), (0.3, True), (1.0, False)])
+def test_only_a_prediction_run_straight_from_the_cover_onto_the_ground_lies_bare(band_m, bare):
+    """A dark band `band_m` wide (a tunnel's side in shade: neither the roof nor the
+    ground) between the roof's end (x = 2 m) and the grass: crossed within 0.3 s at 1.7
+    m/s, the prediction ran out from under the roof; 1 m wide (0.59 s), it drifted off it
+    onto something else, and where it then meets the grass says nothing of the target."""
+    shade = np.array([0.08, 0.08, 0.09])
+
+    def colour_of(xy):
+        if 0.1 < xy[0] < 2.0:
+            return ROOF
+        return shade if 2.0 <= xy[0] < 2.0 + band_m else GRASS
+    watch = CoverWatch()
+    p, v = np.zeros(2), np.array([1.7, 0.0])
+    watch.see_ground(p, v, 0.3, colour_of)
+    watch.hide(0.0)
+    for k in range(1, 90):
+        p = p + v / 30.0
+        watch.watch(k / 30.0, p, v, 0.3, colour_of, 0.06)
+    assert (watch.bare_for(3.0) > 0.0) is bare

@@ -68,17 +68,19 @@ NOT_YET: dict[str, str] = {
     "night_rc_car": "1 false-lock frame (0): the reported mask on the tunnel's roof as the "
                     "car goes under (4.41 m, in view 0.329 before the segmenter's "
                     "exposure gain: the click on the car took the whole frame)",
-    "car_stops_under_tree": "1 false-lock frame (0), on the tree; 0.392 m (3.60 m, in view "
+    "car_stops_under_tree": "1 false-lock frame (0), on the tree; 0.459 m (3.60 m, in view "
                             "0.344 before a stop seen at rest on the target's way was taken "
                             "for the target stopped)",
-    "car_stops_under_tree_long": "1 false-lock frame (0), on the tree; 0.419 m (2.65 m "
+    "car_stops_under_tree_long": "1 false-lock frame (0), on the tree; 0.506 m (2.65 m "
                                  "before the stopped verdict)",
-    "drone_stops_under_tree": "tracking error 8.01 m, in view 0.109: the drone hovers 2 s "
-                              "under the canopy while the follower coasts on, and is never "
-                              "found again",
+    "drone_stops_under_tree": "tracking error 0.43 m (<= 0.3), in view 0.975: the drone "
+                              "hovers 2 s under the canopy, the follower back over its edge, "
+                              "comes out from under it at 2 m/s in 1 s (8.01 m, never found "
+                              "again before the search over the cover)",
     "drone_stops_at_tree_edge": "in view 0.896, tracking error 0.43 m: the drone brakes at "
-                                "the canopy's edge (0.38 m, in view 0.935 before the "
-                                "stopped verdict)",
+                                "the canopy's edge and is taken again behind the coasting "
+                                "follower, which the tilt budget keeps from braking (0.38 m, "
+                                "in view 0.935 before the stopped verdict)",
 }
 
 
@@ -199,6 +201,24 @@ def test_a_car_that_slowed_in_a_tunnel_is_waited_for_at_the_exit(tmp_path: Path)
     assert occlusion["reacquired_after_s"] is not None
     assert occlusion["reacquired_after_s"] <= 0.5
     assert s["target_in_view_fraction"] >= 0.95
+    assert s["false_lock_frames"] == 0
+
+
+def test_a_drone_that_stopped_under_a_canopy_is_looked_for_there(tmp_path: Path) -> None:
+    """The 2 m/s drone goes under a tree's canopy at 9.1 s and hovers there 2 s: its
+    prediction runs on out from under the canopy into plain view, where the drone is
+    not. The follower stops coasting there, flies back over the canopy's edge (where the
+    prediction last lay on it) and takes the drone as it comes out. Before, it coasted
+    on and hovered 4.6 m off the loop, out of sight of it, for the rest of the run
+    (tracked 0.19 of the visible time, lost 11.3 s, tracking error 6.38 m; now 0.93, 0.33 s
+    at most, 0.64 m)."""
+    sc, _ = FAMILY["drone_stops_under_tree"]
+    s = run_scenario(sc, tmp_path, RunOptions(duration_s=16.0, progress=False,
+                                              record=False)).summary
+    assert s["tracked_fraction"] >= 0.9
+    assert s["target_in_view_fraction"] >= 0.9
+    assert s["lost_longest_s"] <= 0.5
+    assert s["tracking_error_mean_m"] <= 1.0
     assert s["false_lock_frames"] == 0
 
 
