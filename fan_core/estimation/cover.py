@@ -275,11 +275,15 @@ class CoverWatch:
                 self.cover = colour
                 return True
             return False
-        colours = [colour_at(p) for p in across(position, velocity, size_m)]
-        if any(self._on_cover(c, tolerance) for c in colours):
-            self.covered = Seen(t, np.asarray(position, dtype=float).copy())
-            self.bare = None
-        elif self.covered is not None and self.bare is None and \
+        colours = []
+        for point in across(position, velocity, size_m):
+            colour = colour_at(point)
+            if self._on_cover(colour, tolerance):  # the usual case: no more points taken
+                self.covered = Seen(t, np.asarray(position, dtype=float).copy())
+                self.bare = None
+                return False
+            colours.append(colour)
+        if self.covered is not None and self.bare is None and \
                 t - self.covered.timestamp <= _EXIT_S and \
                 all(c is not None and self._like_ground(c, tolerance) for c in colours):
             self.bare = t

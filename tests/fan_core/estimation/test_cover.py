@@ -172,6 +172,7 @@ def _hidden_watch(colour_of, position=(0.0, 0.0), velocity=(1.0, 0.0), size_m=0.
 
 ROOF = np.array([0.69, 0.70, 0.72])
 CAR = np.array([0.65, 0.17, 0.16])
+SHADE = np.array([0.08, 0.08, 0.09])
 
 
 @pytest.mark.parametrize("name,colour_of,cover", [
@@ -280,16 +281,19 @@ def test_what_is_no_passage(name, inside, seed, heading_deg):
 # -- a prediction that ran out from under the cover ------------------------------------
 
 def _watched_through(exit_x: float = 2.0, speed: float = 1.7, in_view=lambda xy: True,
-                     passage: bool = True):
+                     passage: bool = True, band_m: float = 0.0):
     """A CoverWatch over a 0.72 m wide roof from x = 0.1 to `exit_x` (grass elsewhere),
     hidden at t = 0 and watched every 1/30 s at a prediction going on at `speed` along x,
     held at rest where `overran` says; `in_view(xy)`: whether a point's colour can be taken. Returns
     the watch and what `overran` said on each frame (t, point or None). `passage`: the
-    roof is known as one (its axis x), else a cover of unknown shape."""
+    roof is known as one (its axis x), else a cover of unknown shape. `band_m`: a dark
+    band that wide past the roof's end (a tunnel's side in shade), neither roof nor grass."""
     def colour_of(xy):
         if not in_view(xy):
             return None
-        return ROOF if 0.1 < xy[0] < exit_x and abs(xy[1]) < 0.36 else GRASS
+        if 0.1 < xy[0] < exit_x and abs(xy[1]) < 0.36:
+            return ROOF
+        return SHADE if exit_x <= xy[0] < exit_x + band_m else GRASS
     watch = CoverWatch()
     p, v = np.zeros(2), np.array([speed, 0.0])
     watch.see_ground(p, v, 0.3, colour_of)
@@ -380,17 +384,5 @@ def test_only_a_prediction_run_straight_from_the_cover_onto_the_ground_lies_bare
     ground) between the roof's end (x = 2 m) and the grass: crossed within 0.3 s at 1.7
     m/s, the prediction ran out from under the roof; 1 m wide (0.59 s), it drifted off it
     onto something else, and where it then meets the grass says nothing of the target."""
-    shade = np.array([0.08, 0.08, 0.09])
-
-    def colour_of(xy):
-        if 0.1 < xy[0] < 2.0:
-            return ROOF
-        return shade if 2.0 <= xy[0] < 2.0 + band_m else GRASS
-    watch = CoverWatch()
-    p, v = np.zeros(2), np.array([1.7, 0.0])
-    watch.see_ground(p, v, 0.3, colour_of)
-    watch.hide(0.0)
-    for k in range(1, 90):
-        p = p + v / 30.0
-        watch.watch(k / 30.0, p, v, 0.3, colour_of, 0.06)
-    assert (watch.bare_for(3.0) > 0.0) is bare
+    watch, said = _watched_through(passage=False, band_m=band_m)
+    assert (watch.bare_for(said[-1][0]) > 0.0) is bare
