@@ -325,9 +325,9 @@ class ServoConfig(StrictModel):
         description="target height above ground")
     climb_m: StrictFloat = Field(
         3.0, ge=0.0, le=50.0, description="altitude band: climb up to this much (m) above "
-        "the follow altitude while the target is near the image's edge (climb_edge) or the "
-        "tilt budget holds the command back, to widen the view; back down when it is safe "
-        "(0: off)")
+        "the follow altitude while the target is near the image's edge (climb_edge), the "
+        "tilt budget holds the command back or the search for a target lost beyond the "
+        "coast bounds goes on, to widen the view; back down when it is safe (0: off)")
     climb_rate_mps: StrictFloat = Field(
         0.5, gt=0.0, le=10.0, description="altitude band: how fast it climbs and descends (m/s)")
     climb_edge: StrictFloat = Field(

@@ -1072,6 +1072,8 @@ class Follower:
         else:
             self.servo.pause(t)
             xy = np.zeros(2)
+        if est is None:
+            self._search_band(t, track)
         command = self._command(t, vs, xy, plan)
         self.vehicle.send_velocity(command)
         self._planned = None if plan is None else (effect, command)
@@ -1487,6 +1489,18 @@ class Follower:
             near = near or max(du, dv) > cfg.climb_edge
         step = cfg.climb_rate_mps * max(t - last, 0.0) * (1.0 if near else -1.0)
         self._climb = min(max(self._climb + step, 0.0), cfg.climb_m)
+
+    def _search_band(self, t: float, track: _Track | None) -> None:
+        """Lost beyond the coast bounds: the altitude band climbs, to widen the view the
+        target is looked for in (a stopped car came out of a canopy's shade at the image's
+        edge, a drone turned back under it). Before the first sighting it holds: the
+        follow altitude is where the reference view was taken."""
+        last, self._band_time = self._band_time, t
+        cfg = self.servo_config
+        if cfg.climb_m <= 0 or last is None or track is None or track.last_seen is None \
+                or self.state is not FollowerState.LOST:
+            return
+        self._climb = min(self._climb + cfg.climb_rate_mps * max(t - last, 0.0), cfg.climb_m)
 
     def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray,
                  plan: FloatArray | None = None) -> VelocityCommand:

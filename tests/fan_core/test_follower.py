@@ -598,6 +598,40 @@ def test_the_altitude_band_climbs_while_the_target_is_near_the_edge(climb_m):
     np.testing.assert_allclose(vehicle.position[:2], [1.8, 0.0], atol=0.05)
 
 
+@pytest.mark.parametrize("climb_m", [0.0, 1.0])
+def test_the_altitude_band_climbs_while_the_target_is_lost_past_the_coast(climb_m):
+    """A target hidden for 6 s (coast_s 1.5 s): the follower holds its altitude while it
+    coasts, then climbs at climb_rate_mps to widen its view, up to climb_m; seen again, it
+    comes back down. Hidden from the start, it holds: that is where it was told to look."""
+    vehicle = KinematicVehicle()
+    servo = {"climb_m": climb_m, "climb_rate_mps": 0.5}
+    perception, follower = _make_on(vehicle, servo=servo, coast_s=1.5)
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    t0, heights = vehicle.time, []
+    for _ in range(60):
+        _run(follower, vehicle, perception, 0.1, hidden=lambda t: True)
+        heights.append((vehicle.time - t0, vehicle.position[2]))
+    coasting = [z for dt, z in heights if dt < 1.5]
+    climbing = [z for dt, z in heights if 2.5 < dt < 3.0]
+    assert max(coasting) < 4.02
+    if climb_m == 0:
+        assert max(z for _, z in heights) < 4.02
+    else:
+        # 0.5 m/s from the coast's end, behind the altitude loop's lag
+        assert 4.2 < max(climbing) < 4.6
+        assert heights[-1][1] == pytest.approx(4.0 + climb_m, abs=0.05)
+    _run(follower, vehicle, perception, 6.0)
+    assert follower.state is FollowerState.FOLLOW
+    assert vehicle.position[2] == pytest.approx(4.0, abs=0.05)
+
+    vehicle = KinematicVehicle()
+    perception, follower = _make_on(vehicle, servo=servo)
+    follower.start()
+    _run(follower, vehicle, perception, 12.0, hidden=lambda t: True)
+    assert vehicle.position[2] == pytest.approx(4.0, abs=0.02)
+
+
 class OffsetClockVehicle(KinematicVehicle):
     """A vehicle whose states carry its own clock (PX4's boot time): `offset` s ahead."""
 

@@ -25,19 +25,18 @@ FAMILY = family()
 NOT_YET: dict[str, str] = {
     "brick_thrown": "in view 0.877 (>= 0.95), tracking error 0.82 m (<= 0.3): throws out "
                     "of the image, and a gate miss mid-throw taken for an occlusion",
-    "drone_3mps_below": "in view 0.918, tracking error 0.85 m: the drone leaves the image "
+    "drone_3mps_below": "in view 0.918, tracking error 0.86 m: the drone leaves the image "
                         "as following starts, then 3 m/s against the 4 m/s clamp, lost "
                         "again at the edge in its turns (no catch-up while it turns)",
     "slalom_2p5mps": "in view 0.898, tracking error 0.99 m: lost in the 1 m hairpin at "
                      "the east end (fast_car's class, docs/tracking.md, Limits)",
     "square_linear_1p5mps": "tracking error 0.32 m (<= 0.3): each instant 90 degree turn "
                             "a 1.5 m/s step the vehicle's velocity loop lags",
-    "drone_3mps": "in view 0.847, tracking error 1.24 m: under way at 3 m/s as following "
+    "drone_3mps": "in view 0.853, tracking error 0.73 m: under way at 3 m/s as following "
                   "starts, 3 m below the camera, chased, lost and found at the image's "
-                  "edge for 6 s (no catch-up while it turns), then held 2.5-3.8 m behind "
-                  "at the edge for 4 s (a catch-up's mean a fifth less is out of reach "
-                  "over that gap); then 0.05-0.3 m",
-    "drone_3p2mps_depth4": "in view 0.879, tracking error 0.91 m: 3.2 m/s, 4 m below, "
+                  "edge for 6 s (no catch-up while it turns) while the search climbs; "
+                  "held from 3 m up, then 0.05-0.3 m (1.24 m before the search climbed)",
+    "drone_3p2mps_depth4": "in view 0.877, tracking error 0.88 m: 3.2 m/s, 4 m below, "
                            "lost at the edge in its turns as drone_3mps (2.70 m, in view "
                            "0.786 before the chase)",
     "drone_3mps_loop_depth3": "in view 0.947, tracking error 0.63 m: the shipped loop's "
@@ -68,15 +67,11 @@ NOT_YET: dict[str, str] = {
     "night_rc_car": "1 false-lock frame (0): the reported mask on the tunnel's roof as the "
                     "car goes under (4.41 m, in view 0.329 before the segmenter's "
                     "exposure gain: the click on the car took the whole frame)",
-    "car_stops_under_tree": "1 false-lock frame (0), on the tree; 0.459 m (3.60 m, in view "
-                            "0.344 before a stop seen at rest on the target's way was taken "
-                            "for the target stopped)",
-    "car_stops_under_tree_long": "1 false-lock frame (0), on the tree; 0.506 m (2.65 m "
-                                 "before the stopped verdict)",
-    "drone_stops_under_tree": "tracking error 0.43 m (<= 0.3), in view 0.975: the drone "
-                              "hovers 2 s under the canopy, the follower back over its edge, "
-                              "comes out from under it at 2 m/s in 1 s (8.01 m, never found "
-                              "again before the search over the cover)",
+    "drone_stops_under_tree": "tracking error 0.38 m (<= 0.3), 1 false-lock frame, in view "
+                              "0.976: the drone hovers 2 s under the canopy, the follower "
+                              "back over its edge, comes out from under it at 2 m/s in 1 s "
+                              "(8.01 m, never found again before the search over the cover); "
+                              "the frame: its mask on the canopy as it goes under again",
     "drone_stops_at_tree_edge": "in view 0.896, tracking error 0.43 m: the drone brakes at "
                                 "the canopy's edge and is taken again behind the coasting "
                                 "follower, which the tilt budget keeps from braking (0.38 m, "
