@@ -1477,30 +1477,33 @@ class Follower:
               held: bool) -> None:
         """The altitude band (`[servo] climb_m`): climb while the target is near the
         image's edge or the tilt budget holds the command back, descend otherwise."""
-        cfg = self.servo_config
-        last, self._band_time = self._band_time, t
-        if cfg.climb_m <= 0 or last is None:
-            return
         near = held
         if prior.center_px is not None:
             u, v = prior.center_px
             du = abs(u - 0.5 * intrinsics.width) / (0.5 * intrinsics.width)
             dv = abs(v - 0.5 * intrinsics.height) / (0.5 * intrinsics.height)
-            near = near or max(du, dv) > cfg.climb_edge
-        step = cfg.climb_rate_mps * max(t - last, 0.0) * (1.0 if near else -1.0)
-        self._climb = min(max(self._climb + step, 0.0), cfg.climb_m)
+            near = near or max(du, dv) > self.servo_config.climb_edge
+        self._band_step(t, 1.0 if near else -1.0)
 
     def _search_band(self, t: float, track: _Track | None) -> None:
         """Lost beyond the coast bounds: the altitude band climbs, to widen the view the
         target is looked for in (a stopped car came out of a canopy's shade at the image's
         edge, a drone turned back under it). Before the first sighting it holds: the
         follow altitude is where the reference view was taken."""
-        last, self._band_time = self._band_time, t
+        lost = track is not None and track.last_seen is not None and \
+            self.state is FollowerState.LOST
+        self._band_step(t, 1.0 if lost else 0.0)
+
+    def _band_step(self, t: float, direction: float) -> None:
+        """Move the band at `climb_rate_mps` in `direction` (1 up, -1 down, 0 hold) over
+        the time since its last step, within 0..climb_m. Its clock runs on every frame,
+        so a step after a loss does not take the whole time lost at once."""
         cfg = self.servo_config
-        if cfg.climb_m <= 0 or last is None or track is None or track.last_seen is None \
-                or self.state is not FollowerState.LOST:
+        last, self._band_time = self._band_time, t
+        if cfg.climb_m <= 0 or last is None or direction == 0.0:
             return
-        self._climb = min(self._climb + cfg.climb_rate_mps * max(t - last, 0.0), cfg.climb_m)
+        step = cfg.climb_rate_mps * max(t - last, 0.0) * direction
+        self._climb = min(max(self._climb + step, 0.0), cfg.climb_m)
 
     def _command(self, timestamp: float, vs: VehicleState, xy: FloatArray,
                  plan: FloatArray | None = None) -> VelocityCommand:
