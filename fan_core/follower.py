@@ -65,6 +65,7 @@ from fan_core.control.view import ViewBudget
 from fan_core.estimation.cover import CoverWatch, find_passage, patch_colour
 from fan_core.estimation.measurement import (
     ground_measurement,
+    ground_point,
     ground_points,
     ground_scale,
     pixels_per_metre,
@@ -217,6 +218,7 @@ class _Probation:
     speed_mps: float
     behind: bool  # on the way from the last sighting to the prediction
     before: _Track
+    cut: bool = False  # the report's mask was cut by the image's border
 
 
 class _Verdict(Enum):
@@ -410,7 +412,7 @@ class Follower:
         tv = self._clock.to_vehicle(t)
         pose = self._camera_pose(vs, tv)
         self._cast_grounded(pose, t)
-        prior = self._prior(frame.intrinsics, pose, t)
+        prior = self._prior(frame.image, frame.intrinsics, pose, t)
         result = self.perception.process(frame, prior=prior)
         vs, pose = self._after_perception(frame, vs, pose, tv)
         self._detected_last = bool(result.detector_ran)
@@ -427,7 +429,7 @@ class Follower:
                 else:
                     self._refuse_off_cover(m, result, ppm, t)
                 rejected += int(not accepted)
-        self._observe_lookalikes(result, frame.intrinsics, pose, t)
+        self._observe_lookalikes(result, frame.intrinsics, pose, t, prior)
         if accepted:
             self._watch_ground(frame.image, frame.intrinsics, pose, result)
         else:
@@ -548,7 +550,7 @@ class Follower:
                 return False
             if pred.gate(padded) <= cfg.gate_sigma ** 2 and \
                     self._manoeuvrable(track, m, pred):
-                self._put_on_probation(track, m, pred, pose)
+                self._put_on_probation(track, m, pred, pose, _cut_by_border(result.target))
                 matched = self._matched(track, m, pred)
                 track.filter.manoeuvre = self._manoeuvre(track, matched, pred)
                 track.filter.update(matched)
@@ -575,7 +577,7 @@ class Follower:
         return True
 
     def _put_on_probation(self, track: _Track, m: GroundMeasurement, pred: TargetEstimate,
-                      pose: Pose) -> None:
+                          pose: Pose, cut: bool) -> None:
         """A hidden target predicted moving, taken again at `m` more than
         _PROBATION_SIZES target sizes off its prediction: on probation until its reports
         show it moving (`_end_probation`). What hid it may also hide a look-alike's
@@ -585,8 +587,10 @@ class Follower:
         run. Nearer, it is where the target would be, and may have stopped there (under
         `paper_dino`, cars sliding out of a tunnel, one stopping as it came out, were
         0.19-0.43 m off the prediction and moved 0.04-0.07 m in 0.3 s; the twins 0.9-3.2
-        m). `pred`: the track's prediction at the report's time."""
-        if not track.filter.hidden or track.last_seen is None:
+        m). `pred`: the track's prediction at the report's time; `cut`: the report's mask
+        was cut by the image's border."""
+        if not (track.filter.hidden or self.state is FollowerState.LOST) or \
+                track.last_seen is None:
             return  # the common case: every accepted report comes here
         speed = float(np.linalg.norm(pred.velocity))
         floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
@@ -595,7 +599,8 @@ class Follower:
                 float(np.linalg.norm(m.position - pred.position)) <= reach:
             return
         behind = _off_segment_m(m.position, track.last_seen.position, pred.position) <= reach
-        self._probation = _Probation(m.timestamp, floor, speed, behind, copy.deepcopy(track))
+        self._probation = _Probation(m.timestamp, floor, speed, behind, copy.deepcopy(track),
+                                     cut)
 
     def _end_probation(self, m: GroundMeasurement, result: PerceptionStep,
                        ppm: float | None, pose: Pose) -> _Verdict | None:
@@ -609,10 +614,20 @@ class Follower:
         a look-alike and perception searches again. In any direction: a target may come
         out turned. On the ground, not on the target's plane: a drone parked on the
         ground, cast to the height the target flies at, moves with the camera (a third of
-        its speed, 4.6 m up for a drone at 1.5 m); on the ground it stays put. None: no
-        verdict on this report."""
+        its speed, 4.6 m up for a drone at 1.5 m); on the ground it stays put. From a
+        complete view: a mask cut by the image's border moves as the object comes into
+        view (under `paper_dino` a drone parked past a tree's canopy, first seen 0.39 of it
+        at the border, moved so 0.3 s on and was followed for the rest of the run), so the
+        probation starts over from each cut report until one is whole. None: no verdict on
+        this report."""
         p = self._probation
         if p is None:
+            return None
+        if p.cut:
+            floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
+            if floor is not None:
+                self._probation = replace(p, timestamp=m.timestamp, floor=floor,
+                                          cut=_cut_by_border(result.target))
             return None
         dt = m.timestamp - p.timestamp
         if dt < _PROBATION_S:
@@ -822,7 +837,8 @@ class Follower:
         radius = _gate_radius_m(cfg, track)
         return (radius / cfg.gate_sigma) ** 2 * np.eye(2)
 
-    def _prior(self, intrinsics: CameraIntrinsics, pose: Pose, t: float) -> TargetPrior:
+    def _prior(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+               t: float) -> TargetPrior:
         """The estimate predicted to the frame and projected: where perception looks."""
         cfg = self.tracking
         h = self.servo_config.target_height_m
@@ -848,7 +864,30 @@ class Follower:
             return TargetPrior(gate_sigma=cfg.gate_sigma, px_per_m=ppm, avoid_px=avoid)
         centre, cov_px = got
         rest = None if searching else self._rest(track, centre_m, intrinsics, pose, t)
-        return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid, rest)
+        return TargetPrior(centre, cov_px, cfg.gate_sigma, ppm, avoid, rest,
+                           self._emergence_check(image, intrinsics, pose, t))
+
+    def _emergence_check(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                         t: float) -> Callable[[tuple[float, float]], bool] | None:
+        """While a hidden target's prediction lies on its cover, perception's check of a
+        candidate's pixel (`TargetPrior.admits`): that it comes out from under the cover
+        (`_emerges`). A look-alike waiting in the open by a tunnel's exit is then never
+        reported as the target, not even for the frames its watch takes to see it stay put
+        (`_watch_refused`): refused after perception had reported it, a twin parked by
+        the exit was the reported target for 9 frames as it came into view."""
+        track = self._track
+        if track is None or not track.filter.hidden or not track.cover.on_cover(t):
+            return None
+        h = self.servo_config.target_height_m
+        velocity = track.filter.peek(t).velocity
+        colour_at = self._colour_at(image, intrinsics, pose)
+        cover, size_m, tolerance = track.cover, track.size_m, self.tracking.cover_tolerance
+
+        def admits(pixel: tuple[float, float]) -> bool:
+            point = ground_point(pixel, intrinsics, pose, h)
+            return point is None or cover.emerges(t, point, velocity, size_m, colour_at,
+                                                  tolerance)
+        return admits
 
     def _gate_estimate(self, track: _Track, t: float) -> TargetEstimate:
         """The prediction the gate and the prior take at `t`: the filter's, or, for a
@@ -878,19 +917,20 @@ class Follower:
 
     # -- look-alikes -------------------------------------------------------------------
     def _observe_lookalikes(self, result: PerceptionStep, intrinsics: CameraIntrinsics,
-                            pose: Pose, t: float) -> None:
+                            pose: Pose, t: float, prior: TargetPrior) -> None:
         """Track what perception reports as like the target but not it: seen while the
         target is tracked elsewhere in the same frame, it surely is not the target; seen
         outside the motion gate while the target is hidden, it is not the target then,
         nor later while tracked on as the same object (a twin that drives or waits where
-        the target will come out). Known ones are updated whenever seen."""
+        the target will come out). Known ones are updated whenever seen. One refused only
+        as not coming out from under the cover is watched first (`_watch_refused`)."""
         cfg = self.tracking
         h = self.servo_config.target_height_m
         sure = result.state is PerceptionState.TRACKING and len(result.target) > 0
         for look in result.lookalikes:
             noise_px = self._lookalike_noise_px(math.sqrt(look.area_px))
             m = ground_measurement(look.centroid, t, intrinsics, pose, h, noise_px)
-            if m is None:
+            if m is None or not self._watch_refused(look, m, prior, t):
                 continue
             known = self._nearest_lookalike(m)
             ppm = pixels_per_metre(m.position, intrinsics, pose, h)
@@ -904,6 +944,20 @@ class Follower:
         self._lookalikes = [k for k in self._lookalikes
                             if t - k.last_seen <= cfg.lookalike_memory_s]
         self._hide_unseen_lookalikes(t)
+
+    def _watch_refused(self, look: Lookalike, m: GroundMeasurement, prior: TargetPrior,
+                       t: float) -> bool:
+        """Is perception's look-alike `look` (on the ground at `m`) one to remember? Not
+        yet where the emergence check alone refused it (inside the gate, not on a known
+        look-alike): it is watched (`CoverWatch.refuse`) and remembered once it stays put
+        or goes elsewhere; one that moves on as the target would is admitted then (the
+        target, come out unseen while its prediction lagged)."""
+        track = self._track
+        if prior.admits is None or track is None or not track.filter.hidden or \
+                not prior.contains(look.centroid) or prior.avoided(look.centroid) or \
+                prior.admitted(look.centroid):
+            return True  # the target taken again meanwhile: seen beside it, surely not it
+        return track.cover.refuse(t, m.position, track.filter.peek(t).velocity, track.size_m)
 
     def _hide_unseen_lookalikes(self, t: float) -> None:
         """A look-alike unseen for two whole-frame looks' time (`lookalike_check_s`) is

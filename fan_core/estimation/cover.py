@@ -325,6 +325,12 @@ class CoverWatch:
         self.held = True
         return last.position
 
+    def on_cover(self, t: float) -> bool:
+        """Does the hidden target's prediction lie on the cover (it did within _RECENT_S)?
+        Then the target can only be seen coming out from under it (`emerges`)."""
+        return self.cover is not None and self.covered is not None and \
+            t - self.covered.timestamp <= _RECENT_S
+
     def emerges(self, t: float, position: FloatArray, velocity: FloatArray, size_m: float,
                 colour_at: ColourAt, tolerance: float) -> bool:
         """May a report at `position` be the target? While the prediction lies on the
@@ -332,8 +338,7 @@ class CoverWatch:
         target size behind it (against the predicted `velocity`), or, refused before, it
         has since moved on as the target would (`moves_as_predicted`). True where it
         cannot be told (no cover, the prediction off it, too slow, out of the image)."""
-        if self.cover is None or self.covered is None or \
-                t - self.covered.timestamp > _RECENT_S:
+        if not self.on_cover(t):
             return True
         point = behind(position, self._heading(velocity), size_m)
         colour = None if point is None else colour_at(point)

@@ -241,7 +241,8 @@ class TargetPipeline:
         if redetecting and self.tracking.auto_search == "gated":
             keep = self._gated(keep, centroids, t, prior)
         elif prior is not None:
-            keep = [i for i in keep if not prior.avoided(centroids[i])]
+            keep = [i for i in keep
+                    if not prior.avoided(centroids[i]) and prior.admitted(centroids[i])]
         parts = self._split_refused(described, keep, t, prior) if redetecting else {}
         keep = sorted(keep + list(parts))
         refused = [i for i in range(len(det)) if i not in keep]

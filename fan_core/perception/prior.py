@@ -11,6 +11,7 @@ falls back to its image-space motion model.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +37,10 @@ class TargetPrior:
     known look-alikes: a candidate centred inside one is that look-alike, not the target.
     rest_px: (pixel, covariance) of where the target would be had it stopped at its last
     sighting, the prediction having run on: a second gate (a target can brake harder than
-    its motion model lets the prediction follow); inside either gate is inside."""
+    its motion model lets the prediction follow); inside either gate is inside. admits:
+    the follower's own check of a candidate's centre pixel, beyond the gate (None: none):
+    while the target is hidden, that it comes out from under what hid it; a candidate it
+    refuses is not the target (reported as a look-alike, so the follower can watch it)."""
 
     center_px: tuple[float, float] | None = None
     covariance_px: FloatArray | None = None
@@ -44,6 +48,7 @@ class TargetPrior:
     px_per_m: float | None = None
     avoid_px: tuple[tuple[float, float, float], ...] = ()
     rest_px: tuple[tuple[float, float], FloatArray] | None = None
+    admits: Callable[[tuple[float, float]], bool] | None = None
 
     @property
     def positioned(self) -> bool:
@@ -80,16 +85,20 @@ class TargetPrior:
         u, v = float(point[0]), float(point[1])
         return any(math.hypot(u - a, v - b) <= r for a, b, r in self.avoid_px)
 
+    def admitted(self, point: tuple[float, float] | FloatArray) -> bool:
+        """Not refused by the follower's own check (`admits`)."""
+        return self.admits is None or self.admits((float(point[0]), float(point[1])))
+
     def accepts(self, point: tuple[float, float] | FloatArray) -> bool:
-        """Inside the gate and not on a known look-alike."""
-        return self.contains(point) and not self.avoided(point)
+        """Inside the gate, not on a known look-alike and admitted."""
+        return self.contains(point) and not self.avoided(point) and self.admitted(point)
 
     def accepts_split(self, part: tuple[float, float], rest: tuple[float, float]) -> bool:
         """A merged mask split in two (the target's part and a look-alike's, touching):
         the part inside the gate, and no known look-alike on it that is nearer to it than
         to the rest. A look-alike's remembered place, learnt while the two were one mask,
         may cover both; it is the rest's when nearer to it."""
-        if not self.contains(part):
+        if not self.contains(part) or not self.admitted(part):
             return False
         for a, b, r in self.avoid_px:
             d_part = math.hypot(part[0] - a, part[1] - b)

@@ -11,7 +11,7 @@ import pytest
 
 from fan_core.config import ServoConfig, TrackingConfig
 from fan_core.control.servo import CameraMount
-from fan_core.estimation.target_filter import GroundMeasurement, TargetFilter
+from fan_core.estimation.target_filter import GroundMeasurement, TargetEstimate, TargetFilter
 from fan_core.follower import (
     Follower,
     FollowerState,
@@ -761,6 +761,90 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
         assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
 
 
+class GatedTwinAtTheExit(ProjectingPerception):
+    """As the real pipeline's re-detection: a twin parked in the open, out of view until
+    the hidden target has passed `in_view_x` (the follower flew on), is then a candidate,
+    reported as the target where the prior accepts its pixel (its gate, its look-alikes
+    and the follower's own check) and as a look-alike where it does not.
+    `reported_twin`: frames it was reported as the target; `gated_twin`: frames its
+    pixel lay inside the gate."""
+
+    def __init__(self, vehicle: KinematicVehicle, twin: np.ndarray, in_view_x: float) -> None:
+        super().__init__(vehicle)
+        self.twin = twin
+        self.in_view_x = in_view_x
+        self.reported_twin = self.gated_twin = 0
+
+    def process(self, frame: Frame, prior=None) -> FakeResult:
+        if not self.hidden or self.target[0] < self.in_view_x:
+            self.lookalikes = []  # not in view yet: it comes in as the follower flies on
+            return super().process(frame, prior)
+        pixel = self._pixel(self.twin)
+        self.gated_twin += prior is not None and prior.contains(pixel)
+        if prior is not None and not prior.accepts(pixel):
+            self.lookalikes = [self.twin]
+            return super().process(frame, prior)
+        self.reported_twin += 1
+        self.lookalikes, self.report_at, self.hidden = [], self.twin, False
+        try:
+            return super().process(frame, prior)
+        finally:
+            self.report_at, self.hidden = None, True
+
+
+def test_a_twin_by_the_exit_is_never_reported_while_the_target_is_inside():
+    """The twin 0.5 m before a 4 m tunnel's exit and 0.5 m to the side comes into view
+    inside the gate that the hiding widened, but nothing of the roof lies behind it: the prior
+    tells perception so (`TargetPrior.admits`), and it is reported as a look-alike, never
+    as the target (refused only after perception had reported it, it was the reported
+    target for 10 frames of this run before it was seen to stay put)."""
+    vehicle = KinematicVehicle()
+    perception = GatedTwinAtTheExit(vehicle, np.array([4.5, 0.5, 0.0]), 3.5)
+    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0,
+                        tracking=TrackingConfig(coast_s=1.5, coast_cover_s=20.0))
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    for i in range(int(7.0 / 0.8 / 0.01)):  # 1 m to the tunnel, 4 m in it, 2 m on
+        vehicle.step(0.01)
+        perception.target[0] += 0.8 * 0.01
+        if i % 3 == 0:
+            perception.hidden = 1.0 <= perception.target[0] <= 5.0
+            follower.on_frame(Frame(_tunnel_image(vehicle, 1.0, 5.0), vehicle.time, K))
+    assert perception.gated_twin > 10
+    assert perception.reported_twin == 0
+    assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
+
+
+def test_a_target_come_out_ahead_of_its_prediction_is_admitted_once_it_moves_on():
+    """The target speeds up to 1.6 m/s inside a 4 m tunnel, its prediction going on at
+    0.8, and is first seen 0.6 m past the exit: ground behind it, so the prior refuses
+    it as not come out from under the roof; watched as a look-alike, it moves on as
+    predicted and is taken for the target, then tracked on (its estimate within 0.1 m)."""
+    vehicle = KinematicVehicle()
+    perception = ProjectingPerception(vehicle)
+    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0,
+                        tracking=TrackingConfig(coast_s=1.5, coast_cover_s=20.0))
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    refused = taken = 0
+    for i in range(int(7.0 / 0.01)):  # 2.5 s at 0.8 m/s, 4.5 s at 1.6
+        vehicle.step(0.01)
+        x = perception.target[0]
+        perception.target[0] += (0.8 if x < 2.0 else 1.6) * 0.01
+        if i % 3 == 0:
+            perception.hidden = 1.0 <= perception.target[0] <= 5.6
+            step = follower.on_frame(Frame(_tunnel_image(vehicle, 1.0, 5.0), vehicle.time, K))
+            prior = perception.priors[-1]
+            if not perception.hidden:
+                pixel = perception._pixel(perception.target)
+                refused += prior.admits is not None and not prior.admitted(pixel)
+                taken += step.state is FollowerState.FOLLOW
+    assert refused >= 1 and taken >= 30
+    assert np.linalg.norm(follower.estimate.position - perception.target[:2]) < 0.1
+
+
 class TwinWhileHidden(ProjectingPerception):
     """A twin parked on the ground, out of sight until the hidden target has passed
     `in_view_x` (the follower flew on): then it is what a re-detection finds (reported
@@ -827,6 +911,67 @@ def test_a_lookalike_at_rest_taken_for_a_hidden_target_is_let_go(twin_xy):
                 float(np.linalg.norm(step.estimate.position - perception.target[:2])) > 0.5
     assert off_target <= 12  # the probation's frames, at most
     assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.5
+
+
+def _square_result(u: int, v: int, half: int = 3) -> FakeResult:
+    """A report whose mask is a square centred at (u, v), clipped by the image."""
+    mask = np.zeros((1, K.height, K.width), bool)
+    mask[0, max(v - half, 0):v + half + 1, max(u - half, 0):u + half + 1] = True
+    return FakeResult(Detections.from_masks(mask, np.array([0.9]), np.array([0]),
+                                            ("target",)), centroid=(float(u), float(v)))
+
+
+@pytest.mark.parametrize("first_cut,verdict", [(True, "look-alike"), (False, "moving")])
+def test_a_probation_judges_the_motion_from_a_whole_view(first_cut, verdict):
+    """A twin parked on the ground comes into the image at its border while the target,
+    predicted at 2 m/s, is lost: its cut mask's centre moves in by 0.2 m in 0.2 s as more
+    of it comes into view, then stays put. Judged from the first, cut report it moved
+    (0.2 m >= a quarter of 2 m/s x 0.3 s: taken for the target, as a drone parked past a
+    tree's canopy was under `paper_dino`); judged from its first whole view it is at
+    rest: a look-alike, let go."""
+    vehicle = KinematicVehicle()
+    follower = Follower(vehicle, ProjectingPerception(vehicle), ServoConfig(kind="p"),
+                        altitude_m=4.0)
+    pose = Pose(np.array([0.0, 0.0, 4.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+    track = _Track(filter=TargetFilter())
+    track.size_m, track.last_seen = 0.3, _Sighting(9.4, np.array([0.0, -1.5]))
+    follower._track, follower.state = track, FollowerState.LOST  # lost at the image's edge
+    pred = TargetEstimate(10.0, np.array([2.0, -1.5]), np.array([2.0, 0.0]), np.zeros(2),
+                          np.eye(6))
+    reports = [(10.0, 0.0, _square_result(0, 60)), (10.1, 0.1, _square_result(1, 60)),
+               (10.2, 0.2, _square_result(20, 60)), (10.3, 0.2, _square_result(20, 60)),
+               (10.5, 0.2, _square_result(20, 60))]
+    follower._put_on_probation(track, GroundMeasurement(10.0, np.zeros(2), np.eye(2)),
+                               pred, pose, cut=first_cut)
+    got = None
+    for t, x, result in reports[1:]:
+        m = GroundMeasurement(t, np.array([x, 0.0]), 0.01 * np.eye(2))
+        got = follower._end_probation(m, result, 50.0, pose) or got
+    assert got is not None and got.value == verdict
+
+
+@pytest.mark.parametrize("state,probation", [
+    (FollowerState.LOST, True),     # lost at the image's edge, not hidden: judged too
+    (FollowerState.FOLLOW, False),  # followed: the gate and the motion decide alone
+])
+def test_a_target_lost_at_the_edge_taken_again_off_its_prediction_is_on_probation(
+        state, probation):
+    """Under `paper_dino` a drone lost at the image's edge as it went under a canopy (no
+    hiding: its last view was cut by the border) was taken again 1.3 m off its prediction
+    on a twin parked there, and followed for the rest of the run (407 false-lock frames):
+    a probation is for any target lost, hidden or not."""
+    vehicle = KinematicVehicle()
+    follower = Follower(vehicle, ProjectingPerception(vehicle), ServoConfig(kind="p"),
+                        altitude_m=4.0)
+    track = _Track(filter=TargetFilter())
+    track.size_m, track.last_seen = 0.3, _Sighting(9.4, np.array([0.0, -1.5]))
+    follower._track, follower.state = track, state
+    pred = TargetEstimate(10.0, np.array([2.0, -1.5]), np.array([2.0, 0.0]), np.zeros(2),
+                          np.eye(6))
+    pose = Pose(np.array([0.0, 0.0, 4.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+    follower._put_on_probation(track, GroundMeasurement(10.0, np.zeros(2), np.eye(2)), pred,
+                               pose, cut=False)
+    assert (follower._probation is not None) is probation
 
 
 def test_a_target_that_stopped_while_hidden_is_followed_where_it_is_seen_at_rest():

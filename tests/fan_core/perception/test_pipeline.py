@@ -222,6 +222,26 @@ def test_redetection_refuses_a_known_look_alike_inside_the_gate(scene, click_spe
     assert out.state is T and mask_iou(out.target.masks[0], masks["car"]) >= 0.8
 
 
+def test_redetection_reports_a_candidate_the_follower_does_not_admit_as_a_look_alike(
+        scene, click_specs) -> None:
+    """A twin inside the gate, unknown to the follower, that its own check refuses (while
+    the car is hidden: nothing of the cover behind it): reported as a look-alike, never
+    as the target, so the follower can watch it; the car, admitted, is taken."""
+    twin = Blob("twin", TWIN_RGB, (140.0, 140.0), (24.0, 12.0), 0.0)
+    pipe = _pipeline(scene, click_specs, seed=True)
+    i = _lose(pipe, scene, 0)
+    wide = TargetPrior((130.0, 125.0), np.eye(2) * 15.0 ** 2, 4.0, 52.0,
+                       admits=lambda pixel: pixel[1] < 130.0)
+    out = pipe.process(as_frame(scene(car_x=None, tunnel=False, extra=(twin,))[0], i),
+                       prior=wide)
+    assert out.state is R and out.rejected == 1 and len(out.target) == 0
+    assert len(out.lookalikes) == 1
+    np.testing.assert_allclose(out.lookalikes[0].centroid, (140.0, 140.0), atol=2.0)
+    image, masks = scene(car_x=118.0, car_y=112.0, tunnel=False, extra=(twin,))
+    out = pipe.process(as_frame(image, i + 1), prior=wide)
+    assert out.state is T and mask_iou(out.target.masks[0], masks["car"]) >= 0.8
+
+
 def test_tracking_refuses_a_jump_the_prior_does_not_allow(scene, click_specs) -> None:
     """The car vanishes and a twin shows 40 px away, within the tracker's own gate (3 car
     sizes): without a prior the track jumps onto it, with the follower's prior it does not."""

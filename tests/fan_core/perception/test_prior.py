@@ -64,3 +64,20 @@ def test_the_search_radius_reaches_over_the_rest_gate():
         pytest.approx(20.0)
     near = TargetPrior((100.0, 50.0), np.eye(2) * 25.0, rest_px=((98.0, 50.0), np.eye(2)))
     assert near.radius_px == pytest.approx(20.0)  # inside the main gate: no wider
+
+
+@pytest.mark.parametrize("point,accepted", [
+    ((100.0, 50.0), True),    # the prediction, admitted
+    ((110.0, 50.0), False),   # inside the gate, but the follower's check refuses it
+    ((160.0, 50.0), False),   # admitted, but outside the gate
+])
+def test_the_followers_own_check_refuses_inside_the_gate(point, accepted):
+    """`admits` (while the target is hidden: does a candidate come out from under the
+    cover?) refuses on its own; without it every pixel is admitted."""
+    prior = TargetPrior((100.0, 50.0), np.eye(2) * 100.0, gate_sigma=4.0,
+                        admits=lambda p: p[0] < 105.0)
+    assert prior.accepts(point) is accepted
+    assert prior.admitted((110.0, 50.0)) is False
+    assert TargetPrior((100.0, 50.0), np.eye(2) * 100.0).admitted((110.0, 50.0))
+    assert prior.accepts_split((110.0, 50.0), (130.0, 50.0)) is False
+    assert prior.accepts_split((100.0, 50.0), (130.0, 50.0)) is True

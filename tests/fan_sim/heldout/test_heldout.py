@@ -42,8 +42,6 @@ NOT_YET: dict[str, str] = {
     "drone_3mps_loop_depth3": "in view 0.947, tracking error 0.63 m: the shipped loop's "
                               "corners at 3 m/s, 3 m below (1.46 m, in view 0.859 before "
                               "the chase)",
-    "twins_flank_exit": "9 false-lock frames (0): perception's reports on the twin past "
-                        "the exit, which the follower refused while the car was inside",
     "drone_under_corner_tree": "in view 0.941, tracking error 0.32 m: hidden 1.4 s in the "
                                "loop's corner, it turns 60 degrees unseen while its "
                                "prediction goes straight on (0.353 m, 0.936 before the "
