@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -710,6 +711,24 @@ def test_a_long_tunnel_is_coasted_through_while_the_prediction_is_under_its_roof
     assert behind_m[0] <= behind <= behind_m[1]
 
 
+def _through_a_4m_tunnel(vehicle: KinematicVehicle, perception: ProjectingPerception,
+                         cover_s: float) -> Iterator[Follower]:
+    """A P follower 4 m up (coast_s 1.5 s, `coast_cover_s`) over a target that drives at
+    0.8 m/s 1 m to a 4 m tunnel, through it and 2 m on: the follower after each frame."""
+    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
+    follower = Follower(vehicle, perception, servo, altitude_m=4.0,
+                        tracking=TrackingConfig(coast_s=1.5, coast_cover_s=cover_s))
+    follower.start()
+    _run(follower, vehicle, perception, 6.0)
+    for i in range(int(7.0 / 0.8 / 0.01)):
+        vehicle.step(0.01)
+        perception.target[0] += 0.8 * 0.01
+        if i % 3 == 0:
+            perception.hidden = 1.0 <= perception.target[0] <= 5.0
+            follower.on_frame(Frame(_tunnel_image(vehicle, 1.0, 5.0), vehicle.time, K))
+            yield follower
+
+
 class TwinAtTheExit(ProjectingPerception):
     """A twin parked in the open: while the target is hidden, it is what a re-detection
     finds (reported as the target); beside the visible target it is a look-alike."""
@@ -741,21 +760,11 @@ def test_a_twin_beside_a_long_tunnels_exit_is_not_taken_for_the_target(cover_s):
     (`Follower._on_parked_lookalike`; before it, the twin was followed for 50+ frames)."""
     vehicle = KinematicVehicle()
     perception = TwinAtTheExit(vehicle, np.array([4.5, 0.5, 0.0]))
-    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
-    follower = Follower(vehicle, perception, servo, altitude_m=4.0,
-                        tracking=TrackingConfig(coast_s=1.5, coast_cover_s=cover_s))
-    follower.start()
-    _run(follower, vehicle, perception, 6.0)
     on_twin = 0
-    for i in range(int(7.0 / 0.8 / 0.01)):  # 1 m to the tunnel, 4 m in it, 2 m on
-        vehicle.step(0.01)
-        perception.target[0] += 0.8 * 0.01
-        if i % 3 == 0:
-            perception.hidden = 1.0 <= perception.target[0] <= 5.0
-            follower.on_frame(Frame(_tunnel_image(vehicle, 1.0, 5.0), vehicle.time, K))
-            est = follower.estimate
-            on_twin += est is not None and \
-                float(np.linalg.norm(est.position - perception.twin[:2])) < 0.2
+    for follower in _through_a_4m_tunnel(vehicle, perception, cover_s):
+        est = follower.estimate
+        on_twin += est is not None and \
+            float(np.linalg.norm(est.position - perception.twin[:2])) < 0.2
     assert on_twin == 0
     if cover_s > 0:
         assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
@@ -800,17 +809,8 @@ def test_a_twin_by_the_exit_is_never_reported_while_the_target_is_inside():
     target for 10 frames of this run before it was seen to stay put)."""
     vehicle = KinematicVehicle()
     perception = GatedTwinAtTheExit(vehicle, np.array([4.5, 0.5, 0.0]), 3.5)
-    servo = ServoConfig(kind="p", kp=1.2, filter_cutoff_hz=3.0, max_speed_mps=3.0)
-    follower = Follower(vehicle, perception, servo, altitude_m=4.0,
-                        tracking=TrackingConfig(coast_s=1.5, coast_cover_s=20.0))
-    follower.start()
-    _run(follower, vehicle, perception, 6.0)
-    for i in range(int(7.0 / 0.8 / 0.01)):  # 1 m to the tunnel, 4 m in it, 2 m on
-        vehicle.step(0.01)
-        perception.target[0] += 0.8 * 0.01
-        if i % 3 == 0:
-            perception.hidden = 1.0 <= perception.target[0] <= 5.0
-            follower.on_frame(Frame(_tunnel_image(vehicle, 1.0, 5.0), vehicle.time, K))
+    for _ in _through_a_4m_tunnel(vehicle, perception, 20.0):
+        pass
     assert perception.gated_twin > 10
     assert perception.reported_twin == 0
     assert np.linalg.norm(vehicle.position[:2] - perception.target[:2]) < 0.1
