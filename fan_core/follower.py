@@ -218,7 +218,7 @@ class _Probation:
     speed_mps: float
     behind: bool  # on the way from the last sighting to the prediction
     before: _Track
-    cut: bool = False  # the report's mask was cut by the image's border
+    cut: bool  # the report's mask was cut by the image's border
 
 
 class _Verdict(Enum):
@@ -623,17 +623,15 @@ class Follower:
         p = self._probation
         if p is None:
             return None
+        floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
+        if floor is None:
+            return None
         if p.cut:
-            floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
-            if floor is not None:
-                self._probation = replace(p, timestamp=m.timestamp, floor=floor,
-                                          cut=_cut_by_border(result.target))
+            self._probation = replace(p, timestamp=m.timestamp, floor=floor,
+                                      cut=_cut_by_border(result.target))
             return None
         dt = m.timestamp - p.timestamp
         if dt < _PROBATION_S:
-            return None
-        floor = _recast(m.position, pose, self.servo_config.target_height_m, 0.0)
-        if floor is None:
             return None
         self._probation = None
         if dt > 2.0 * _PROBATION_S:
@@ -869,24 +867,19 @@ class Follower:
 
     def _emergence_check(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                          t: float) -> Callable[[tuple[float, float]], bool] | None:
-        """While a hidden target's prediction lies on its cover, perception's check of a
-        candidate's pixel (`TargetPrior.admits`): that it comes out from under the cover
-        (`_emerges`). A look-alike waiting in the open by a tunnel's exit is then never
-        reported as the target, not even for the frames its watch takes to see it stay put
+        """`_emergence` on a candidate's pixel, for perception (`TargetPrior.admits`): a
+        look-alike waiting in the open by a tunnel's exit is then never reported as the
+        target, not even for the frames its watch takes to see it stay put
         (`_watch_refused`): refused after perception had reported it, a twin parked by
         the exit was the reported target for 9 frames as it came into view."""
-        track = self._track
-        if track is None or not track.filter.hidden or not track.cover.on_cover(t):
+        emerges = self._emergence(image, intrinsics, pose, t)
+        if emerges is None:
             return None
         h = self.servo_config.target_height_m
-        velocity = track.filter.peek(t).velocity
-        colour_at = self._colour_at(image, intrinsics, pose)
-        cover, size_m, tolerance = track.cover, track.size_m, self.tracking.cover_tolerance
 
         def admits(pixel: tuple[float, float]) -> bool:
             point = ground_point(pixel, intrinsics, pose, h)
-            return point is None or cover.emerges(t, point, velocity, size_m, colour_at,
-                                                  tolerance)
+            return point is None or emerges(point)
         return admits
 
     def _gate_estimate(self, track: _Track, t: float) -> TargetEstimate:
@@ -953,11 +946,13 @@ class Follower:
         or goes elsewhere; one that moves on as the target would is admitted then (the
         target, come out unseen while its prediction lagged)."""
         track = self._track
+        # Not hidden any more (the target taken again this frame): seen beside it, the
+        # look-alike is surely not it.
         if prior.admits is None or track is None or not track.filter.hidden or \
                 not prior.contains(look.centroid) or prior.avoided(look.centroid) or \
                 prior.admitted(look.centroid):
-            return True  # the target taken again meanwhile: seen beside it, surely not it
-        return track.cover.refuse(t, m.position, track.filter.peek(t).velocity, track.size_m)
+            return True
+        return self._stays_off_cover(m.position, t)
 
     def _hide_unseen_lookalikes(self, t: float) -> None:
         """A look-alike unseen for two whole-frame looks' time (`lookalike_check_s`) is
@@ -1208,15 +1203,24 @@ class Follower:
 
     def _emerges(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
                  m: GroundMeasurement, t: float) -> bool:
+        """May the report `m` be the target (`_emergence`)?"""
+        emerges = self._emergence(image, intrinsics, pose, t)
+        return emerges is None or emerges(m.position)
+
+    def _emergence(self, image: ImageU8, intrinsics: CameraIntrinsics, pose: Pose,
+                   t: float) -> Callable[[FloatArray], bool] | None:
         """While the prediction lies on what hid the target, the target can only be seen
         coming out from under it (`CoverWatch.emerges`): a look-alike waiting in the open
-        beyond a long tunnel's exit is not taken for it, however wide the gate has grown."""
+        beyond a long tunnel's exit is not taken for it, however wide the gate has grown.
+        The check of a ground point this frame; None where there is none to make (not
+        hidden, or the prediction off its cover)."""
         track = self._track
-        if track is None or not track.filter.hidden:
-            return True
-        return track.cover.emerges(t, m.position, track.filter.peek(t).velocity,
-                                   track.size_m, self._colour_at(image, intrinsics, pose),
-                                   self.tracking.cover_tolerance)
+        if track is None or not track.filter.hidden or not track.cover.on_cover(t):
+            return None
+        velocity = track.filter.peek(t).velocity
+        colour_at = self._colour_at(image, intrinsics, pose)
+        cover, size_m, tolerance = track.cover, track.size_m, self.tracking.cover_tolerance
+        return lambda point: cover.emerges(t, point, velocity, size_m, colour_at, tolerance)
 
     def _colour_at(self, image: ImageU8, intrinsics: CameraIntrinsics,
                    pose: Pose) -> Callable[[FloatArray], FloatArray | None]:
@@ -1241,10 +1245,15 @@ class Follower:
         a look-alike, so it is avoided when the target does come out beside it; one that
         moves on as the target would is taken for it then (`CoverWatch.refuse`)."""
         self._drop(result)
+        if self._stays_off_cover(m.position, t):
+            self._keep_lookalike(m, result, ppm, t)
+
+    def _stays_off_cover(self, position: FloatArray, t: float) -> bool:
+        """A report refused as not coming out from under the cover, watched
+        (`CoverWatch.refuse`): has it stayed put or gone elsewhere (a look-alike)?"""
         track = self._track
         assert track is not None
-        if track.cover.refuse(t, m.position, track.filter.peek(t).velocity, track.size_m):
-            self._keep_lookalike(m, result, ppm, t)
+        return track.cover.refuse(t, position, track.filter.peek(t).velocity, track.size_m)
 
     def _keep_lookalike(self, m: GroundMeasurement, result: PerceptionStep,
                         ppm: float | None, t: float, floor: FloatArray | None = None) -> None:
